@@ -1,0 +1,1 @@
+"""The ``mg`` command line."""

@@ -1,0 +1,1 @@
+"""Shipped experiment files (installed as ``mgwarp.configs``); load them by name with ``mgwarp.config.load_experiment``."""

@@ -1,0 +1,60 @@
+"""Torch <-> Warp plumbing shared by the kernel modules: zero-copy views, device mapping, argument checks."""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+_initialized = False
+
+
+def init() -> None:
+    """Initialise Warp once, quietly (init banner and module-load lines stay off unless MGWARP_WARP_VERBOSE is set)."""
+    global _initialized
+    if not _initialized:
+        import os
+
+        if not os.environ.get("MGWARP_WARP_VERBOSE"):
+            wp.config.log_level = 30  # warnings only: no init banner or per-module load lines
+        wp.init()
+        _initialized = True
+
+
+def device_of(t: torch.Tensor) -> wp.context.Device:
+    init()
+    return wp.device_from_torch(t.device)
+
+
+def stream_of(t: torch.Tensor):
+    """Warp stream for torch's current CUDA stream (so Warp kernels order with torch ops), None on CPU."""
+    if t.device.type != "cuda":
+        return None
+    return wp.stream_from_torch(torch.cuda.current_stream(t.device))
+
+
+def launch(kernel, dim, inputs, outputs, like: torch.Tensor) -> None:
+    """wp.launch on the device and current torch stream of ``like``."""
+    wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device_of(like), stream=stream_of(like))
+
+
+def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
+    """Zero-copy Warp view of a contiguous torch tensor (detached: gradients are bridged by hand)."""
+    init()
+    t = t.detach()
+    if not t.is_contiguous():
+        t = t.contiguous()
+    return wp.from_torch(t, dtype=dtype, requires_grad=False)
+
+
+def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int | None = None) -> torch.Tensor:
+    """Raise ValueError naming ``name`` unless t is a floating torch tensor of the expected shape."""
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if not t.is_floating_point():
+        raise ValueError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
+    if ndim is not None and t.ndim != ndim:
+        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {list(t.shape)}")
+    if last_dims is not None and tuple(t.shape[t.ndim - len(last_dims):]) != tuple(last_dims):
+        want = ", ".join(["..."] + [str(d) for d in last_dims])
+        raise ValueError(f"{name}: expected shape [{want}], got {list(t.shape)}")
+    return t

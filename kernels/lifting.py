@@ -1,0 +1,105 @@
+"""Lift RGB-D images to world-space point clouds (Warp kernel, torch in and out)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import warp as wp
+
+from . import _bridge
+from .camera import check_intrinsics, check_pose, unproject_pixel
+
+
+class LiftResult(NamedTuple):
+    """Points per camera in pixel order (row-major): ``points[c, j*W + i]`` comes from pixel (i, j).
+
+    Invalid pixels are *masked*, not dropped, so shapes stay fixed (no host sync on CUDA): their ``valid`` entry
+    is False and their point and colour are zero.
+    """
+
+    points: torch.Tensor  # [C, H*W, 3] world coordinates, float32
+    colors: torch.Tensor | None  # [C, H*W, 3] float32, or None without rgb
+    valid: torch.Tensor  # [C, H*W] bool
+
+
+@wp.kernel
+def _lift_kernel(
+    depth: wp.array3d(dtype=wp.float32),
+    Ks: wp.array(dtype=wp.mat33),
+    cam_to_world: wp.array(dtype=wp.mat44),
+    max_depth: float,
+    points: wp.array2d(dtype=wp.vec3),
+    valid: wp.array2d(dtype=wp.uint8),
+):
+    c, j, i = wp.tid()
+    width = depth.shape[2]
+    n = j * width + i
+    z = depth[c, j, i]
+    # NaN fails every comparison, so `not (z > 0 and z <= max)` also rejects NaN and +inf (max_depth is finite or inf).
+    if not (z > 0.0 and z <= max_depth and z < 1.0e30):
+        points[c, n] = wp.vec3(0.0)
+        valid[c, n] = wp.uint8(0)
+        return
+    K = Ks[c]
+    pc = unproject_pixel(i, j, z, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    T = cam_to_world[c]
+    points[c, n] = wp.vec3(
+        T[0, 0] * pc[0] + T[0, 1] * pc[1] + T[0, 2] * pc[2] + T[0, 3],
+        T[1, 0] * pc[0] + T[1, 1] * pc[1] + T[1, 2] * pc[2] + T[1, 3],
+        T[2, 0] * pc[0] + T[2, 1] * pc[1] + T[2, 2] * pc[2] + T[2, 3],
+    )
+    valid[c, n] = wp.uint8(1)
+
+
+def lift_points(
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_to_world: torch.Tensor,
+    rgb: torch.Tensor | None = None,
+    max_depth: float | None = None,
+) -> LiftResult:
+    """Back-project forward-depth images [C,H,W] (metres) through ``K`` [C,3,3] and ``cam_to_world`` [C,4,4].
+
+    A pixel is invalid when its depth is <= 0, NaN, inf or beyond ``max_depth``. ``rgb`` [C,H,W,3] is carried
+    along per point (any float range; ManiGaussian uses [-1, 1]). Conventions: ``mgwarp.kernels.camera``.
+    """
+    _bridge.check_float_tensor(depth, "depth", ndim=3)
+    C, H, W = depth.shape
+    if C == 0 or H == 0 or W == 0:
+        raise ValueError(f"depth: expected a non-empty [C, H, W] tensor, got {list(depth.shape)}")
+    _bridge.check_float_tensor(K, "K")
+    check_intrinsics(K)
+    if K.shape[0] != C:
+        raise ValueError(f"K: expected {C} cameras to match depth, got {K.shape[0]}")
+    _bridge.check_float_tensor(cam_to_world, "cam_to_world")
+    check_pose(cam_to_world, "cam_to_world", C)
+    if rgb is not None:
+        _bridge.check_float_tensor(rgb, "rgb")
+        if tuple(rgb.shape) != (C, H, W, 3):
+            raise ValueError(f"rgb: expected shape [{C}, {H}, {W}, 3] to match depth, got {list(rgb.shape)}")
+    if max_depth is not None and not (max_depth > 0):
+        raise ValueError(f"max_depth: expected a positive value or None, got {max_depth}")
+
+    dev = depth.device
+    f32 = torch.float32
+    depth_f = depth.to(f32).contiguous()
+    points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
+    valid = torch.empty((C, H * W), dtype=torch.uint8, device=dev)
+    _bridge.launch(
+        _lift_kernel,
+        (C, H, W),
+        inputs=[
+            _bridge.to_wp(depth_f),
+            _bridge.to_wp(K.to(dev, f32), dtype=wp.mat33),
+            _bridge.to_wp(cam_to_world.to(dev, f32), dtype=wp.mat44),
+            float(max_depth) if max_depth is not None else float("inf"),
+        ],
+        outputs=[_bridge.to_wp(points, dtype=wp.vec3), _bridge.to_wp(valid)],
+        like=depth,
+    )
+    valid_b = valid.bool()
+    colors = None
+    if rgb is not None:
+        colors = rgb.to(dev, f32).reshape(C, H * W, 3) * valid_b[..., None]
+    return LiftResult(points, colors, valid_b)

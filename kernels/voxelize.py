@@ -1,0 +1,164 @@
+"""Scatter-mean voxelization of coloured point clouds into PerAct/ManiGaussian's 10-channel grid (Warp kernels)."""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from . import _bridge
+
+#: Output channels of :func:`voxelize`, in order.
+CHANNELS = ("r", "g", "b", "x", "y", "z", "index_x", "index_y", "index_z", "occupancy")
+NUM_CHANNELS = len(CHANNELS)
+
+
+@wp.func
+def voxel_coord(p: float, lo: float, hi: float, res: int) -> int:
+    """Voxel index of coordinate p along one axis, or -1 outside [lo, hi]; p == hi goes into the last voxel."""
+    if not (p >= lo and p <= hi):  # also rejects NaN
+        return -1
+    k = int(wp.floor((p - lo) / (hi - lo) * float(res)))
+    return wp.clamp(k, 0, res - 1)
+
+
+@wp.kernel
+def _scatter_kernel(
+    points: wp.array2d(dtype=wp.vec3),
+    colors: wp.array2d(dtype=wp.vec3),
+    valid: wp.array2d(dtype=wp.uint8),
+    counts: wp.array(dtype=wp.int32),
+    bounds: wp.array2d(dtype=wp.float32),
+    res: int,
+    grid: wp.array3d(dtype=wp.float32),
+    owner: wp.array2d(dtype=wp.int32),
+):
+    b, n = wp.tid()
+    owner[b, n] = -1
+    if n >= counts[b] or valid[b, n] == wp.uint8(0):
+        return
+    p = points[b, n]
+    ix = voxel_coord(p[0], bounds[b, 0], bounds[b, 3], res)
+    iy = voxel_coord(p[1], bounds[b, 1], bounds[b, 4], res)
+    iz = voxel_coord(p[2], bounds[b, 2], bounds[b, 5], res)
+    if ix < 0 or iy < 0 or iz < 0:
+        return
+    v = (ix * res + iy) * res + iz
+    c = colors[b, n]
+    wp.atomic_add(grid, b, 0, v, c[0])
+    wp.atomic_add(grid, b, 1, v, c[1])
+    wp.atomic_add(grid, b, 2, v, c[2])
+    wp.atomic_add(grid, b, 3, v, p[0])
+    wp.atomic_add(grid, b, 4, v, p[1])
+    wp.atomic_add(grid, b, 5, v, p[2])
+    # The first point into a voxel owns it and turns its sums into means afterwards: O(N) work, not O(D^3).
+    if wp.atomic_add(grid, b, 9, v, 1.0) == 0.0:
+        owner[b, n] = v
+
+
+@wp.kernel
+def _mean_kernel(owner: wp.array2d(dtype=wp.int32), grid: wp.array3d(dtype=wp.float32)):
+    b, n = wp.tid()
+    v = owner[b, n]
+    if v < 0:
+        return
+    inv = 1.0 / grid[b, 9, v]
+    for ch in range(6):
+        grid[b, ch, v] = grid[b, ch, v] * inv
+    grid[b, 9, v] = 1.0
+
+
+_index_cache: dict = {}
+
+
+def _index_grid(res: int, device) -> torch.Tensor:
+    """[3, D^3] voxel index / D, cached per (D, device): it is the same for every sample."""
+    key = (res, str(device))
+    if key not in _index_cache:
+        ar = torch.arange(res, dtype=torch.float32, device=device) / res
+        _index_cache[key] = torch.stack(torch.meshgrid(ar, ar, ar, indexing="ij")).reshape(3, -1)
+    return _index_cache[key]
+
+
+def check_bounds(bounds, batch: int, device) -> torch.Tensor:
+    """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis."""
+    b = torch.as_tensor(bounds, dtype=torch.float32, device=device)
+    if b.ndim == 1:
+        b = b[None].expand(batch, 6)
+    if b.ndim != 2 or b.shape[-1] != 6 or b.shape[0] != batch:
+        raise ValueError(f"bounds: expected [6] or [{batch}, 6] (xmin, ymin, zmin, xmax, ymax, zmax), got {list(b.shape)}")
+    if not bool(torch.isfinite(b).all()):
+        raise ValueError(f"bounds: expected finite values, got {b.tolist()}")
+    if not bool((b[:, :3] < b[:, 3:]).all()):
+        raise ValueError(f"bounds: expected min < max on every axis, got {b.tolist()}")
+    return b.contiguous()
+
+
+def voxelize(
+    points: torch.Tensor,
+    colors: torch.Tensor,
+    bounds,
+    resolution: int,
+    counts: torch.Tensor | None = None,
+    valid: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Voxelize point clouds into a [B, 10, D, D, D] grid, D = ``resolution``, axes ordered (x, y, z).
+
+    ``points``/``colors`` are [B, N, 3] (or [N, 3] for one sample, giving B = 1). Sample b uses its first ``counts[b]`` points
+    (all N by default) that are ``valid`` (all by default) and inside ``bounds`` (closed box; points on the max
+    faces go into the last voxel, points outside are ignored). Channels (:data:`CHANNELS`): mean colour (3), mean
+    world xyz (3), voxel index / D (3, on every voxel, as PerAct's index grid), occupancy (1). Empty voxels hold
+    zeros except their index channels.
+    """
+    _bridge.check_float_tensor(points, "points", last_dims=(3,))
+    _bridge.check_float_tensor(colors, "colors", last_dims=(3,))
+    if points.ndim == 2:
+        points, colors = points[None], colors[None]
+        if valid is not None:
+            valid = valid[None]
+    if points.ndim != 3:
+        raise ValueError(f"points: expected shape [B, N, 3] or [N, 3], got {list(points.shape)}")
+    if tuple(colors.shape) != tuple(points.shape):
+        raise ValueError(f"colors: expected shape {list(points.shape)} to match points, got {list(colors.shape)}")
+    if not isinstance(resolution, int) or isinstance(resolution, bool) or resolution < 1:
+        raise ValueError(f"resolution: expected an integer >= 1, got {resolution!r}")
+    B, N, _ = points.shape
+    dev = points.device
+    b = check_bounds(bounds, B, dev)
+    if counts is None:
+        counts_t = torch.full((B,), N, dtype=torch.int32, device=dev)
+    else:
+        counts_t = torch.as_tensor(counts, device=dev)
+        if counts_t.shape != (B,) or counts_t.is_floating_point():
+            raise ValueError(f"counts: expected {B} integer point counts, got shape {list(counts_t.shape)} dtype {counts_t.dtype}")
+        if bool((counts_t < 0).any()) or bool((counts_t > N).any()):
+            raise ValueError(f"counts: expected values in [0, {N}], got {counts_t.tolist()}")
+        counts_t = counts_t.to(torch.int32)
+    if valid is None:
+        valid_t = torch.ones((B, N), dtype=torch.uint8, device=dev)
+    else:
+        if tuple(valid.shape) != (B, N):
+            raise ValueError(f"valid: expected shape [{B}, {N}], got {list(valid.shape)}")
+        valid_t = valid.to(dev, torch.uint8)
+
+    D = resolution
+    grid = torch.zeros((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
+    grid[:, 6:9] = _index_grid(D, dev)
+    if N > 0:
+        g = _bridge.to_wp(grid)
+        owner = _bridge.to_wp(torch.empty((B, N), dtype=torch.int32, device=dev))
+        _bridge.launch(
+            _scatter_kernel,
+            (B, N),
+            inputs=[
+                _bridge.to_wp(points.to(torch.float32), dtype=wp.vec3),
+                _bridge.to_wp(colors.to(torch.float32), dtype=wp.vec3),
+                _bridge.to_wp(valid_t.contiguous()),
+                _bridge.to_wp(counts_t.contiguous()),
+                _bridge.to_wp(b),
+                D,
+            ],
+            outputs=[g, owner],
+            like=points,
+        )
+        _bridge.launch(_mean_kernel, (B, N), inputs=[owner], outputs=[g], like=points)
+    return grid.view(B, NUM_CHANNELS, D, D, D)

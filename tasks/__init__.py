@@ -1,0 +1,1 @@
+"""Newton tabletop tasks (RLBench-like), expert demonstrations and keyframes."""
