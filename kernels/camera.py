@@ -117,3 +117,37 @@ def check_pose(T: torch.Tensor, name: str, count: int | None = None) -> None:
         raise ValueError(f"{name}: expected shape [C, 4, 4], got {list(T.shape)}")
     if count is not None and T.shape[0] != count:
         raise ValueError(f"{name}: expected {count} cameras, got {T.shape[0]}")
+
+
+# --------------------------------------------------------------------------------------------------- the camera rig
+# RLBench-like front camera above the table's far edge, looking down at the workspace, and ManiGaussian's supervision
+# views: the same height and horizontal distance, orbiting the vertical axis through the target, about -60..+55 degrees
+# around the front view (GNFactor's layout). The front view itself is never a supervision view.
+FRONT_EYE = (1.35, 0.0, 1.58)
+RIG_TARGET = (0.2, 0.0, 0.8)
+RIG_FOV_DEG = 40.0
+ARC_DEGREES = (-60.0, 55.0)
+
+
+def front_camera(image_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(viewmat 4x4, K 3x3) of the front input camera."""
+    return look_at(FRONT_EYE, RIG_TARGET), intrinsics_from_fov(RIG_FOV_DEG, image_size, image_size)
+
+
+def supervision_cameras(count: int, image_size: int, arc=ARC_DEGREES) -> tuple[np.ndarray, np.ndarray]:
+    """(viewmats [count,4,4], Ks [count,3,3]) spread evenly over ``arc`` degrees around the front view, skipping 0."""
+    if count < 1:
+        raise ValueError(f"count: expected at least one supervision camera, got {count}")
+    eye = np.asarray(FRONT_EYE, dtype=np.float64)
+    tgt = np.asarray(RIG_TARGET, dtype=np.float64)
+    rel = eye[:2] - tgt[:2]
+    radius, base = float(np.hypot(*rel)), float(np.arctan2(rel[1], rel[0]))
+    # count + 1 evenly spaced angles with the one nearest the front view dropped, so no view duplicates the input.
+    angles = np.linspace(arc[0], arc[1], count + 1)
+    angles = np.delete(angles, int(np.argmin(np.abs(angles))))
+    views = []
+    for a in np.radians(angles):
+        e = (tgt[0] + radius * np.cos(base + a), tgt[1] + radius * np.sin(base + a), eye[2])
+        views.append(look_at(e, tgt))
+    K = intrinsics_from_fov(RIG_FOV_DEG, image_size, image_size)
+    return np.stack(views), np.repeat(K[None], count, 0)

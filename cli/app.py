@@ -1,0 +1,32 @@
+"""``mg``: one verb per job. Each verb's options are documented in ``mg VERB --help``."""
+
+from __future__ import annotations
+
+import typer
+
+from . import _common, demos, evaluate, info, train
+
+app = typer.Typer(
+    name="mg",
+    help="mgwarp: ManiGaussian on Warp and Newton. generate-demos -> train -> eval, driven by one YAML experiment file.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show full tracebacks instead of one-line errors.")):
+    _common.state["debug"] = debug
+
+
+for module in (info, demos, train, evaluate):
+    module.register(app)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

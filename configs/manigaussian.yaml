@@ -1,0 +1,73 @@
+# ManiGaussian (ECCV 2024) as in the paper and the official code. Every key of the schema is spelled out here.
+name: manigaussian
+run_root: runs
+device: auto
+tasks: [close_jar, open_drawer, sweep_to_dustpan, meat_off_grill, turn_tap, slide_block, put_in_drawer, drag_stick, push_buttons, stack_blocks]
+data:
+  root: data
+  train_episodes: 20          # demos per task
+  test_episodes: 25           # eval episodes per task
+  image_size: 128            # 16,384 Gaussians: one per front pixel
+  input_cameras: [front]      # single front RGB-D view
+  supervision_views: 20       # GNFactor's 20 extra cameras
+  bounds: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
+  sample_every: 10
+  seed: 0
+  workers: 1
+model:
+  voxel_size: 100
+  encoder_channels: [8, 16, 32, 64]
+  feature_dim: 128
+  language_encoder: all-minilm-l6-v2   # CLIP in the official code (weights not available offline)
+  language_tokens: 77
+  semantic_teacher: mobilenet_v2       # Stable Diffusion in the official code (weights not available offline)
+  patch_size: 5
+  num_latents: 2048
+  latent_dim: 512
+  self_attention_layers: 6
+  attention_heads: 8
+  dropout: 0.1
+  rotation_resolution: 5.0
+  sh_degree: 1
+  semantic_channels: 3
+  regressor_width: 512
+  regressor_blocks: 5
+  max_scale: 0.05
+loss:
+  geo: 0.01
+  sem: 0.0001
+  dyna: 0.001
+optim:
+  name: lamb
+  lr: 5.0e-4
+  weight_decay: 1.0e-6
+  betas: [0.9, 0.999]
+  eps: 1.0e-6
+  schedule: cosine
+  warmup_steps: 3000
+train:
+  steps: 100000
+  batch_size: 2
+  dyna_warmup: 3000
+  checkpoint_every: 10000
+  keep_checkpoints: 3
+  log_every: 100
+  preview_every: 1000
+  workers: 2
+  precision: fp32
+  augment:
+    enabled: true
+    translation: 0.125
+    yaw: 45.0
+    yaw_step: 5.0
+    tries: 10
+eval:
+  episodes: 25
+  max_steps: 25
+  seed: 0
+  workers: 1
+  video: false
+render:
+  near: 0.1
+  far: 4.0
+  background: [0.0, 0.0, 0.0]

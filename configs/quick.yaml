@@ -1,0 +1,35 @@
+# The ManiGaussian pipeline scaled to finish on 2 CPU cores in minutes: same stages and losses, smaller everything.
+# Keys not given here keep the paper's values (configs/manigaussian.yaml).
+name: quick
+device: cpu
+tasks: [open_drawer, slide_block]
+data:
+  root: data/quick
+  train_episodes: 2
+  test_episodes: 2
+  image_size: 64             # 4,096 Gaussians (one per front pixel)
+  supervision_views: 4
+model:
+  voxel_size: 40
+  encoder_channels: [8, 8, 16, 16]
+  feature_dim: 16
+  patch_size: 5
+  num_latents: 64
+  latent_dim: 64
+  self_attention_layers: 1
+  attention_heads: 2
+  regressor_width: 64
+  regressor_blocks: 2
+optim:
+  warmup_steps: 20
+train:
+  steps: 200
+  batch_size: 2
+  dyna_warmup: 50
+  checkpoint_every: 100
+  log_every: 10
+  preview_every: 100
+  workers: 0
+eval:
+  episodes: 2
+  max_steps: 10

@@ -1,0 +1,64 @@
+"""Run directories: ``<run_root>/<name>/<timestamp>/`` with the resolved config, the command line and the git revision.
+
+An existing run directory is never overwritten; ``--resume RUN`` continues one.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+from .config import ConfigError, Experiment, dump_yaml
+from .io import atomic_write_text
+
+
+def git_revision(cwd: str | Path | None = None) -> str:
+    """``<sha>[-dirty]`` of the checkout mgwarp runs from, or 'unknown' outside git."""
+    cwd = cwd or Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        if sha.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def create_run_dir(exp: Experiment, argv: list[str] | None = None, now: _dt.datetime | None = None) -> Path:
+    """Make a fresh run directory and record config.yaml, command.txt and git.txt in it."""
+    now = now or _dt.datetime.now()
+    base = Path(exp.run_root) / exp.name
+    stamp = now.strftime("%Y%m%d-%H%M%S")
+    run = base / stamp
+    k = 1
+    while run.exists():  # two runs in one second get distinct directories, never a shared one
+        run = base / f"{stamp}-{k}"
+        k += 1
+    run.mkdir(parents=True)
+    atomic_write_text(run / "config.yaml", dump_yaml(exp))
+    atomic_write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
+    atomic_write_text(run / "git.txt", git_revision() + "\n")
+    return run
+
+
+def open_run_dir(path: str | Path) -> Path:
+    """An existing run directory to resume; it must hold the config.yaml written when it was created."""
+    run = Path(path)
+    if not (run / "config.yaml").is_file():
+        raise ConfigError(f"--resume: {run} is not a run directory (expected {run / 'config.yaml'})")
+    return run
+
+
+def latest_run(exp: Experiment) -> Path | None:
+    base = Path(exp.run_root) / exp.name
+    if not base.is_dir():
+        return None
+    runs = sorted((p for p in base.iterdir() if (p / "config.yaml").is_file()), key=lambda p: p.name)
+    return runs[-1] if runs else None
+
+
+__all__ = ["create_run_dir", "git_revision", "latest_run", "open_run_dir"]
