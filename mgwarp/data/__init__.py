@@ -1,0 +1,1 @@
+"""Demos on disk (HDF5 episodes) and the training dataset."""

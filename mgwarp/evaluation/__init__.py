@@ -1,0 +1,1 @@
+"""Closed-loop evaluation, ablations and result tables."""

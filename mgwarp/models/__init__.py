@@ -1,0 +1,1 @@
+"""Networks: 3D encoder, PerceiverIO policy, Gaussian regressor, deformation predictor, language and semantic encoders."""
