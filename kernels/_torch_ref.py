@@ -56,3 +56,144 @@ def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
     mean = mean.view(B, D**3, 6).transpose(1, 2)
     occ = occ.view(B, D**3, 1).transpose(1, 2)
     return torch.cat([mean, index, occ], 1).reshape(B, 10, D, D, D)
+
+
+def _sh_to_color_ref(sh, deg, dirs):
+    """3DGS spherical-harmonics colour (before +0.5 and the clamp): sh [N,K,3], unit dirs [N,3]."""
+    from .rasterize import SH_C0, SH_C1, SH_C2, SH_C3
+
+    x, y, z = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
+    col = SH_C0 * sh[:, 0]
+    if deg > 0:
+        col = col + SH_C1 * (-y * sh[:, 1] + z * sh[:, 2] - x * sh[:, 3])
+    if deg > 1:
+        xx, yy, zz = x * x, y * y, z * z
+        col = col + (
+            SH_C2[0] * x * y * sh[:, 4]
+            + SH_C2[1] * y * z * sh[:, 5]
+            + SH_C2[2] * (2 * zz - xx - yy) * sh[:, 6]
+            + SH_C2[3] * x * z * sh[:, 7]
+            + SH_C2[4] * (xx - yy) * sh[:, 8]
+        )
+    if deg > 2:
+        col = col + (
+            SH_C3[0] * y * (3 * xx - yy) * sh[:, 9]
+            + SH_C3[1] * x * y * z * sh[:, 10]
+            + SH_C3[2] * y * (4 * zz - xx - yy) * sh[:, 11]
+            + SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy) * sh[:, 12]
+            + SH_C3[4] * x * (4 * zz - xx - yy) * sh[:, 13]
+            + SH_C3[5] * z * (xx - yy) * sh[:, 14]
+            + SH_C3[6] * x * (xx - 3 * yy) * sh[:, 15]
+        )
+    return col
+
+
+def rasterize_ref(
+    means, quats, scales, opacities, *, colors=None, sh=None, sh_degree=None, features=None, viewmats, Ks, width,
+    height, near=0.1, far=4.0, background=None, chunk=1024,
+):
+    """Dense torch version of :func:`mgwarp.render.rasterize` (single scene): every Gaussian tested at every pixel.
+
+    Same constants and rules as the Warp kernels but no tiles: the 3-sigma box is tested per pixel, the front-to-back
+    stop is an inclusive cumulative product. Differentiable by torch autograd. Returns (rgb, features, depth, alpha).
+    """
+    from . import rasterize as kr
+
+    dev, dt = means.device, means.dtype
+    C = viewmats.shape[0]
+    H, W = int(height), int(width)
+    F = 0 if features is None else features.shape[1]
+    if colors is not None:
+        deg, shc = -1, colors[:, None]
+    else:
+        deg = sh_degree if sh_degree is not None else int(round(sh.shape[1] ** 0.5)) - 1
+        shc = sh
+    feats = features if features is not None else torch.zeros(means.shape[0], 0, dtype=dt, device=dev)
+    jj, ii = torch.meshgrid(torch.arange(H, device=dev), torch.arange(W, device=dev), indexing="ij")
+    px = (ii.reshape(-1).to(dt) + PIXEL_CENTER)[:, None]
+    py = (jj.reshape(-1).to(dt) + PIXEL_CENTER)[:, None]
+    outs = []
+    for c in range(C):
+        R, t = viewmats[c, :3, :3].to(dt), viewmats[c, :3, 3].to(dt)
+        fx, fy, cx, cy = (Ks[c, 0, 0].item(), Ks[c, 1, 1].item(), Ks[c, 0, 2].item(), Ks[c, 1, 2].item())
+        p_all = means @ R.T + t
+        # Culled Gaussians are dropped by index (not masked) so no inf/NaN reaches autograd.
+        keep = torch.nonzero((p_all[:, 2] > near) & (p_all[:, 2] < far)).squeeze(1)
+        p = p_all[keep]
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        u = fx * x / z + cx
+        v = fy * y / z + cy
+        q = quats[keep]
+        q = q / torch.sqrt(torch.clamp_min((q * q).sum(-1, keepdim=True), kr.QUAT_EPS2))
+        qw, qx, qy, qz = q.unbind(-1)
+        Rq = torch.stack(
+            [
+                1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+                2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+                2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
+            ],
+            -1,
+        ).reshape(-1, 3, 3)
+        M = Rq * scales[keep][:, None, :]
+        Sig = M @ M.transpose(1, 2)
+        mx = kr.CLAMP_MARGIN * W / (2 * fx)
+        my = kr.CLAMP_MARGIN * H / (2 * fy)
+        tx = z * torch.clamp(x / z, -(cx / fx + mx), (W - cx) / fx + mx)
+        ty = z * torch.clamp(y / z, -(cy / fy + my), (H - cy) / fy + my)
+        zero = torch.zeros_like(z)
+        J = torch.stack([fx / z, zero, -fx * tx / (z * z), zero, fy / z, -fy * ty / (z * z)], -1).reshape(-1, 2, 3)
+        Tm = J @ R
+        cov = Tm @ Sig @ Tm.transpose(1, 2)
+        a = cov[:, 0, 0] + kr.COV_BLUR
+        b = cov[:, 0, 1]
+        cc = cov[:, 1, 1] + kr.COV_BLUR
+        det = a * cc - b * b
+        ok = (det > 0) & torch.isfinite(det) & torch.isfinite(a) & torch.isfinite(cc) & torch.isfinite(u) & torch.isfinite(v)
+        sel = torch.nonzero(ok).squeeze(1)
+        idx = keep[sel]
+        u, v, z, a, b, cc, det = u[sel], v[sel], z[sel], a[sel], b[sel], cc[sel], det[sel]
+        ca, cb, cc2 = cc / det, -b / det, a / det
+        d = (a - cc) * 0.5
+        r = kr.SIGMA_EXTENT * torch.sqrt((a + cc) * 0.5 + torch.sqrt(d * d + b * b + kr.DISC_EPS))
+        if deg < 0:
+            col = shc[idx, 0]
+        else:
+            campos = -R.T @ t
+            dirs = means[idx] - campos
+            dirs = dirs / dirs.norm(dim=-1, keepdim=True)
+            col = torch.clamp_min(_sh_to_color_ref(shc[idx], deg, dirs) + 0.5, 0.0)
+        order = torch.argsort(z, stable=True)
+        u, v, z, r, ca, cb, cc2, col = (t_[order] for t_ in (u, v, z, r, ca, cb, cc2, col))
+        o = opacities[idx[order]]
+        f = feats[idx[order]]
+        rgbs, fs, zs, As = [], [], [], []
+        bgc = background[c].to(dt) if background is not None else torch.zeros(3, dtype=dt, device=dev)
+        for s0 in range(0, H * W, chunk):
+            X, Y = px[s0 : s0 + chunk], py[s0 : s0 + chunk]
+            dx, dy = X - u[None], Y - v[None]
+            box = (dx.abs() <= r[None]) & (dy.abs() <= r[None])
+            power = -0.5 * (ca[None] * dx * dx + cc2[None] * dy * dy) - cb[None] * dx * dy
+            alpha = torch.clamp_max(o[None] * torch.exp(power), kr.ALPHA_MAX)
+            pas = box & (alpha >= kr.ALPHA_MIN)
+            am = torch.where(pas, alpha, torch.zeros_like(alpha))
+            after = torch.cumprod(1 - am, dim=1)
+            incl = pas & (after >= kr.T_MIN)
+            e = torch.where(incl, alpha, torch.zeros_like(alpha))
+            Tc = torch.cumprod(1 - e, dim=1)
+            Tb = torch.cat([torch.ones_like(Tc[:, :1]), Tc[:, :-1]], 1)
+            w = e * Tb
+            Tf = Tc[:, -1:] if Tc.shape[1] else torch.ones_like(X)
+            rgbs.append(w @ col + Tf * bgc)
+            fs.append(w @ f)
+            zs.append(w @ z[:, None])
+            As.append(w.sum(1, keepdim=True))
+        A = torch.cat(As)
+        outs.append(
+            (
+                torch.cat(rgbs).reshape(H, W, 3),
+                torch.cat(fs).reshape(H, W, F),
+                (torch.cat(zs) / torch.clamp_min(A, kr.DEPTH_EPS)).reshape(H, W, 1),
+                A.reshape(H, W, 1),
+            )
+        )
+    return tuple(torch.stack([o_[k] for o_ in outs]) for k in range(4))

@@ -1,0 +1,201 @@
+"""Differentiable Gaussian splatting (Warp kernels in :mod:`mgwarp.kernels.rasterize`, gradients into torch)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from mgwarp.kernels import rasterize as kr
+from mgwarp.kernels._bridge import check_float_tensor
+from mgwarp.kernels.camera import check_intrinsics
+
+__all__ = ["RenderResult", "rasterize"]
+
+
+class RenderResult(NamedTuple):
+    """Rendered views; leading dims are [C] (or [B, C] for the batched form)."""
+
+    rgb: torch.Tensor  # [..., H, W, 3]
+    features: torch.Tensor  # [..., H, W, F]
+    depth: torch.Tensor  # [..., H, W, 1]
+    alpha: torch.Tensor  # [..., H, W, 1]
+
+
+class _Rasterize(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, opac, sh, feats, bg, viewmats, Ks, geo, sh_degree):
+        proj = kr.project(geo, means, quats, scales, sh, sh_degree, viewmats, Ks)
+        binned = kr.bin_and_sort(geo, proj)
+        out = kr.blend_forward(geo, proj, binned, opac, feats, bg)
+        ctx.geo, ctx.sh_degree, ctx.proj, ctx.binned = geo, sh_degree, proj, binned
+        ctx.save_for_backward(means, quats, scales, opac, sh, feats, bg, viewmats, Ks, out.depth, out.alpha, out.T, out.last)
+        return out.rgb, out.features, out.depth, out.alpha
+
+    @staticmethod
+    def backward(ctx, g_rgb, g_feat, g_depth, g_alpha):
+        means, quats, scales, opac, sh, feats, bg, viewmats, Ks, depth, alpha, T, last = ctx.saved_tensors
+        geo, proj, binned = ctx.geo, ctx.proj, ctx.binned
+        out = kr.Blended(None, None, depth, alpha, T, last)
+        d_xy, d_conic, d_rgbz, d_opac, d_feat = kr.blend_backward(
+            geo, proj, binned, opac, feats, bg, out, g_rgb, g_feat, g_depth, g_alpha
+        )
+        d_means, d_quats, d_scales, d_sh = kr.project_backward(
+            geo, means, quats, scales, sh, ctx.sh_degree, viewmats, Ks, proj, d_xy, d_conic, d_rgbz
+        )
+        d_bg = (T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None
+        return d_means, d_quats, d_scales, d_opac, d_sh, d_feat, d_bg, None, None, None, None
+
+
+def rasterize(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    *,
+    colors: torch.Tensor | None = None,
+    sh: torch.Tensor | None = None,
+    sh_degree: int | None = None,
+    features: torch.Tensor | None = None,
+    viewmats: torch.Tensor,
+    Ks: torch.Tensor,
+    width: int,
+    height: int,
+    near: float = 0.1,
+    far: float = 4.0,
+    background: torch.Tensor | None = None,
+) -> RenderResult:
+    """Render Gaussians into C views (or B scenes into their own C views each) with exact gradients.
+
+    Shapes, single scene: means [N,3], quats [N,4] (w,x,y,z; need not be unit), scales [N,3] (linear), opacities [N],
+    exactly one of colors [N,3] or sh [N,K,3] (K = (d+1)^2 coefficients, sh_degree d in 0..3, inferred from K when
+    None), features [N,F] or None (F <= 32), viewmats [C,4,4] world-to-camera (OpenCV), Ks [C,3,3], background [C,3]
+    or None (black). Returns rgb [C,H,W,3], features [C,H,W,F] (F = 0 without features), depth [C,H,W,1],
+    alpha [C,H,W,1], differentiable w.r.t. means, quats, scales, opacities, colors/sh, features (and background).
+    Batched form: every Gaussian argument gets a leading B (means [B,N,3] ...), viewmats [B,C,4,4], Ks [B,C,3,3],
+    background [B,C,3]; outputs are [B,C,H,W,...]. All views of all scenes go through one projection, one sort and
+    one blending launch. float64 inputs run float64 kernels (for gradcheck); anything else runs in float32.
+
+    The contract (tests pin it against the dense reference ``mgwarp.kernels._torch_ref.rasterize_ref``):
+
+    - Camera-space mean p = R mu + t; a Gaussian is culled unless near < z < far (and its projection is finite).
+    - 2D covariance by EWA: S' = J R S R^T J^T + 0.3 I with S = (R_q diag(s))(R_q diag(s))^T from the normalized
+      quaternion (|q|^2 floored at 1e-30, so q = 0 gives the identity), J evaluated at the clamped point
+      tx = z clamp(x/z, -(cx/fx + 0.3 W/(2 fx)), (W - cx)/fx + 0.3 W/(2 fx)), likewise ty with cy, fy, H.
+      Culled unless det S' > 0 and finite.
+    - Projected mean (fx x/z + cx, fy y/z + cy); pixel (i, j) is sampled at its centre (i + 0.5, j + 0.5).
+    - Extent: r = 3 sqrt(lambda_max), lambda_max = (a + c)/2 + sqrt(((a - c)/2)^2 + b^2 + 1e-12) for S' = [[a, b],
+      [b, c]]. A Gaussian reaches a pixel only when |px - u| <= r and |py - v| <= r; tile binning (16x16 tiles)
+      with one depth sort for all views and scenes only accelerates that test.
+    - Front to back in increasing z (ties by Gaussian index): alpha_i = min(0.99, o_i exp(-1/2 d^T S'^-1 d)) with
+      d = pixel - mean; skip alpha_i < 1/255; stop before a Gaussian when T (1 - alpha_i) < 1e-4; w_i = alpha_i T.
+    - rgb = sum w_i c_i + T_final background; features = sum w_i f_i (no background); alpha = sum w_i;
+      depth = sum w_i z_i / max(alpha, 1e-10).
+    - SH as in 3DGS (C0 = 0.28209479..., direction from the camera centre to the mean, colour = SH . dir + 0.5,
+      clamped at 0) when ``sh`` is given; ``colors`` are used as they are.
+    - Degenerate input (behind the camera, zero or huge scale, zero opacity, NaN-free extreme values, N = 0) is culled
+      or handled: outputs and gradients never contain NaN or Inf.
+    - Gradients are exact for this forward function, including the quaternion normalization and the Jacobian clamp
+      (thresholds - culling, the box, 1/255, 0.99, T < 1e-4, the colour clamp - have zero derivative).
+
+    On CUDA the intersection count is read back once per forward to size the sort (the only host sync).
+    """
+    batched = isinstance(means, torch.Tensor) and means.ndim == 3
+    lead = 1 if batched else 0
+    check_float_tensor(means, "means", (3,), ndim=2 + lead)
+    B = means.shape[0] if batched else 1
+    N = means.shape[lead]
+    pre = list(means.shape[: lead + 1])  # [N] or [B, N]
+
+    def _check(t, name, tail):
+        check_float_tensor(t, name)
+        want = pre + list(tail)
+        if list(t.shape) != want:
+            raise ValueError(f"{name}: expected shape {want} to match means, got {list(t.shape)}")
+
+    _check(quats, "quats", (4,))
+    _check(scales, "scales", (3,))
+    _check(opacities, "opacities", ())
+    if (colors is None) == (sh is None):
+        raise ValueError("colors/sh: expected exactly one of colors [N,3] or sh [N,K,3], got "
+                         + ("both" if colors is not None else "neither"))
+    if colors is not None:
+        _check(colors, "colors", (3,))
+        deg = -1
+        shc = colors.unsqueeze(-2)
+    else:
+        check_float_tensor(sh, "sh")
+        if sh.ndim != 3 + lead or list(sh.shape[: lead + 1]) != pre or sh.shape[-1] != 3:
+            raise ValueError(f"sh: expected shape {pre + ['K', 3]} to match means, got {list(sh.shape)}")
+        K = sh.shape[-2]
+        if sh_degree is None:
+            if K not in (1, 4, 9, 16):
+                raise ValueError(f"sh: expected K in (1, 4, 9, 16) coefficients to infer sh_degree, got K={K}")
+            sh_degree = int(round(K**0.5)) - 1
+        if not (0 <= sh_degree <= 3) or (sh_degree + 1) ** 2 > K:
+            raise ValueError(f"sh_degree: expected 0..3 with (sh_degree+1)^2 <= K={K}, got {sh_degree}")
+        deg = sh_degree
+        shc = sh
+    F = 0
+    if features is not None:
+        check_float_tensor(features, "features", ndim=2 + lead)
+        if list(features.shape[: lead + 1]) != pre:
+            raise ValueError(f"features: expected shape {pre + ['F']} to match means, got {list(features.shape)}")
+        F = features.shape[-1]
+        if F > 32:
+            raise ValueError(f"features: expected at most 32 channels, got {F}")
+    vpre = [B] if batched else []
+    check_float_tensor(viewmats, "viewmats")
+    if viewmats.ndim != 3 + lead or list(viewmats.shape[:lead]) != vpre or tuple(viewmats.shape[-2:]) != (4, 4):
+        raise ValueError(f"viewmats: expected shape {vpre + ['C', 4, 4]}, got {list(viewmats.shape)}")
+    C = viewmats.shape[lead]
+    check_float_tensor(Ks, "Ks")
+    if list(Ks.shape) != vpre + [C, 3, 3]:
+        raise ValueError(f"Ks: expected shape {vpre + [C, 3, 3]} to match viewmats, got {list(Ks.shape)}")
+    check_intrinsics(Ks.reshape(-1, 3, 3), "Ks")
+    if background is not None:
+        check_float_tensor(background, "background")
+        if list(background.shape) != vpre + [C, 3]:
+            raise ValueError(f"background: expected shape {vpre + [C, 3]}, got {list(background.shape)}")
+    if int(width) < 1 or int(height) < 1:
+        raise ValueError(f"width/height: expected positive sizes, got {width}x{height}")
+    if not (0.0 < near < far):
+        raise ValueError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
+
+    dev = means.device
+    dt = torch.float64 if means.dtype == torch.float64 else torch.float32
+    V = B * C
+    FP = kr.feature_width(F)
+
+    def flat(t, tail):
+        return t.to(dev, dt).reshape([B * N] + list(tail)).contiguous()
+
+    if features is None:
+        feats = torch.zeros(B * N, FP, dtype=dt, device=dev)
+    else:
+        feats = flat(features, (F,))
+        if FP != F:
+            feats = torch.nn.functional.pad(feats, (0, FP - F))
+    bg = torch.zeros(V, 3, dtype=dt, device=dev) if background is None else background.to(dev, dt).reshape(V, 3)
+    geo = kr.make_geometry(V, N, C, int(width), int(height), near, far)
+    rgb, feat, depth, alpha = _Rasterize.apply(
+        flat(means, (3,)),
+        flat(quats, (4,)),
+        flat(scales, (3,)),
+        flat(opacities, ()),
+        flat(shc, tuple(shc.shape[-2:])),
+        feats,
+        bg.contiguous(),
+        viewmats.detach().to(dev, dt).reshape(V, 4, 4).contiguous(),
+        Ks.detach().to(dev, dt).reshape(V, 3, 3).contiguous(),
+        geo,
+        deg,
+    )
+    H, W = int(height), int(width)
+    shape = ([B, C] if batched else [C]) + [H, W]
+    return RenderResult(
+        rgb.reshape(shape + [3]),
+        feat[..., :F].reshape(shape + [F]),
+        depth.reshape(shape + [1]),
+        alpha.reshape(shape + [1]),
+    )
