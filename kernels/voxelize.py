@@ -82,7 +82,7 @@ def _index_grid(res: int, device) -> torch.Tensor:
 def check_bounds(bounds, batch: int, device) -> torch.Tensor:
     """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis."""
     b = torch.as_tensor(bounds, dtype=torch.float32, device=device)
-    if b.ndim == 1:
+    if b.ndim == 1 and b.shape[0] == 6:
         b = b[None].expand(batch, 6)
     if b.ndim != 2 or b.shape[-1] != 6 or b.shape[0] != batch:
         raise ValueError(f"bounds: expected [6] or [{batch}, 6] (xmin, ymin, zmin, xmax, ymax, zmax), got {list(b.shape)}")
@@ -100,6 +100,7 @@ def voxelize(
     resolution: int,
     counts: torch.Tensor | None = None,
     valid: torch.Tensor | None = None,
+    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Voxelize point clouds into a [B, 10, D, D, D] grid, D = ``resolution``, axes ordered (x, y, z).
 
@@ -108,6 +109,9 @@ def voxelize(
     faces go into the last voxel, points outside are ignored). Channels (:data:`CHANNELS`): mean colour (3), mean
     world xyz (3), voxel index / D (3, on every voxel, as PerAct's index grid), occupancy (1). Empty voxels hold
     zeros except their index channels.
+
+    ``out``: an optional preallocated float32 [B, 10, D, D, D] grid on the points' device to fill in place (a training
+    loop reuses one buffer; on CPU a fresh 40 MB grid per call costs more in page faults than the whole scatter).
     """
     _bridge.check_float_tensor(points, "points", last_dims=(3,))
     _bridge.check_float_tensor(colors, "colors", last_dims=(3,))
@@ -141,7 +145,14 @@ def voxelize(
         valid_t = valid.to(dev, torch.uint8)
 
     D = resolution
-    grid = torch.zeros((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
+    shape = (B, NUM_CHANNELS, D, D, D)
+    if out is None:
+        grid = torch.zeros((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
+    else:
+        if tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous():
+            raise ValueError(f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}")
+        grid = out.view(B, NUM_CHANNELS, D * D * D)
+        grid.zero_()
     grid[:, 6:9] = _index_grid(D, dev)
     if N > 0:
         g = _bridge.to_wp(grid)
@@ -161,4 +172,4 @@ def voxelize(
             like=points,
         )
         _bridge.launch(_mean_kernel, (B, N), inputs=[owner], outputs=[g], like=points)
-    return grid.view(B, NUM_CHANNELS, D, D, D)
+    return grid.view(shape)

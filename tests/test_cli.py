@@ -1,0 +1,57 @@
+"""The mg command line: real help, one-line errors with exit code 2, stages not built yet say so."""
+
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from mgwarp.cli.app import app
+
+runner = CliRunner()
+
+
+def test_help_lists_every_verb():
+    r = runner.invoke(app, ["--help"])
+    assert r.exit_code == 0
+    for verb in ["generate-demos", "train", "eval", "ablate", "render", "inspect", "info", "quickstart"]:
+        assert verb in r.output
+
+
+@pytest.mark.parametrize("verb,option", [("train", "--resume"), ("eval", "--max-steps"), ("ablate", "--losses"), ("generate-demos", "--episodes"), ("inspect", "--out"), ("render", "--episode")])
+def test_verb_help_shows_real_options(verb, option):
+    r = runner.invoke(app, [verb, "--help"])
+    assert r.exit_code == 0 and option in r.output
+
+
+def test_info_reports_versions_and_cache():
+    r = runner.invoke(app, ["info"])
+    assert r.exit_code == 0, r.output
+    assert "warp-lang" in r.output and "1.19.0" in r.output and "kernel cache" in r.output
+
+
+def test_bad_config_key_exits_2_with_one_line():
+    r = runner.invoke(app, ["train", "quick", "optim.lrr=1"])
+    assert r.exit_code == 2
+    assert "unknown key 'optim.lrr'" in r.stderr and "did you mean 'optim.lr'" in r.stderr
+    assert "Traceback" not in r.output + r.stderr
+
+
+def test_missing_experiment_file_exits_2():
+    r = runner.invoke(app, ["train", "does_not_exist.yaml"])
+    assert r.exit_code == 2 and "experiment file not found" in r.stderr
+
+
+def test_debug_shows_traceback():
+    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "--debug", "train", "quick", "optim.lrr=1"], capture_output=True, text=True)
+    assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
+
+
+def test_quickstart_writes_voxel_picture(tmp_path):
+    r = runner.invoke(app, ["quickstart", "--out", str(tmp_path), "--image-size", "32", "--voxels", "20"])
+    assert r.exit_code == 0, r.output
+    png = tmp_path / "voxels.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "voxels occupied" in r.output
+    r = runner.invoke(app, ["quickstart", "--out", str(tmp_path), "--image-size", "4"])
+    assert r.exit_code == 2 and "--image-size" in r.stderr
