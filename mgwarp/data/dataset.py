@@ -1,0 +1,221 @@
+"""Training samples from the HDF5 demos written by ``mg generate-demos`` (format: :mod:`mgwarp.data.episode`).
+
+**Sample construction** (the official demo augmentation): start frames i = 0, ``sample_every``, 2 * ``sample_every``, ... before the
+last keyframe. From each start the remaining keyframes are walked; each step of the walk is one sample: the observation at the
+previous step (the start frame, then the previous keyframe), the action at the keyframe (its RLBench action, the label), and the
+*next* observation at that keyframe (for the last keyframe, the frame just before it). The walk step j gives the proprioception's time
+channel, ``(1 - j / (max_steps - 1)) * 2 - 1`` clipped to [-1, 1], with ``max_steps = eval.max_steps`` in training and evaluation
+alike (the official code uses 15 in training and 25 at test time).
+
+Supervision views exist at the episode's recorded frames (``/views/frame_index``). A sample whose observation (or next observation)
+frame has none is still a policy sample; its ``has_cur`` (``has_next``) flag is False and the render losses skip it.
+
+**Sampling** is deterministic per step: :class:`StepSampler` draws, for step s, from ``numpy.random.default_rng([seed, s])`` a task
+uniformly, a sample of that task uniformly and two independent supervision views (current, next). A resumed run therefore sees exactly
+the batches the uninterrupted run would have, whatever the number of workers.
+
+Workers: the dataset holds file paths and small index arrays only; each worker process opens its own read-only h5py handles on first
+use (nothing is pickled but paths and integers).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .episode import FORMAT_VERSION, mm_to_depth
+
+FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
+
+
+def time_feature(step: int, max_steps: int) -> float:
+    if max_steps < 2:
+        raise ValueError(f"eval.max_steps: expected >= 2 for the proprioception's time channel, got {max_steps}")
+    return float(np.clip((1.0 - step / (max_steps - 1)) * 2.0 - 1.0, -1.0, 1.0))
+
+
+def proprioception(gripper_open: float, fingers, step: int, max_steps: int) -> np.ndarray:
+    """[4]: gripper open, two finger positions clipped to [0, 0.04] m, the walk step scaled to [-1, 1]."""
+    f = np.clip(np.asarray(fingers, np.float64), 0.0, FINGER_MAX)
+    return np.array([float(gripper_open), f[0], f[1], time_feature(step, max_steps)], np.float32)
+
+
+def find_episodes(root: str | Path, split: str, tasks: list[str], per_task: int) -> dict[str, list[Path]]:
+    """The first ``per_task`` episodes (sorted by name) of each task under ``<root>/<split>/<task>/*.h5``."""
+    out, missing = {}, []
+    for t in tasks:
+        files = sorted(Path(root, split, t).glob("*.h5"))
+        if len(files) < per_task:
+            missing.append(f"{t}: {len(files)} of {per_task}")
+        out[t] = files[:per_task]
+    if missing:
+        raise FileNotFoundError(
+            f"demos missing under {Path(root, split)} ({'; '.join(missing)} episodes found); make them with "
+            f"`mg generate-demos --config EXP.yaml --split {split}` (data.root, tasks and data.train_episodes set where and how many)"
+        )
+    return out
+
+
+@dataclass
+class SampleRef:
+    episode: int  # index into Dataset.files
+    obs: int  # frame of the observation
+    keyframe: int  # position in the episode's keyframe list (the action's keyframe)
+    next_obs: int  # frame of the next observation
+    step: int  # step of the walk (time channel)
+
+
+def build_samples(keyframes: np.ndarray, num_frames: int, every: int) -> list[tuple[int, int, int, int]]:
+    """(obs frame, keyframe position, next-obs frame, walk step) for every sample of one episode."""
+    if every < 1:
+        raise ValueError(f"data.sample_every: expected >= 1, got {every}")
+    kf = [int(k) for k in keyframes]
+    out = []
+    for start in range(0, kf[-1], every):
+        prev, step = start, 0
+        for pos, k in enumerate(kf):
+            if k <= start:
+                continue
+            nxt = k if pos < len(kf) - 1 else max(k - 1, 0)
+            out.append((prev, pos, nxt, step))
+            prev, step = k, step + 1
+    return out
+
+
+class DemoDataset(torch.utils.data.Dataset):
+    """Map-style dataset; items are addressed by ``(sample, view_cur, view_next)`` tuples from :class:`StepSampler`."""
+
+    def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int):
+        import h5py
+
+        self.tasks = list(episodes)
+        self.files: list[str] = []
+        self.samples: list[SampleRef] = []
+        self.task_samples: list[np.ndarray] = []
+        self.instructions: list[str] = []
+        self.view_frames: list[dict[int, int]] = []
+        self.num_views: list[int] = []
+        self.max_steps, self.image_size = max_steps, image_size
+        for t in self.tasks:
+            ids = []
+            for path in episodes[t]:
+                with h5py.File(path, "r") as f:
+                    if int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
+                        raise ValueError(f"{path}: expected episode format_version {FORMAT_VERSION}, got {f.attrs.get('format_version')}")
+                    if "front" not in f["cameras"]:
+                        raise ValueError(f"{path}: expected a 'front' input camera, found {list(f['cameras'])}")
+                    size = f["cameras/front/rgb"].shape[1:3]
+                    if tuple(size) != (image_size, image_size):
+                        raise ValueError(f"{path}: front camera is {size[0]}x{size[1]}, expected data.image_size={image_size}")
+                    kf = f["keyframes/index"][()]
+                    T = f["state/gripper_pose"].shape[0]
+                    vf = f["views/frame_index"][()] if "views" in f else np.zeros(0, np.int64)
+                    V = f["views/rgb"].shape[1] if "views" in f else 0
+                    if V and tuple(f["views/rgb"].shape[2:4]) != (image_size, image_size):
+                        raise ValueError(f"{path}: supervision views are {f['views/rgb'].shape[2:4]}, expected data.image_size={image_size}")
+                    instr = str(f.attrs["instruction"])
+                e = len(self.files)
+                self.files.append(str(path))
+                self.instructions.append(instr)
+                self.view_frames.append({int(fr): i for i, fr in enumerate(vf)})
+                self.num_views.append(int(V))
+                for obs, pos, nxt, step in build_samples(kf, T, sample_every):
+                    ids.append(len(self.samples))
+                    self.samples.append(SampleRef(e, obs, pos, nxt, step))
+            if not ids:
+                raise ValueError(f"task {t}: its episodes give no training samples (each needs a keyframe after frame 0)")
+            self.task_samples.append(np.asarray(ids, np.int64))
+        self._handles: dict = {}
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getstate__(self):  # spawn-started workers get paths and indices, never open file handles
+        state = dict(self.__dict__)
+        state["_handles"] = {}
+        return state
+
+    def _file(self, e: int):
+        import h5py
+
+        key = (os.getpid(), e)  # handles are per process: a forked worker opens its own
+        h = self._handles.get(key)
+        if h is None:
+            h = self._handles[key] = h5py.File(self.files[e], "r")
+        return h
+
+    def _view(self, f, e: int, frame: int, v: int):
+        H = self.image_size
+        i = self.view_frames[e].get(frame)
+        if i is None or self.num_views[e] == 0:
+            return np.zeros((H, H, 3), np.uint8), np.eye(4, dtype=np.float32), np.eye(3, dtype=np.float32), False, -1
+        v = v % self.num_views[e]
+        return f["views/rgb"][i, v], f["views/viewmat"][v].astype(np.float32), f["views/K"][v].astype(np.float32), True, v
+
+    def __getitem__(self, item) -> dict:
+        idx, vcur, vnext = item
+        s = self.samples[idx]
+        f = self._file(s.episode)
+        front = f["cameras/front"]
+        vm = front["viewmat"]
+        viewmat = vm[s.obs] if vm.ndim == 3 else vm[()]
+        action = f["keyframes/action"][s.keyframe].astype(np.float32)
+        cur = self._view(f, s.episode, s.obs, vcur)
+        nxt = self._view(f, s.episode, s.next_obs, vnext)
+        return {
+            "front_rgb": front["rgb"][s.obs],
+            "front_depth": mm_to_depth(front["depth"][s.obs]),
+            "front_K": front["K"][()].astype(np.float32),
+            "front_viewmat": viewmat.astype(np.float32),
+            "proprio": proprioception(f["state/gripper_open"][s.obs], f["state/finger_positions"][s.obs], s.step, self.max_steps),
+            "action": action,
+            "instruction": self.instructions[s.episode],
+            "cur_rgb": cur[0], "cur_viewmat": cur[1], "cur_K": cur[2], "has_cur": cur[3],
+            "cur_key": np.array([s.episode, s.obs, cur[4]], np.int64),
+            "next_rgb": nxt[0], "next_viewmat": nxt[1], "next_K": nxt[2], "has_next": nxt[3],
+        }
+
+
+class StepSampler(torch.utils.data.Sampler):
+    """Yields, for steps ``start .. stop-1``, one batch of ``(sample, view_cur, view_next)`` tuples each (see module docstring)."""
+
+    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, views: int):
+        self.ds, self.batch_size, self.seed, self.start, self.stop = dataset, batch_size, seed, start, stop
+        self.views = max(1, views)
+
+    def __len__(self) -> int:
+        return max(0, self.stop - self.start)
+
+    def batch(self, step: int) -> list[tuple[int, int, int]]:
+        rng = np.random.default_rng([self.seed, step])
+        out = []
+        for _ in range(self.batch_size):
+            ids = self.ds.task_samples[int(rng.integers(len(self.ds.task_samples)))]
+            out.append((int(ids[rng.integers(len(ids))]), int(rng.integers(self.views)), int(rng.integers(self.views))))
+        return out
+
+    def __iter__(self):
+        for s in range(self.start, self.stop):
+            yield self.batch(s)
+
+
+def collate(items: list[dict]) -> dict:
+    out = {}
+    for k in items[0]:
+        vals = [it[k] for it in items]
+        out[k] = vals if isinstance(vals[0], str) else torch.as_tensor(np.stack(vals))
+    return out
+
+
+def make_loader(dataset: DemoDataset, sampler: StepSampler, workers: int) -> torch.utils.data.DataLoader:
+    if workers < 0:
+        raise ValueError(f"train.workers: expected >= 0, got {workers}")
+    return torch.utils.data.DataLoader(
+        dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate, persistent_workers=False,
+        prefetch_factor=2 if workers > 0 else None,
+        generator=torch.Generator(),  # its own seed source: creating the iterator must not advance the global RNG (resume)
+    )

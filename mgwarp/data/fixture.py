@@ -1,0 +1,90 @@
+"""A TEST FIXTURE, not demonstration data: tiny synthetic episodes in the real HDF5 format, for tests and benchmarks before (or
+without) Newton demos.
+
+A table with two boxes and a "gripper" sphere that moves between keyframes (so consecutive keyframes look different and L_dyna has
+something to learn); every frame is ray-cast (NumPy) from the front camera and from ``views`` supervision cameras of the standard rig.
+Episode k of a task gets its own path; actions are the sphere's pose at each keyframe.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mgwarp.kernels.camera import PIXEL_CENTER, front_camera, invert_rigid, supervision_cameras
+
+from .episode import CameraStream, Episode, write_episode
+
+TABLE_Z = 0.752
+_BOXES = [((0.15, -0.20, TABLE_Z + 0.04), (0.04, 0.04, 0.04), (0.9, 0.1, 0.1)), ((0.30, 0.15, TABLE_Z + 0.06), (0.05, 0.08, 0.06), (0.1, 0.3, 0.9))]
+_SPHERE_R, _SPHERE_COL = 0.045, (0.95, 0.85, 0.1)
+
+
+def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, sphere_centre) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb uint8 [H,W,3], forward depth float32 [H,W]) of the fixture scene."""
+    c2w = invert_rigid(viewmat)
+    j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+    d = np.stack([(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1) @ c2w[:3, :3].T
+    o = c2w[:3, 3]
+    best = np.full((size, size), np.inf)
+    col = np.zeros((size, size, 3))
+
+    def hit(t, c):
+        nonlocal best
+        m = (t > 0) & (t < best)
+        best = np.where(m, t, best)
+        col[m] = c
+
+    tz = np.where(d[..., 2] < 0, (TABLE_Z - o[2]) / np.where(d[..., 2] < 0, d[..., 2], -1.0), np.inf)
+    p = o + tz[..., None] * d
+    on = (np.abs(p[..., 0] - 0.2) < 0.7) & (np.abs(p[..., 1]) < 0.7)
+    hit(np.where(on, tz, np.inf), (0.55, 0.42, 0.3))
+    for c, h, cc in _BOXES:
+        inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+        t0, t1 = (np.asarray(c) - h - o) * inv, (np.asarray(c) + h - o) * inv
+        tn, tf = np.minimum(t0, t1).max(-1), np.maximum(t0, t1).min(-1)
+        hit(np.where(tf >= tn, tn, np.inf), cc)
+    n = np.linalg.norm(d, axis=-1)
+    u = d / n[..., None]
+    oc = o - np.asarray(sphere_centre)
+    b = (oc * u).sum(-1)
+    disc = b * b - (oc @ oc - _SPHERE_R**2)
+    hit(np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / n, np.inf), _SPHERE_COL)
+    depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+    return (np.clip(col, 0, 1) * 255).round().astype(np.uint8), depth
+
+
+def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, frames: int = 12, instruction: str | None = None) -> Episode:
+    rng = np.random.default_rng([index, len(task)])
+    way = np.array([[0.0, 0.0, 1.1], [0.1 + 0.1 * rng.random(), -0.2, 0.9], [0.35, 0.2 * rng.random(), 1.0]])
+    kf = np.array([frames // 2 - 1, frames - 1])
+    pos = np.concatenate([np.linspace(way[0], way[1], kf[0] + 1), np.linspace(way[1], way[2], frames - kf[0])[1:]])
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1))  # x, y, z, w: gripper pointing down (180 degrees about x)
+    opened = np.ones(frames, np.float32)
+    opened[kf[0] + 1 :] = 0.0
+    fv, fK = front_camera(image_size)
+    sv, sK = supervision_cameras(views, image_size)
+    front = [ray_cast(fv, fK, image_size, p) for p in pos]
+    vimg = [[ray_cast(sv[v], sK[v], image_size, p) for v in range(views)] for p in pos]
+    actions = np.concatenate([pos[kf], quat[kf], opened[kf, None], np.zeros((2, 1))], 1)
+    J = 9
+    return Episode(
+        task=task, variation=0, instruction=instruction or f"{task.replace('_', ' ')} {index}", seed=index, split="train", success=True,
+        dt=0.05, gripper_pose=np.concatenate([pos, quat], 1).astype(np.float32), gripper_open=opened,
+        finger_positions=np.tile(opened[:, None] * 0.04, (1, 2)).astype(np.float32),
+        joint_positions=np.zeros((frames, J), np.float32), joint_velocities=np.zeros((frames, J), np.float32),
+        ignore_collisions=np.zeros(frames, np.float32), keyframes=kf, actions=actions.astype(np.float32),
+        cameras={"front": CameraStream(np.stack([f[0] for f in front]), np.stack([f[1] for f in front]), fK.astype(np.float32), fv.astype(np.float32))},
+        view_frames=np.arange(frames), view_rgb=np.stack([[x[0] for x in row] for row in vimg]),
+        view_depth=np.stack([[x[1] for x in row] for row in vimg]), view_K=sK.astype(np.float32), view_viewmat=sv.astype(np.float32),
+    )
+
+
+def write_fixture_demos(root: str | Path, tasks: list[str], episodes: int = 1, **kw) -> list[Path]:
+    """Write ``<root>/train/<task>/episode_XXXX.h5`` fixture episodes; returns their paths."""
+    out = []
+    for t in tasks:
+        for k in range(episodes):
+            out.append(write_episode(Path(root, "train", t, f"episode_{k:04d}.h5"), make_episode(t, k, **kw)))
+    return out

@@ -1,0 +1,106 @@
+"""The ManiGaussian agent: representation model q, PerceiverIO action decoder, Gaussian regressor g and deformation predictor p.
+
+One :meth:`ManiGaussianAgent.forward` returns the action logits and, only when asked (the loss weights decide), the current
+Gaussians and their render into a supervision view (RGB, plus the semantic map when L_sem is on), and the deformed future Gaussians
+and their render into a view of the next keyframe. A branch that is not asked for is not computed at all: with every world-model
+weight at 0 the agent is exactly the PerceiverIO policy over the 3D encoder.
+
+The frozen language encoder and semantic teacher live outside this module (:mod:`mgwarp.models.language`,
+:mod:`mgwarp.models.semantic`); their outputs are inputs here, so checkpoints hold only trained weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mgwarp.config import Experiment
+from mgwarp.training.actions import rotation_bins
+from mgwarp.training.timing import NO_TIMER
+
+from .encoder import UNet3D
+from .gaussians import DeformationPredictor, GaussianRegressor, Gaussians
+from .perceiver import PerceiverIOPolicy
+
+PROPRIO_DIM = 4  # gripper open, two finger positions, time
+
+
+@dataclass
+class Branches:
+    """Which world-model branches a forward pass computes."""
+
+    current: bool = False  # regress current Gaussians and render them (L_geo)
+    semantic: bool = False  # also render their semantic features (L_sem)
+    future: bool = False  # deform them with the action and render the next keyframe view (L_dyna)
+
+    @classmethod
+    def from_weights(cls, geo: float, sem: float, dyna: float, dyna_active: bool = True) -> "Branches":
+        future = dyna > 0 and dyna_active
+        return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=future)
+
+
+class ManiGaussianAgent(nn.Module):
+    def __init__(self, exp: Experiment, language_dim: int):
+        super().__init__()
+        m = exp.model
+        self.exp = exp
+        self.encoder = UNet3D(m.encoder_channels, m.feature_dim)
+        self.policy = PerceiverIOPolicy(
+            voxel_size=m.voxel_size,
+            feature_dim=m.feature_dim,
+            language_dim=language_dim,
+            language_tokens=m.language_tokens,
+            patch_size=m.patch_size,
+            num_latents=m.num_latents,
+            latent_dim=m.latent_dim,
+            layers=m.self_attention_layers,
+            heads=m.attention_heads,
+            dropout=m.dropout,
+            rotation_bins=rotation_bins(m.rotation_resolution),
+            proprio_dim=PROPRIO_DIM,
+        )
+        self.regressor = GaussianRegressor(m.feature_dim, m.regressor_width, m.regressor_blocks, m.sh_degree, m.semantic_channels, m.max_scale)
+        self.deformation = DeformationPredictor(m.feature_dim, self.regressor.param_dim, m.regressor_width, m.regressor_blocks)
+        self.register_buffer("bounds", torch.tensor(exp.data.bounds, dtype=torch.float32), persistent=False)
+
+    def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
+        """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
+        from mgwarp.render import rasterize
+
+        r = self.exp.render
+        size = self.exp.data.image_size
+        B, C = viewmats.shape[:2]
+        bg = torch.tensor(r.background, dtype=torch.float32, device=viewmats.device).expand(B, C, 3)
+        feats = F.normalize(g.semantic.float(), dim=-1, eps=1e-8) if semantic else None  # per-Gaussian unit features
+        return rasterize(
+            g.means.float(), g.quats.float(), g.scales.float(), g.opacities.float(), sh=g.sh.float(), features=feats,
+            viewmats=viewmats.float(), Ks=Ks.float(), width=size, height=size, near=r.near, far=r.far, background=bg,
+        )
+
+    def forward(self, inputs: dict, branches: Branches = Branches(), timer=NO_TIMER) -> dict:
+        """inputs: voxels [B,10,D,D,D], proprio [B,4], lang [B,L,E]; with branches also points [B,N,3], valid [B,N],
+        cur_viewmat/cur_K [B,C,4,4]/[B,C,3,3]; for the future branch action [B,8], next_viewmat/next_K.
+        Returns logits (trans [B,D^3], rot [B,3,bins], grip [B,2], collide [B,2]) and, per branch, gaussians/render/...
+        """
+        with timer("encoder"):
+            volume = self.encoder(inputs["voxels"])
+        with timer("decoder"):
+            out = dict(self.policy(volume, inputs["proprio"], inputs["lang"]))
+        if not (branches.current or branches.future):
+            return out
+        with timer("regressor"):
+            g, latent, pe = self.regressor(volume, inputs["points"], inputs["valid"], self.bounds)
+        out["gaussians"] = g
+        if branches.current:
+            with timer("render"):
+                out["render"] = self.render(g, inputs["cur_viewmat"], inputs["cur_K"], branches.semantic)
+        if branches.future:
+            with timer("deformation"):
+                fut = self.deformation(g, latent, pe, inputs["action"])
+            out["future_gaussians"] = fut
+            with timer("render"):
+                out["future_render"] = self.render(fut, inputs["next_viewmat"], inputs["next_K"], False)
+        return out

@@ -1,0 +1,200 @@
+"""Action discretization of PerAct/ManiGaussian and its inverse, plus the rotation helpers everything else shares.
+
+An RLBench action is ``[x, y, z, qx, qy, qz, qw, open, ignore_collisions]`` (quaternion x, y, z, w). Its labels:
+
+- translation: the voxel of ``(x, y, z)`` in the D^3 grid over ``bounds``, as one class ``(ix * D + iy) * D + iz`` (the grid's
+  (x, y, z) axis order, as :func:`mgwarp.kernels.voxelize.voxelize` lays it out);
+- rotation: the quaternion made ``w >= 0``, converted to extrinsic xyz Euler angles in degrees (``R = Rz(c) Ry(b) Rx(a)``, as
+  SciPy's ``as_euler('xyz')``), shifted by +180 and cut into ``360 / resolution`` bins per axis (72 for 5 degrees);
+- gripper open (2 classes) and ignore collisions (2 classes).
+
+Back (:func:`decode_action`): the argmax voxel's centre, the bins' angles ``bin * resolution - 180`` (PerAct's inverse) converted to
+a quaternion, and the two flags.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+# ------------------------------------------------------------------------------------------------------------ rotations
+
+
+def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit-normalised quaternions [..., 4] (x, y, z, w) -> rotation matrices [..., 3, 3]."""
+    q = np.asarray(q, np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n < 1e-12):
+        raise ValueError(f"quaternion: expected a non-zero (x, y, z, w) quaternion, got {q.tolist()}")
+    x, y, z, w = np.moveaxis(q / n, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (x, y, z, w) with w >= 0."""
+    R = np.asarray(R, np.float64)
+    m = R.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    for k, r in enumerate(m):
+        tr = np.trace(r)
+        if tr > 0:
+            s = 2.0 * math.sqrt(tr + 1.0)
+            q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
+        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+            s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            q = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
+        elif r[1, 1] > r[2, 2]:
+            s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            q = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
+        else:
+            s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
+        q = np.asarray(q)
+        q /= np.linalg.norm(q)
+        out[k] = -q if q[3] < 0 else q
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
+    """Extrinsic xyz Euler angles (radians) of R = Rz(c) Ry(b) Rx(a); b in [-pi/2, pi/2], a and c in (-pi, pi]."""
+    R = np.asarray(R, np.float64)
+    sb = np.clip(-R[..., 2, 0], -1.0, 1.0)
+    b = np.arcsin(sb)
+    cb = np.cos(b)
+    regular = np.abs(cb) > 1e-9
+    a = np.where(regular, np.arctan2(R[..., 2, 1], R[..., 2, 2]), 0.0)
+    c = np.where(regular, np.arctan2(R[..., 1, 0], R[..., 0, 0]), np.arctan2(-R[..., 0, 1], R[..., 1, 1]))
+    return np.stack([a, b, c], -1)
+
+
+def euler_xyz_to_matrix(e: np.ndarray) -> np.ndarray:
+    e = np.asarray(e, np.float64)
+    a, b, c = np.moveaxis(e, -1, 0)
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    return np.stack(
+        [
+            np.stack([cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa], -1),
+            np.stack([sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa], -1),
+            np.stack([-sb, cb * sa, cb * ca], -1),
+        ],
+        -2,
+    )
+
+
+def yaw_matrix(yaw_rad: float) -> np.ndarray:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# ------------------------------------------------------------------------------------------------------------ labels
+
+
+def rotation_bins(resolution: float) -> int:
+    bins = 360.0 / resolution
+    if resolution <= 0 or abs(bins - round(bins)) > 1e-9:
+        raise ValueError(f"model.rotation_resolution: expected a divisor of 360 degrees, got {resolution}")
+    return int(round(bins))
+
+
+def check_bounds(bounds) -> np.ndarray:
+    b = np.asarray(bounds, np.float64)
+    if b.shape != (6,) or not np.all(b[:3] < b[3:]):
+        raise ValueError(f"bounds: expected [xmin, ymin, zmin, xmax, ymax, zmax] with min < max, got {np.asarray(bounds).tolist()}")
+    return b
+
+
+def point_to_voxel(xyz: np.ndarray, bounds, resolution: int) -> np.ndarray:
+    """World points [..., 3] -> integer voxel indices [..., 3] in [0, D) (clamped: callers keep actions inside the bounds)."""
+    b = check_bounds(bounds)
+    idx = np.floor((np.asarray(xyz, np.float64) - b[:3]) / (b[3:] - b[:3]) * resolution).astype(np.int64)
+    return np.clip(idx, 0, resolution - 1)
+
+
+def voxel_center(index: np.ndarray, bounds, resolution: int) -> np.ndarray:
+    b = check_bounds(bounds)
+    return b[:3] + (np.asarray(index, np.float64) + 0.5) * (b[3:] - b[:3]) / resolution
+
+
+def in_bounds(xyz, bounds) -> bool:
+    b = check_bounds(bounds)
+    p = np.asarray(xyz, np.float64)
+    return bool(np.all(p >= b[:3]) and np.all(p <= b[3:]))
+
+
+def quat_to_discrete_euler(quat_xyzw: np.ndarray, resolution: float) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) -> three Euler bin indices in [0, 360/resolution)."""
+    q = np.asarray(quat_xyzw, np.float64)
+    q = q / np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    deg = np.degrees(matrix_to_euler_xyz(quat_xyzw_to_matrix(q))) + 180.0
+    n = rotation_bins(resolution)
+    # Round away float noise before flooring so that exact bin edges (e.g. 0 degrees) land in their own bin.
+    return (np.floor(np.round(deg / resolution, 6)).astype(np.int64)) % n
+
+
+def discrete_euler_to_quat(bins: np.ndarray, resolution: float) -> np.ndarray:
+    deg = np.asarray(bins, np.float64) * resolution - 180.0
+    return matrix_to_quat_xyzw(euler_xyz_to_matrix(np.radians(deg)))
+
+
+def encode_action(action: np.ndarray, bounds, voxel_size: int, rotation_resolution: float) -> dict[str, np.ndarray]:
+    """An RLBench action [9] -> integer labels: trans (class in D^3), trans_index [3], rot [3], grip, collide."""
+    a = np.asarray(action, np.float64)
+    if a.shape != (9,):
+        raise ValueError(f"action: expected [x, y, z, qx, qy, qz, qw, open, ignore_collisions] (9 values), got shape {a.shape}")
+    idx = point_to_voxel(a[:3], bounds, voxel_size)
+    return {
+        "trans": np.int64((idx[0] * voxel_size + idx[1]) * voxel_size + idx[2]),
+        "trans_index": idx,
+        "rot": quat_to_discrete_euler(a[3:7], rotation_resolution),
+        "grip": np.int64(a[7] > 0.5),
+        "collide": np.int64(a[8] > 0.5),
+    }
+
+
+def decode_action(
+    trans_logits: torch.Tensor, rot_grip_logits: torch.Tensor, collide_logits: torch.Tensor, bounds, rotation_resolution: float
+) -> np.ndarray:
+    """Logits of one sample (trans [D^3], rot+grip [3*bins + 2], collide [2]) -> RLBench action [9]."""
+    D = round(trans_logits.numel() ** (1 / 3))
+    if D**3 != trans_logits.numel():
+        raise ValueError(f"trans_logits: expected D^3 values, got {trans_logits.numel()}")
+    n = rotation_bins(rotation_resolution)
+    if rot_grip_logits.numel() != 3 * n + 2:
+        raise ValueError(f"rot_grip_logits: expected {3 * n + 2} values, got {rot_grip_logits.numel()}")
+    k = int(trans_logits.reshape(-1).argmax())
+    idx = np.array([k // (D * D), (k // D) % D, k % D])
+    xyz = voxel_center(idx, bounds, D)
+    rg = rot_grip_logits.reshape(-1).detach().float().cpu()
+    bins = np.array([int(rg[i * n : (i + 1) * n].argmax()) for i in range(3)])
+    quat = discrete_euler_to_quat(bins, rotation_resolution)
+    grip = float(rg[3 * n :].argmax())
+    collide = float(collide_logits.reshape(-1).argmax())
+    return np.concatenate([xyz, quat, [grip, collide]]).astype(np.float32)
+
+
+__all__ = [
+    "decode_action",
+    "discrete_euler_to_quat",
+    "encode_action",
+    "euler_xyz_to_matrix",
+    "in_bounds",
+    "matrix_to_euler_xyz",
+    "matrix_to_quat_xyzw",
+    "point_to_voxel",
+    "quat_to_discrete_euler",
+    "quat_xyzw_to_matrix",
+    "rotation_bins",
+    "voxel_center",
+    "yaw_matrix",
+]

@@ -1,0 +1,48 @@
+"""Per-stage wall-clock timing (CUDA-synchronised) for the benchmark and the trainer's stage split."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import defaultdict
+
+import torch
+
+
+class StageTimer:
+    """``with timer("encoder"): ...`` accumulates seconds per stage; on CUDA it synchronises around each stage."""
+
+    def __init__(self, device: torch.device | str | None = None, enabled: bool = True):
+        self.cuda = device is not None and torch.device(device).type == "cuda"
+        self.enabled = enabled
+        self.totals: dict[str, float] = defaultdict(float)
+        self.counts: dict[str, int] = defaultdict(int)
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        if not self.enabled:
+            yield
+            return
+        if self.cuda:
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self.cuda:
+                torch.cuda.synchronize()
+            self.totals[stage] += time.perf_counter() - t0
+            self.counts[stage] += 1
+
+    def reset(self) -> None:
+        self.totals.clear()
+        self.counts.clear()
+
+
+class _NoTimer:
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        yield
+
+
+NO_TIMER = _NoTimer()

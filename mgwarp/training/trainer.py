@@ -1,0 +1,303 @@
+"""The training loop behind ``mg train``: data -> lifting/augmentation/voxelization -> agent -> losses -> LAMB step.
+
+Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s; the front depth lifted to world points (Warp),
+an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])`` applied to the points, the action and the
+supervision cameras; voxelization (Warp); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
+predictor stay off for the first ``train.dyna_warmup`` steps); the loss; backward; the optimizer and schedule step.
+
+Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps; TensorBoard events too when
+``tensorboard`` is importable), ``previews/step_XXXXXXX.png`` every ``train.preview_every`` steps (ground truth | current render |
+predicted future render, all from one supervision view of the next keyframe), ``checkpoints/`` every ``train.checkpoint_every``
+steps and at the end. Ctrl-C finishes the current step, writes a checkpoint and stops (a second Ctrl-C aborts at once);
+``--resume`` continues from ``checkpoints/last.safetensors`` and, on CPU, reproduces the uninterrupted run exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mgwarp.config import Experiment
+from mgwarp.data.dataset import DemoDataset, StepSampler, find_episodes, make_loader
+from mgwarp.kernels.camera import invert_rigid
+from mgwarp.kernels.lifting import lift_points
+from mgwarp.kernels.voxelize import voxelize
+from mgwarp.models.agent import Branches, ManiGaussianAgent
+from mgwarp.models.language import make_language_encoder
+from mgwarp.models.semantic import TeacherCache, make_teacher
+
+from .actions import encode_action
+from .augment import sample_transform, transform_action, transform_points, transform_viewmat
+from .checkpoint import load_checkpoint, save_checkpoint
+from .losses import total_loss
+from .optim import make_optimizer, make_scheduler
+from .timing import NO_TIMER, StageTimer
+
+LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna"]
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu":
+        return torch.device("cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"device: {name!r} asked for, but torch sees no CUDA device (use device=cpu or auto)")
+        return torch.device(name)
+    raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
+
+
+def loss_weights(exp: Experiment, step: int) -> dict[str, float]:
+    """The λ of each render term at ``step``; L_dyna is 0 during the deformation predictor's warm-up."""
+    return {"geo": exp.loss.geo, "sem": exp.loss.sem, "dyna": exp.loss.dyna if step >= exp.train.dyna_warmup else 0.0}
+
+
+class FrozenEncoders:
+    """The frozen language encoder (always) and semantic teacher (only when L_sem is on), with their caches."""
+
+    def __init__(self, exp: Experiment, device: torch.device):
+        self.language = make_language_encoder(exp.model.language_encoder, exp.model.language_tokens)
+        self.teacher = None
+        if exp.loss.sem > 0:
+            self.teacher = TeacherCache(make_teacher(exp.model.semantic_teacher).to(device), exp.model.semantic_channels)
+
+
+def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER):
+    """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled."""
+    with timer("prepare"):
+        B = len(batch["instruction"])
+        dev = torch.device(device)
+        depth = batch["front_depth"].to(dev, torch.float32)
+        rgb = batch["front_rgb"].to(dev, torch.float32) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
+        c2w = invert_rigid(batch["front_viewmat"].to(dev, torch.float32))
+        lifted = lift_points(depth, batch["front_K"].to(dev, torch.float32), c2w, rgb=rgb)
+        aug = exp.train.augment
+        rng = np.random.default_rng([exp.data.seed, step, 1])
+        points, actions, cur_vm, next_vm = [], [], [], []
+        for b in range(B):
+            a = batch["action"][b].numpy()
+            T = sample_transform(rng, a[:3], exp.data.bounds, aug) if aug.enabled else np.eye(4)
+            points.append(transform_points(lifted.points[b], T))
+            actions.append(transform_action(a, T))
+            cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
+            next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
+        points = torch.stack(points)
+        voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
+        labels = {k: torch.as_tensor(np.stack([e[k] for e in enc])).to(dev) for k in ("trans", "rot", "grip", "collide")}
+        act = np.stack(actions)
+        f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32).to(dev)  # noqa: E731
+        inputs = {
+            "voxels": voxels,
+            "proprio": batch["proprio"].to(dev, torch.float32),
+            "lang": frozen.language.encode(batch["instruction"]).to(dev),
+            "points": points,
+            "valid": lifted.valid,
+            "cur_viewmat": f32(np.stack(cur_vm))[:, None],
+            "cur_K": batch["cur_K"].to(dev, torch.float32)[:, None],
+            "next_viewmat": f32(np.stack(next_vm))[:, None],
+            "next_K": batch["next_K"].to(dev, torch.float32)[:, None],
+            "action": f32(np.concatenate([act[:, :7], act[:, 7:8]], 1)),
+        }
+        targets = {
+            "cur_rgb": batch["cur_rgb"].to(dev, torch.float32) / 255.0,
+            "next_rgb": batch["next_rgb"].to(dev, torch.float32) / 255.0,
+            "has_cur": batch["has_cur"].to(dev),
+            "has_next": batch["has_next"].to(dev),
+        }
+        if weights.get("sem", 0) > 0:
+            keys = [tuple(int(x) for x in k) for k in batch["cur_key"]]
+            targets["teacher"] = frozen.teacher.get(keys, targets["cur_rgb"])
+    return inputs, labels, targets
+
+
+class _Logs:
+    """metrics.csv (+ TensorBoard when importable); a resumed run drops rows past its checkpoint."""
+
+    def __init__(self, run_dir: Path, resume_step: int | None):
+        self.path = run_dir / "metrics.csv"
+        self.fields = ["step", "lr", *LOG_TERMS, "it_per_s", "wall_s"]
+        rows = []
+        if resume_step is not None and self.path.is_file():
+            with open(self.path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, self.fields)
+            w.writeheader()
+            w.writerows(rows)
+        self.tb = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(run_dir / "tensorboard"))
+        except Exception:  # tensorboard not installed: CSV only
+            self.tb = None
+
+    def write(self, row: dict) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
+        if self.tb is not None:
+            for k in ["lr", *LOG_TERMS, "it_per_s"]:
+                if row.get(k, "") != "":
+                    self.tb.add_scalar(f"train/{k}", float(row[k]), int(row["step"]))
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+class Trainer:
+    def __init__(self, exp: Experiment, run_dir: str | Path, resume: bool = False, device: str | None = None, console=None):
+        self.exp = exp
+        self.run_dir = Path(run_dir)
+        self.device = resolve_device(device or exp.device)
+        t = exp.train
+        for key, v in [("train.log_every", t.log_every), ("train.checkpoint_every", t.checkpoint_every), ("train.preview_every", t.preview_every)]:
+            if v < 1:
+                raise ValueError(f"{key}: expected >= 1, got {v}")
+        if t.precision == "bf16" and self.device.type != "cuda":
+            raise ValueError(f"train.precision: bf16 autocast needs a CUDA device, got device {self.device}")
+        episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
+        self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size)
+        self.frozen = FrozenEncoders(exp, self.device)
+        torch.manual_seed(exp.data.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
+        self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
+        self.optimizer = make_optimizer(self.model.parameters(), exp.optim)
+        self.scheduler = make_scheduler(self.optimizer, exp.optim, t.steps)
+        self.step = 0
+        if resume:
+            self.step = load_checkpoint(self.run_dir / "checkpoints" / "last.safetensors", self.model, self.optimizer, self.scheduler)
+        self.timer = StageTimer(self.device)
+        self.console = console
+        self._stop = False
+
+    # ------------------------------------------------------------------------------------------------------ one step
+    def train_step(self, batch: dict, step: int) -> dict[str, float]:
+        exp, timer = self.exp, self.timer
+        weights = loss_weights(exp, step)
+        branches = Branches.from_weights(weights["geo"], weights["sem"], weights["dyna"])
+        self.model.train()
+        inputs, labels, targets = prepare_batch(batch, exp, step, self.frozen, self.device, weights, timer)
+        amp = torch.autocast("cuda", dtype=torch.bfloat16) if exp.train.precision == "bf16" else contextlib.nullcontext()
+        with amp:
+            out = self.model(inputs, branches, timer)
+            total, terms = total_loss(out, labels, targets, weights)
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"step {step}: the loss is {float(total)} ({ {k: float(v) for k, v in terms.items()} })")
+        with timer("backward"):
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+        with timer("optimizer"):
+            self.optimizer.step()
+            self.scheduler.step()
+        self._last = (inputs, targets, out)
+        return {k: float(v.detach()) for k, v in terms.items()}
+
+    # ------------------------------------------------------------------------------------------------------ previews
+    @torch.no_grad()
+    def preview(self, step: int) -> Path | None:
+        """GT | current render | predicted future render, one supervision view of the next keyframe, first sample that has one."""
+        from mgwarp.viz import save_png, tile, upscale
+
+        inputs, targets, out = self._last
+        has = targets["has_next"].nonzero()
+        if len(has) == 0 or "gaussians" not in out:
+            return None
+        b = int(has[0, 0])
+        g = out["gaussians"]
+        sel = lambda x: x[b : b + 1]  # noqa: E731
+        from mgwarp.models.gaussians import Gaussians
+
+        cur = Gaussians(*(sel(getattr(g, k)) for k in ("means", "quats", "scales", "opacities", "sh", "semantic"))).detach()
+        vm, K = inputs["next_viewmat"][b : b + 1], inputs["next_K"][b : b + 1]
+        _, latent, pe = self.model.regressor(self.model.encoder(inputs["voxels"][b : b + 1]), sel(inputs["points"]), sel(inputs["valid"]), self.model.bounds)
+        fut = self.model.deformation(cur, latent, pe, inputs["action"][b : b + 1])
+        r_cur = self.model.render(cur, vm, K, False).rgb[0, 0]
+        r_fut = self.model.render(fut, vm, K, False).rgb[0, 0]
+        imgs = [targets["next_rgb"][b], r_cur, r_fut]
+        h = max(128, self.exp.data.image_size)
+        sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs])
+        return save_png(self.run_dir / "previews" / f"step_{step:07d}.png", sheet)
+
+    # ------------------------------------------------------------------------------------------------------ the loop
+    def _on_sigint(self, signum, frame):
+        if self._stop:
+            raise KeyboardInterrupt
+        self._stop = True
+
+    def run(self, hook=None) -> dict:
+        """Train from ``self.step`` to ``train.steps``. ``hook(trainer, step)`` runs after each step (tests). Returns a summary."""
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        exp, t = self.exp, self.exp.train
+        start, total = self.step, t.steps
+        logs = _Logs(self.run_dir, self.step if self.step > 0 else None)
+        sampler = StepSampler(self.dataset, t.batch_size, exp.data.seed, start, total, exp.data.supervision_views)
+        loader = make_loader(self.dataset, sampler, t.workers)
+        console = self.console or Console(stderr=True)
+        interval: dict[str, list[float]] = {}
+        t_interval = time.perf_counter()
+        it_s = float("nan")
+        status = "finished"
+        old = signal.signal(signal.SIGINT, self._on_sigint) if _main_thread() else None
+        progress = Progress(
+            TextColumn("[bold]train[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
+            TextColumn("{task.fields[terms]}"), console=console, transient=False,
+        )
+        try:
+            with progress:
+                bar = progress.add_task("train", total=total, completed=start, rate="", terms="")
+                it = iter(loader)
+                for step in range(start, total):
+                    with self.timer("data"):
+                        batch = next(it)
+                    terms = self.train_step(batch, step)
+                    done = step + 1
+                    self.step = done
+                    for k, v in terms.items():
+                        interval.setdefault(k, []).append(v)
+                    if done % t.log_every == 0 or done == total:
+                        now = time.perf_counter()
+                        n = len(interval["loss"])
+                        it_s = n / max(now - t_interval, 1e-9)
+                        row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now:.3f}"}
+                        row.update({k: f"{np.mean(v):.6g}" for k, v in interval.items()})
+                        logs.write(row)
+                        shown = " ".join(f"{k}={np.mean(interval[k]):.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in interval)
+                        progress.update(bar, rate=f"{it_s:.2f} it/s", terms=shown)
+                        interval, t_interval = {}, now
+                    progress.update(bar, completed=done)
+                    if done % t.preview_every == 0:
+                        self.preview(done)
+                    if done % t.checkpoint_every == 0 or done == total:
+                        save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
+                    if hook is not None:
+                        hook(self, done)
+                    if self._stop:
+                        if done % t.checkpoint_every and done != total:
+                            save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
+                        status = "interrupted"
+                        break
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old)
+            logs.close()
+        return {"status": status, "step": self.step, "it_per_s": it_s, "run_dir": str(self.run_dir)}
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+__all__ = ["FrozenEncoders", "Trainer", "loss_weights", "prepare_batch", "resolve_device"]
