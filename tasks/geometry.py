@@ -1,0 +1,142 @@
+"""Small numpy rigid-body helpers: quaternions (x, y, z, w, Warp's and RLBench's order), the mount's Euler chain, box overlap."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def quat_normalize(q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion: expected a non-zero finite (x, y, z, w), got {np.asarray(q).tolist()}")
+    return q / n
+
+
+def quat_mul(a, b) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def quat_conj(q) -> np.ndarray:
+    return np.array([-q[0], -q[1], -q[2], q[3]], dtype=np.float64)
+
+
+def quat_from_axis_angle(axis, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    s = math.sin(angle * 0.5)
+    return np.array([axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle * 0.5)])
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    x, y, z, w = quat_normalize(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R) -> np.ndarray:
+    R = np.asarray(R, dtype=np.float64)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
+def quat_slerp(a, b, t: float) -> np.ndarray:
+    a, b = quat_normalize(a), quat_normalize(b)
+    d = float(np.dot(a, b))
+    if d < 0:
+        b, d = -b, -d
+    if d > 0.9995:
+        return quat_normalize(a + t * (b - a))
+    th = math.acos(min(1.0, d))
+    return (math.sin((1 - t) * th) * a + math.sin(t * th) * b) / math.sin(th)
+
+
+def quat_angle(a, b) -> float:
+    """Rotation angle (radians) between two orientations."""
+    d = abs(float(np.dot(quat_normalize(a), quat_normalize(b))))
+    return 2.0 * math.acos(min(1.0, d))
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return quat_from_axis_angle((0.0, 0.0, 1.0), yaw)
+
+
+# The gripper frame (RLBench's tip frame): z is the approach direction (palm -> fingertips), y the finger opening axis.
+# "Pointing down" is a half turn about x: z -> -z, y -> -y.
+Q_DOWN = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def down_quat(yaw: float = 0.0) -> np.ndarray:
+    """Gripper pointing straight down, fingers opening along the world direction (-sin(yaw), cos(yaw)) rotated by yaw."""
+    return quat_mul(yaw_quat(yaw), Q_DOWN)
+
+
+def euler_zxy_to_matrix(a: float, b: float, c: float) -> np.ndarray:
+    """Rz(a) @ Rx(b) @ Ry(c): the mount's three revolute axes, in chain order (world z, then x, then y)."""
+    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    Rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, cb, -sb], [0, sb, cb]])
+    Ry = np.array([[cc, 0, sc], [0, 1, 0], [-sc, 0, cc]])
+    return Rz @ Rx @ Ry
+
+
+def matrix_to_euler_zxy(R, prefer_yaw: float | None = None) -> tuple[float, float, float]:
+    """Inverse of :func:`euler_zxy_to_matrix`; yaw unwrapped towards ``prefer_yaw`` (so paths do not spin a full turn)."""
+    R = np.asarray(R, dtype=np.float64)
+    b = math.asin(max(-1.0, min(1.0, R[2, 1])))
+    a = math.atan2(-R[0, 1], R[1, 1])
+    c = math.atan2(-R[2, 0], R[2, 2])
+    if prefer_yaw is not None:
+        a += 2 * math.pi * round((prefer_yaw - a) / (2 * math.pi))
+    return a, b, c
+
+
+# --------------------------------------------------------------------------------------------- oriented box overlap
+def obb_overlap(c1, R1, h1, c2, R2, h2, margin: float = 0.0) -> bool:
+    """Separating-axis test for two oriented boxes (centre, rotation matrix with box axes as columns, half extents)."""
+    c1, c2 = np.asarray(c1, float), np.asarray(c2, float)
+    h1 = np.asarray(h1, float) + margin * 0.5
+    h2 = np.asarray(h2, float) + margin * 0.5
+    d = c2 - c1
+    axes = [R1[:, i] for i in range(3)] + [R2[:, i] for i in range(3)]
+    for i in range(3):
+        for j in range(3):
+            a = np.cross(R1[:, i], R2[:, j])
+            n = np.linalg.norm(a)
+            if n > 1e-6:
+                axes.append(a / n)
+    for ax in axes:
+        r1 = np.sum(h1 * np.abs(R1.T @ ax))
+        r2 = np.sum(h2 * np.abs(R2.T @ ax))
+        if abs(float(d @ ax)) > r1 + r2:
+            return False
+    return True
