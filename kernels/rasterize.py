@@ -467,6 +467,21 @@ def _blend_kernels(F, FP: int):
     return _blend_cache[key]
 
 
+class WpViews:
+    """Memo of zero-copy Warp views for one forward/backward: building a wp.array costs ~10-40 us of Python, and the
+    same buffers go to several launches. Entries keep their tensors alive, so a data pointer cannot be reused."""
+
+    def __init__(self):
+        self._d = {}
+
+    def __call__(self, t: torch.Tensor, dtype=None):
+        key = (t.data_ptr(), tuple(t.shape), t.dtype, dtype)
+        a = self._d.get(key)
+        if a is None:
+            a = self._d[key] = _bridge.to_wp(t, dtype)
+        return a
+
+
 def wp_float(dtype: torch.dtype):
     if dtype == torch.float64:
         return wp.float64
@@ -517,7 +532,7 @@ def _vec(n, dt):
     return wp.types.vector(n, dt)
 
 
-def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks) -> Projected:
+def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks, tw=None) -> Projected:
     """Stage 1. Parameters are flattened over scenes ([B*N, ...]); sh is [B*N, K, 3] (K = 1 with sh_degree -1)."""
     F = wp_float(means.dtype)
     project_kernel, _ = _project_kernels(F)
@@ -533,18 +548,18 @@ def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks) ->
     )
     if VN == 0:
         return out
+    tw = tw or WpViews()
     _bridge.launch(
         project_kernel,
         (geo.V, geo.N),
-        inputs=_project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks),
-        outputs=_project_outputs(F, out),
+        inputs=_project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw),
+        outputs=_project_outputs(F, out, tw),
         like=means,
     )
     return out
 
 
-def _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks):
-    tw = _bridge.to_wp
+def _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw):
     return [
         tw(means, _vec(3, F)),
         tw(quats, _vec(4, F)),
@@ -564,8 +579,7 @@ def _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks):
     ]
 
 
-def _project_outputs(F, p: Projected):
-    tw = _bridge.to_wp
+def _project_outputs(F, p: Projected, tw):
     return [
         tw(p.xy, _vec(2, F)),
         tw(p.conic, _vec(3, F)),
@@ -576,15 +590,15 @@ def _project_outputs(F, p: Projected):
     ]
 
 
-def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, proj: Projected, d_xy, d_conic, d_rgbz):
+def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, proj: Projected, d_xy, d_conic, d_rgbz, tw=None):
     """Warp's generated adjoint of the projection kernel: grads of (means, quats, scales, sh) from the per-view ones."""
     F = wp_float(means.dtype)
     project_kernel, _ = _project_kernels(F)
     grads = [torch.zeros_like(t) for t in (means, quats, scales, sh)]
     if geo.V * geo.N == 0:
         return grads
-    tw = _bridge.to_wp
-    inputs = _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks)
+    tw = tw or WpViews()
+    inputs = _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw)
     adj_inputs = [
         tw(grads[0], _vec(3, F)),
         tw(grads[1], _vec(4, F)),
@@ -602,8 +616,7 @@ def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, pro
         0,
         0,
     ]
-    # The adjoint replays the forward, which rewrites these outputs; scratch copies keep `proj` intact.
-    scratch = Projected(*(t.clone() for t in proj))
+    # The adjoint replays the forward, which rewrites these outputs with the same values (each thread its own entry).
     adj_outputs = [
         tw(d_xy.contiguous(), _vec(2, F)),
         tw(d_conic.contiguous(), _vec(3, F)),
@@ -616,7 +629,7 @@ def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, pro
         project_kernel,
         dim=(geo.V, geo.N),
         inputs=inputs,
-        outputs=_project_outputs(F, scratch),
+        outputs=_project_outputs(F, proj, tw),
         adj_inputs=adj_inputs,
         adj_outputs=adj_outputs,
         adjoint=True,
@@ -626,7 +639,7 @@ def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, pro
     return grads
 
 
-def bin_and_sort(geo: Geometry, proj: Projected) -> Binned:
+def bin_and_sort(geo: Geometry, proj: Projected, tw=None) -> Binned:
     """Stage 2: one key per (Gaussian, touched tile), one stable radix sort for all views, per-tile ranges.
 
     The total intersection count is read back to size the sort (one host sync per call on CUDA).
@@ -641,9 +654,9 @@ def bin_and_sort(geo: Geometry, proj: Projected) -> Binned:
     if VN == 0:
         return Binned(start, end, torch.zeros(1, dtype=torch.int32, device=dev), 0)
     offsets = torch.empty(VN, dtype=torch.int32, device=dev)
-    _bridge.init()
+    tw = tw or WpViews()
     with wp.ScopedStream(_bridge.stream_of(proj.count)) if dev.type == "cuda" else _nullctx():
-        wp.utils.array_scan(_bridge.to_wp(proj.count), _bridge.to_wp(offsets), inclusive=False)
+        wp.utils.array_scan(tw(proj.count), tw(offsets), inclusive=False)
     total = int((offsets[-1] + proj.count[-1]).item())
     n = max(total, 1)
     keys = torch.empty(2 * n, dtype=torch.int64, device=dev)
@@ -654,10 +667,10 @@ def bin_and_sort(geo: Geometry, proj: Projected) -> Binned:
         emit_kernel,
         VN,
         inputs=[
-            _bridge.to_wp(proj.rect, wp.vec4i),
-            _bridge.to_wp(proj.count),
-            _bridge.to_wp(offsets),
-            _bridge.to_wp(proj.rgbz, _vec(4, F)),
+            tw(proj.rect, wp.vec4i),
+            tw(proj.count),
+            tw(offsets),
+            tw(proj.rgbz, _vec(4, F)),
             geo.N,
             geo.near,
             geo.far,
@@ -665,15 +678,15 @@ def bin_and_sort(geo: Geometry, proj: Projected) -> Binned:
             geo.tiles_x,
             total,
         ],
-        outputs=[_bridge.to_wp(keys), _bridge.to_wp(vals)],
+        outputs=[tw(keys), tw(vals)],
         like=proj.count,
     )
     # Only the bits in use are sorted: 32 of depth plus enough for the (view, tile) index.
     end_bit = 32 + max(1, int(VT - 1).bit_length())
-    wk, wv = _bridge.to_wp(keys), _bridge.to_wp(vals)
+    wk, wv = tw(keys), tw(vals)
     with wp.ScopedStream(_bridge.stream_of(keys)) if dev.type == "cuda" else _nullctx():
         wp.utils.radix_sort_pairs(wk, wv, total, 0, min(end_bit, 63))
-    _bridge.launch(_tile_ranges_kernel, total, inputs=[wk, total], outputs=[_bridge.to_wp(start), _bridge.to_wp(end)], like=keys)
+    _bridge.launch(_tile_ranges_kernel, total, inputs=[wk, total], outputs=[tw(start), tw(end)], like=keys)
     return Binned(start, end, vals, total)
 
 
@@ -694,8 +707,7 @@ class Blended(NamedTuple):
     last: torch.Tensor  # [V, H, W] int32 one past the last blended intersection
 
 
-def _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg):
-    tw = _bridge.to_wp
+def _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw):
     return [
         tw(binned.vals),
         tw(proj.xy, _vec(2, F)),
@@ -714,7 +726,7 @@ def _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg):
     ]
 
 
-def blend_forward(geo: Geometry, proj: Projected, binned: Binned, opac, feats, bg) -> Blended:
+def blend_forward(geo: Geometry, proj: Projected, binned: Binned, opac, feats, bg, tw=None) -> Blended:
     """Stage 3. opac [B*N], feats [B*N, FP] (FP = feature_width), bg [V, 3]."""
     F = wp_float(proj.rgbz.dtype)
     FP = feats.shape[1]
@@ -729,8 +741,8 @@ def blend_forward(geo: Geometry, proj: Projected, binned: Binned, opac, feats, b
         torch.empty(V, H, W, dtype=dt, device=dev),
         torch.empty(V, H, W, dtype=torch.int32, device=dev),
     )
-    tw = _bridge.to_wp
-    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg)
+    tw = tw or WpViews()
+    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw)
     _bridge.launch(
         fwd,
         V * geo.tiles_per_view * TILE_PIXELS,
@@ -748,7 +760,7 @@ def blend_forward(geo: Geometry, proj: Projected, binned: Binned, opac, feats, b
     return out
 
 
-def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_feat, g_depth, g_alpha):
+def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_feat, g_depth, g_alpha, tw=None):
     """Hand-written backward of :func:`blend_forward`: grads of xy, conic, rgbz (per view), opac and feats (per scene)."""
     F = wp_float(proj.rgbz.dtype)
     FP = feats.shape[1]
@@ -758,8 +770,8 @@ def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_fe
     d_rgbz = torch.zeros_like(proj.rgbz)
     d_opac = torch.zeros_like(opac)
     d_feat = torch.zeros_like(feats)
-    tw = _bridge.to_wp
-    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg)
+    tw = tw or WpViews()
+    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw)
     _bridge.launch(
         bwd,
         geo.V * geo.tiles_per_view * TILE_PIXELS,

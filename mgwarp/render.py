@@ -25,10 +25,11 @@ class RenderResult(NamedTuple):
 class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, scales, opac, sh, feats, bg, viewmats, Ks, geo, sh_degree):
-        proj = kr.project(geo, means, quats, scales, sh, sh_degree, viewmats, Ks)
-        binned = kr.bin_and_sort(geo, proj)
-        out = kr.blend_forward(geo, proj, binned, opac, feats, bg)
-        ctx.geo, ctx.sh_degree, ctx.proj, ctx.binned = geo, sh_degree, proj, binned
+        tw = kr.WpViews()  # Warp views shared by all launches of this forward and its backward
+        proj = kr.project(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, tw)
+        binned = kr.bin_and_sort(geo, proj, tw)
+        out = kr.blend_forward(geo, proj, binned, opac, feats, bg, tw)
+        ctx.geo, ctx.sh_degree, ctx.proj, ctx.binned, ctx.tw = geo, sh_degree, proj, binned, tw
         ctx.save_for_backward(means, quats, scales, opac, sh, feats, bg, viewmats, Ks, out.depth, out.alpha, out.T, out.last)
         return out.rgb, out.features, out.depth, out.alpha
 
@@ -38,11 +39,12 @@ class _Rasterize(torch.autograd.Function):
         geo, proj, binned = ctx.geo, ctx.proj, ctx.binned
         out = kr.Blended(None, None, depth, alpha, T, last)
         d_xy, d_conic, d_rgbz, d_opac, d_feat = kr.blend_backward(
-            geo, proj, binned, opac, feats, bg, out, g_rgb, g_feat, g_depth, g_alpha
+            geo, proj, binned, opac, feats, bg, out, g_rgb, g_feat, g_depth, g_alpha, ctx.tw
         )
         d_means, d_quats, d_scales, d_sh = kr.project_backward(
-            geo, means, quats, scales, sh, ctx.sh_degree, viewmats, Ks, proj, d_xy, d_conic, d_rgbz
+            geo, means, quats, scales, sh, ctx.sh_degree, viewmats, Ks, proj, d_xy, d_conic, d_rgbz, ctx.tw
         )
+        ctx.tw = None
         d_bg = (T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None
         return d_means, d_quats, d_scales, d_opac, d_sh, d_feat, d_bg, None, None, None, None
 
