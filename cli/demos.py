@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded, not_built
+from ._common import guarded
 
 
 def register(app: typer.Typer) -> None:
@@ -14,6 +14,16 @@ def register(app: typer.Typer) -> None:
         generate_demos
     )
     app.command("inspect", help="Contact sheet of a demo's keyframes (front + supervision views, depth) and a text summary.")(inspect)
+
+
+def _parse_tasks(text: str, available: list[str]) -> list[str]:
+    names = available if text.strip() == "all" else [t.strip() for t in text.split(",") if t.strip()]
+    if not names:
+        raise ValueError(f"--tasks: expected comma-separated task names or 'all', got {text!r}")
+    for n in names:
+        if n not in available:
+            raise ValueError(f"--tasks: unknown or not yet built task {n!r}; built: {', '.join(available)}")
+    return names
 
 
 @guarded("generate-demos")
@@ -27,7 +37,81 @@ def generate_demos(
     workers: int = typer.Option(None, "--workers", help="Worker processes."),
     cameras: str = typer.Option(None, "--cameras", help="Extra input cameras (left_shoulder,right_shoulder,wrist)."),
 ) -> None:
-    not_built("generate-demos", "task physics / demo generation", 4)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from mgwarp.config import load_experiment
+    from mgwarp.tasks import list_tasks
+    from mgwarp.tasks.demos import episode_path, generate_one, write_index
+    from mgwarp.tasks.render import EXTRA_CAMERAS
+
+    exp = load_experiment(config) if config is not None else load_experiment(None)
+    d = exp.data
+    if split not in ("train", "test"):
+        raise ValueError(f"--split: expected train or test, got {split!r}")
+    available = list_tasks()
+    if tasks is None:
+        task_names = [t for t in exp.tasks if t in available]
+        if not task_names:
+            raise ValueError(f"--tasks: the experiment's tasks {exp.tasks} include none built so far ({', '.join(available)})")
+    else:
+        task_names = _parse_tasks(tasks, available)
+    n = episodes if episodes is not None else (d.train_episodes if split == "train" else d.test_episodes)
+    if n < 1:
+        raise ValueError(f"--episodes: expected at least 1, got {n}")
+    root = Path(out) if out is not None else Path(d.root)
+    base = seed if seed is not None else d.seed
+    if base < 0:
+        raise ValueError(f"--seed: expected a non-negative integer, got {base}")
+    nw = workers if workers is not None else d.workers
+    if nw < 1:
+        raise ValueError(f"--workers: expected at least 1, got {nw}")
+    cams = ["front"] + [c for c in d.input_cameras if c != "front"]
+    if cameras:
+        for c in cameras.split(","):
+            c = c.strip()
+            if c not in EXTRA_CAMERAS:
+                raise ValueError(f"--cameras: expected names from {', '.join(EXTRA_CAMERAS)}, got {c!r}")
+            if c not in cams:
+                cams.append(c)
+    jobs, skipped = [], 0
+    for t in task_names:
+        for k in range(n):
+            p = episode_path(root, split, t, k)
+            if p.is_file():
+                skipped += 1
+                continue
+            jobs.append({"task": t, "index": k, "base_seed": base, "split": split, "path": str(p), "image_size": d.image_size,
+                         "views": d.supervision_views, "cameras": cams, "sample_every": d.sample_every})
+    print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
+          f"-> {root / split}; {skipped} already complete, {len(jobs)} to build, {nw} worker(s)")
+    reports = []
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+    with Progress(*cols) as bar:
+        tid = bar.add_task("episodes", total=len(jobs))
+        if nw == 1 or len(jobs) <= 1:
+            for job in jobs:
+                reports.append(generate_one(job))
+                bar.advance(tid)
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(nw) as pool:
+                for r in pool.imap_unordered(generate_one, jobs):
+                    reports.append(r)
+                    bar.advance(tid)
+    for r in reports:
+        for f in r["failures"]:
+            print(f"  retried: {f}")
+    bad = [r for r in reports if not r["ok"]]
+    phys = sum(r["timing"][0] for r in reports)
+    rend = sum(r["timing"][1] for r in reports)
+    wr = sum(r["timing"][2] for r in reports)
+    idx = write_index(root, split)
+    print(f"built {len(reports) - len(bad)} episode(s) (physics {phys:.1f}s, rendering {rend:.1f}s, writing {wr:.1f}s); index {idx}")
+    if bad:
+        for r in bad:
+            print(f"  FAILED after retries: {r['path']}")
+        raise typer.Exit(1)
 
 
 @guarded("inspect")
@@ -35,4 +119,12 @@ def inspect(
     file: Path = typer.Argument(..., help="An episode HDF5 file written by mg generate-demos."),
     out: Path = typer.Option(None, "--out", help="Where to write the contact sheet PNG."),
 ) -> None:
-    not_built("inspect", "task physics / demo generation", 4)
+    from mgwarp.tasks.sheet import contact_sheet, summary
+
+    from mgwarp.data.episode import read_episode
+
+    ep = read_episode(file)
+    print(summary(ep))
+    if out is not None:
+        contact_sheet(ep, out)
+        print(f"contact sheet: {out}")

@@ -1,1 +1,50 @@
-"""Newton tabletop tasks (RLBench-like), expert demonstrations and keyframes."""
+"""Newton tabletop tasks (RLBench-like), expert demonstrations and keyframes.
+
+    from mgwarp.tasks import get_task, list_tasks, TaskEnv
+    env = TaskEnv(get_task("open_drawer"))
+    env.reset(variation=0, seed=3)
+    result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
+    env.success()
+
+Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4). The other six paper tasks (issue #5) plug
+into the same registry.
+"""
+
+from __future__ import annotations
+
+from .base import Task, TaskEnv, StepResult
+from .motion import Action, PlanningError
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _load() -> None:
+    if _REGISTRY:
+        return
+    from .open_drawer import OpenDrawer
+    from .push_buttons import PushButtons
+    from .slide_block import SlideBlock
+    from .stack_blocks import StackBlocks
+
+    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks):
+        register(cls)
+
+
+def list_tasks() -> list[str]:
+    _load()
+    return list(_REGISTRY)
+
+
+def get_task(name: str) -> Task:
+    _load()
+    if name not in _REGISTRY:
+        raise ValueError(f"task: expected one of {list(_REGISTRY)} (built so far), got {name!r}")
+    return _REGISTRY[name]()
+
+
+__all__ = ["Task", "TaskEnv", "StepResult", "Action", "PlanningError", "get_task", "list_tasks", "register"]

@@ -17,6 +17,8 @@ import warp as wp
 
 from . import palette
 
+wp.config.quiet = True  # no per-module compile chatter on the demo progress bar
+
 TABLE_TOP = 0.752
 SCENE_BOUNDS = (-0.3, -0.5, 0.6, 0.7, 0.5, 1.6)
 FRAME_DT = 0.05  # one recorded frame (RLBench's 20 Hz)

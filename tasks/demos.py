@@ -1,0 +1,167 @@
+"""Expert demonstrations -> episode HDF5 files (mgwarp.data.episode) and a dataset index.
+
+Layout: ``<root>/<split>/<task>/episode_XXXX.h5`` plus ``<root>/<split>/index.json`` listing every episode (task, index,
+variation, seed, instruction, frames, keyframes, sha256). Episode k of a task gets the seed ``derive_seed(base, task, k,
+attempt)`` and a variation drawn from it; an expert failure (planning failure or success false) is retried with the next
+attempt's seed (same variation) and reported, never saved. Files are written atomically, so a killed run leaves only
+whole episodes; a rerun skips the episodes that exist.
+
+Recording: the front camera (and optional extra input cameras) every frame; the supervision views at every keyframe and
+every ``sample_every``-th frame. Images are rendered after the run from the recorded body poses.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mgwarp.data.episode import CameraStream, Episode, file_sha256, write_episode
+from mgwarp.io import atomic_write_text
+
+from . import get_task
+from .base import TaskEnv
+from .keyframes import discover_keyframes
+from .render import EXTRA_CAMERAS, Renderer, extra_camera, rig
+from .scene import FRAME_DT
+
+MAX_ATTEMPTS = 5
+
+
+def derive_seed(base: int, task: str, index: int, attempt: int = 0) -> int:
+    return int(np.random.SeedSequence([int(base), zlib.crc32(task.encode()), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+@dataclass
+class Timing:
+    physics: float = 0.0
+    rendering: float = 0.0
+    writing: float = 0.0
+    episodes: int = 0
+    failures: list = field(default_factory=list)
+
+    def add(self, other: "Timing") -> None:
+        self.physics += other.physics
+        self.rendering += other.rendering
+        self.writing += other.writing
+        self.episodes += other.episodes
+        self.failures += other.failures
+
+
+def record_episode(task_name: str, variation: int, seed: int, split: str, image_size: int = 128, views: int = 20,
+                   cameras=("front",), sample_every: int = 10, timing: Timing | None = None):
+    """Run the expert once; returns (Episode, None) or (None, failure reason)."""
+    timing = timing if timing is not None else Timing()
+    for c in cameras:
+        if c != "front" and c not in EXTRA_CAMERAS:
+            raise ValueError(f"cameras: expected names from front, {', '.join(EXTRA_CAMERAS)}, got {c!r}")
+    task = get_task(task_name)
+    t0 = time.perf_counter()
+    env = TaskEnv(task)
+    env.reset(variation, seed)
+    if env.success():
+        return None, "success already true at reset"
+    res = env.run_expert()
+    ok = res.ok and env.success()
+    timing.physics += time.perf_counter() - t0
+    if not res.ok:
+        return None, f"planning failure: {res.reason}"
+    if not ok:
+        return None, "expert finished but the success check is false"
+    frames = env.frames
+    T = len(frames)
+    open_ = np.array([f.gripper_open for f in frames], np.float32)
+    vel = np.stack([f.joint_velocities for f in frames]).astype(np.float32)
+    kf = discover_keyframes(open_, vel)
+    pose = np.stack([f.tip_pose for f in frames]).astype(np.float32)
+    ign = np.array([f.ignore_collisions for f in frames], np.float32)
+    actions = np.concatenate([pose[kf], open_[kf, None], ign[np.maximum(kf - 1, 0), None]], 1)
+
+    t1 = time.perf_counter()
+    renderer = Renderer(env.sim.model, image_size)
+    (fv, fK), (sv, sK) = rig(image_size, views)
+    st = env.sim.model.state()
+    streams = {}
+    for cam in cameras:
+        rgb = np.zeros((T, image_size, image_size, 3), np.uint8)
+        dep = np.zeros((T, image_size, image_size), np.float32)
+        vms = []
+        for t, f in enumerate(frames):
+            st.body_q.assign(f.body_q)
+            V, K = (fv, fK) if cam == "front" else extra_camera(cam, image_size, f.tip_pose)
+            rgb[t : t + 1], dep[t : t + 1] = renderer.render(st, V, K)
+            vms.append(V)
+        vm = np.asarray(vms[0]) if cam != "wrist" else np.stack(vms)
+        streams[cam] = CameraStream(rgb=rgb, depth=dep, K=K, viewmat=vm)
+    view_frames = np.unique(np.concatenate([np.arange(0, T, sample_every), kf])).astype(np.int64)
+    vr = vd = None
+    if views > 0:
+        vr = np.zeros((len(view_frames), views, image_size, image_size, 3), np.uint8)
+        vd = np.zeros((len(view_frames), views, image_size, image_size), np.float32)
+        for i, t in enumerate(view_frames):
+            st.body_q.assign(frames[t].body_q)
+            vr[i], vd[i] = renderer.render(st, sv, sK)
+    timing.rendering += time.perf_counter() - t1
+    ep = Episode(
+        task=task_name, variation=int(variation), instruction=env.instruction, seed=int(seed), split=split, success=True, dt=FRAME_DT,
+        gripper_pose=pose, gripper_open=open_, finger_positions=np.stack([f.finger_positions for f in frames]).astype(np.float32),
+        joint_positions=np.stack([f.joint_positions for f in frames]).astype(np.float32), joint_velocities=vel, ignore_collisions=ign,
+        keyframes=kf, actions=actions.astype(np.float32), cameras=streams,
+        view_frames=view_frames if views > 0 else np.zeros(0, np.int64), view_rgb=vr, view_depth=vd,
+        view_K=sK.astype(np.float32) if views > 0 else None, view_viewmat=sv.astype(np.float32) if views > 0 else None,
+    )
+    return ep, None
+
+
+def episode_path(root: Path, split: str, task: str, index: int) -> Path:
+    return Path(root) / split / task / f"episode_{index:04d}.h5"
+
+
+def plan_episode(task_name: str, base_seed: int, index: int, attempt: int) -> tuple[int, int]:
+    """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only."""
+    task = get_task(task_name)
+    v = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, index, 0)))
+    return v, derive_seed(base_seed, task_name, index, attempt)
+
+
+def generate_one(job: dict) -> dict:
+    """Build one episode (a plain-data job, so it can run in a worker process). Returns a plain-data report."""
+    timing = Timing()
+    path = Path(job["path"])
+    failures = []
+    for attempt in range(MAX_ATTEMPTS):
+        variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt)
+        ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
+                                 job["sample_every"], timing)
+        if ep is None:
+            failures.append(f"{job['task']} episode {job['index']} seed {seed} (variation {variation}): {why}")
+            continue
+        t = time.perf_counter()
+        write_episode(path, ep)
+        timing.writing += time.perf_counter() - t
+        return {"ok": True, "path": str(path), "variation": variation, "seed": seed, "failures": failures, "frames": ep.num_frames,
+                "keyframes": int(len(ep.keyframes)), "instruction": ep.instruction,
+                "timing": [timing.physics, timing.rendering, timing.writing]}
+    return {"ok": False, "path": str(path), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
+
+
+def write_index(root: Path, split: str) -> Path:
+    """Rebuild ``<root>/<split>/index.json`` from the episode files present (checksums included)."""
+    from mgwarp.data.episode import read_episode
+
+    d = Path(root) / split
+    entries = []
+    for p in sorted(d.glob("*/episode_*.h5")):
+        ep = read_episode(p, images=False)
+        entries.append({
+            "task": ep.task, "file": str(p.relative_to(d)), "index": int(p.stem.split("_")[1]), "variation": ep.variation,
+            "seed": ep.seed, "instruction": ep.instruction, "frames": ep.num_frames, "keyframes": int(len(ep.keyframes)),
+            "sha256": file_sha256(p),
+        })
+    out = d / "index.json"
+    atomic_write_text(out, json.dumps({"split": split, "episodes": entries}, indent=1))
+    return out

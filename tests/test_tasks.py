@@ -1,0 +1,93 @@
+"""Tasks: registry, variations, instructions, expert success over seeds and distinct variations, success false at reset,
+and the motion layer's planning failures and lift-over paths."""
+
+import numpy as np
+import pytest
+
+from mgwarp.tasks import PlanningError, TaskEnv, get_task, list_tasks
+from mgwarp.tasks.geometry import down_quat
+from mgwarp.tasks.motion import Action, plan
+
+CASES = [
+    ("open_drawer", 0, 11), ("open_drawer", 1, 12), ("open_drawer", 2, 13),
+    ("slide_block", 0, 21), ("slide_block", 1, 22), ("slide_block", 2, 23), ("slide_block", 3, 24),
+    ("push_buttons", 0, 31), ("push_buttons", 4, 32), ("push_buttons", 8, 33),
+    ("stack_blocks", 3, 41), ("stack_blocks", 37, 42),
+]
+
+
+def test_registry_and_variation_counts():
+    assert set(list_tasks()) >= {"open_drawer", "slide_block", "push_buttons", "stack_blocks"}
+    counts = {n: get_task(n).variation_count for n in ["open_drawer", "slide_block", "push_buttons", "stack_blocks"]}
+    assert counts == {"open_drawer": 3, "slide_block": 4, "push_buttons": 50, "stack_blocks": 60}
+    with pytest.raises(ValueError, match="task"):
+        get_task("close_jarr")
+
+
+def test_instructions_cover_every_variation():
+    t = get_task("push_buttons")
+    texts = {t.instruction(v) for v in range(t.variation_count)}
+    assert len(texts) == 50
+    assert {s.count("then") for s in texts} == {0, 1, 2}
+    assert get_task("open_drawer").instruction(2) == "open the top drawer"
+    assert get_task("stack_blocks").instruction(0) == "stack two red blocks"
+    assert get_task("stack_blocks").instruction(59) == "stack four white blocks"
+    assert get_task("slide_block").instruction(1) == "slide the block to blue target"
+    with pytest.raises(ValueError, match="variation"):
+        get_task("open_drawer").instruction(3)
+
+
+def test_sampler_reaches_every_variation():
+    for name in ["open_drawer", "slide_block"]:
+        t = get_task(name)
+        rng = np.random.default_rng(0)
+        assert {t.sample_variation(rng) for _ in range(200)} == set(range(t.variation_count))
+
+
+@pytest.mark.parametrize("name,variation,seed", CASES)
+def test_expert_solves(name, variation, seed):
+    env = TaskEnv(get_task(name), record=False)
+    env.reset(variation, seed)
+    assert not env.success(), "success must be false at reset"
+    r = env.run_expert()
+    assert r.ok, r.reason
+    assert env.success(), f"{name} variation {variation} seed {seed}: expert finished but success is false"
+
+
+@pytest.fixture(scope="module")
+def drawer_env():
+    env = TaskEnv(get_task("open_drawer"))
+    env.reset(0, 5)
+    return env
+
+
+def test_out_of_bounds_and_unreachable_are_planning_failures(drawer_env):
+    env = drawer_env
+    before = env.tip_pose().copy()
+    n = len(env.frames)
+    r = env.step(np.concatenate([[0.2, 0.0, 2.0], down_quat(0.0), [1, 0]]))
+    assert not r.ok and "outside the scene bounds" in r.reason and len(env.frames) == n
+    sideways = np.array([0.7071068, 0.0, 0.0, 0.7071068])  # approach axis along world y: the mount's singular pose
+    r = env.step(np.concatenate([[0.2, 0.0, 1.0], sideways, [1, 0]]))
+    assert not r.ok and "unreachable" in r.reason
+    assert np.allclose(env.tip_pose(), before, atol=1e-4)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros(8))
+
+
+def test_lift_over_when_the_straight_path_collides(drawer_env):
+    env = drawer_env
+    cab = env.handles["cabinet"]
+    R, o = cab["R"], cab["origin"]
+    q = down_quat(0.0)
+    # From in front of the cabinet, low, to behind it at the same height: straight through the carcass.
+    a = o + R @ np.array([0.30, 0.0, 0.12])
+    b = o + R @ np.array([-0.28, 0.0, 0.12])
+    r = env.step(Action(a, q, True, True))
+    assert r.ok
+    path = plan(env.sim, env.robot, Action(b, q, True, False))
+    assert len(path) == 4 and path[1][2] > 0.752 + 0.37  # up over the cabinet top, across, down
+    assert len(plan(env.sim, env.robot, Action(b, q, True, True))) == 2  # ignoring collisions: straight
+    inside = o + R @ np.array([0.0, 0.0, 0.2])
+    with pytest.raises(PlanningError, match="collides"):
+        plan(env.sim, env.robot, Action(inside, q, True, False))
