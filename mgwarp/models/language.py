@@ -18,10 +18,35 @@ from pathlib import Path
 import torch
 
 
+def _pin_hf_kernels_package() -> None:
+    """transformers imports a top-level package named ``kernels`` (Hugging Face's). When the mgwarp checkout's root is on
+    ``sys.path`` (``python -m pytest`` or ``python -c`` from the repo root), its ``kernels/`` directory (installed as
+    ``mgwarp.kernels``) would shadow it; import the installed distribution's package by file location first."""
+    import importlib.metadata
+    import importlib.util
+    import sys
+
+    spec = importlib.util.find_spec("kernels") if "kernels" not in sys.modules else None
+    if spec is None or spec.origin is None or Path(spec.origin).resolve() != (Path(__file__).resolve().parents[2] / "kernels" / "__init__.py"):
+        return
+    try:
+        init = Path(str(importlib.metadata.distribution("kernels").locate_file("kernels/__init__.py")))
+    except importlib.metadata.PackageNotFoundError:
+        return
+    if init.is_file():
+        real = importlib.util.spec_from_file_location("kernels", init, submodule_search_locations=[str(init.parent)])
+        mod = importlib.util.module_from_spec(real)
+        sys.modules["kernels"] = mod
+        real.loader.exec_module(mod)
+
+
 def _offline_transformers():
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    _pin_hf_kernels_package()
     import transformers
+
+    transformers.utils.logging.disable_progress_bar()
 
     transformers.logging.set_verbosity_error()
     return transformers

@@ -1,8 +1,8 @@
 """Semantic teacher: a frozen pretrained image encoder whose feature maps the Gaussians' semantic channels distil (L_sem).
 
 As the official code does with Stable Diffusion features: the teacher's feature map of a supervision view is upsampled to the view's
-size and reduced *per image* to ``model.semantic_channels`` (3) channels by PCA (exact, deterministic: eigenvectors of the channel
-covariance, sign fixed so each component's largest-magnitude loading is positive). Maps are computed once per (episode, frame, view)
+size and reduced *per image* to ``model.semantic_channels`` (3) channels by PCA (deterministic: the top eigenvectors of the channel
+covariance by subspace iteration, sign fixed so each component's largest-magnitude loading is positive). Maps are computed once per (episode, frame, view)
 and cached (:class:`TeacherCache`).
 
 ``model.semantic_teacher`` picks the encoder:
@@ -169,6 +169,20 @@ def make_teacher(name: str) -> nn.Module:
     raise ValueError(f"model.semantic_teacher: expected 'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>', got {name!r}")
 
 
+def top_eigenvectors(cov: torch.Tensor, k: int, iters: int = 150) -> torch.Tensor:
+    """Top-k eigenvectors [C, k] of a symmetric PSD matrix by subspace iteration from a fixed start (deterministic), then a
+    Rayleigh-Ritz step. (A full ``eigh`` of the C x C covariance is slow with this CPU LAPACK; k + 4 vectors converge fast.)"""
+    C = cov.shape[0]
+    m = min(C, k + 4)
+    g = torch.Generator().manual_seed(0)  # own generator: the global RNG is untouched
+    Q = torch.linalg.qr(torch.randn(C, m, generator=g, dtype=cov.dtype))[0]
+    A = cov / cov.diagonal().sum().clamp(min=1e-30)
+    for _ in range(iters):
+        Q = torch.linalg.qr(A @ Q)[0]
+    w, U = torch.linalg.eigh(Q.T @ A @ Q)
+    return (Q @ U)[:, -k:].flip(-1)
+
+
 def pca_reduce(features: torch.Tensor, k: int) -> torch.Tensor:
     """Per-image PCA: [C, H, W] -> [k, H, W] (projections on the top-k principal components of the pixels' features)."""
     C, H, W = features.shape
@@ -177,8 +191,7 @@ def pca_reduce(features: torch.Tensor, k: int) -> torch.Tensor:
     X = features.reshape(C, -1).T.double()
     X = X - X.mean(0, keepdim=True)
     cov = X.T @ X / max(1, X.shape[0] - 1)
-    _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues
-    V = vecs[:, -k:].flip(-1)
+    V = top_eigenvectors(cov, k)
     sign = torch.sign(V.gather(0, V.abs().argmax(0, keepdim=True)))
     V = V * torch.where(sign == 0, torch.ones_like(sign), sign)
     return (X @ V).T.reshape(k, H, W).float()
@@ -200,9 +213,11 @@ class TeacherCache:
         missing = [i for i, k in enumerate(keys) if k not in self._cache]
         if missing:
             dev = next(iter(self.teacher.buffers())).device
-            feats = self.teacher(images[missing].to(dev))
-            for j, i in enumerate(missing):
-                self._cache[keys[i]] = pca_reduce(feats[j], self.channels).half().cpu()
+            for i in missing:
+                # one image per call: a map must not depend on which other images happened to miss the cache with it
+                # (batched convolutions round differently), or a resumed run would diverge from an uninterrupted one
+                feats = self.teacher(images[i : i + 1].to(dev))[0]
+                self._cache[keys[i]] = pca_reduce(feats, self.channels).half().cpu()
                 while len(self._cache) > self.max_entries:
                     self._cache.popitem(last=False)
         return torch.stack([self._cache[k] for k in keys]).float().to(images.device)

@@ -1,0 +1,192 @@
+"""Dataset construction, schedule, checkpoints, a short overfit, resume determinism and an interrupted + resumed run."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mgwarp.config import load_experiment
+from mgwarp.data.dataset import DemoDataset, StepSampler, build_samples, find_episodes, proprioception
+from mgwarp.data.fixture import write_fixture_demos
+from mgwarp.runs import create_run_dir
+
+TASKS = ["open_drawer", "slide_block"]
+TINY = [
+    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
+    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
+    "model.regressor_blocks=1", "data.image_size=16", "data.supervision_views=3", "data.train_episodes=1", "train.workers=0",
+    "train.batch_size=2", "tasks=[open_drawer,slide_block]",
+]
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demos")
+    write_fixture_demos(root, TASKS, episodes=1, image_size=16, views=3)
+    return root
+
+
+def exp_for(demos, tmp_path, *extra):
+    return load_experiment("quick", TINY + [f"data.root={demos}", f"run_root={tmp_path / 'runs'}", *extra])
+
+
+def test_sample_construction_official_walk():
+    # keyframes 12, 25, 39 in a 40-frame demo; starts 0, 10, 20, 30
+    s = build_samples(np.array([12, 25, 39]), 40, 10)
+    assert s[:3] == [(0, 0, 12, 0), (12, 1, 25, 1), (25, 2, 38, 2)]  # the last keyframe's next obs is the frame before it
+    assert s[3:6] == [(10, 0, 12, 0), (12, 1, 25, 1), (25, 2, 38, 2)]
+    assert s[6:] == [(20, 1, 25, 0), (25, 2, 38, 1), (30, 2, 38, 0)]
+    p = proprioception(1.0, [0.05, -0.01], 0, 25)
+    assert np.allclose(p, [1.0, 0.04, 0.0, 1.0]) and np.isclose(proprioception(0.0, [0, 0], 24, 25)[3], -1.0)
+
+
+def test_dataset_items_and_sampler(demos):
+    ds = DemoDataset(find_episodes(demos, "train", TASKS, 1), 10, 25, 16)
+    assert len(ds.task_samples) == 2 and len(ds) == sum(len(t) for t in ds.task_samples)
+    s = StepSampler(ds, 2, seed=0, start=0, stop=5, views=3)
+    batches = list(s)
+    assert len(batches) == 5 and batches == list(StepSampler(ds, 2, 0, 0, 5, 3))  # deterministic per step
+    assert batches[3] == StepSampler(ds, 2, 0, 3, 5, 3).batch(3)  # ... and independent of where iteration started
+    it = ds[batches[0][0]]
+    assert it["front_rgb"].shape == (16, 16, 3) and it["front_rgb"].dtype == np.uint8 and it["front_depth"].max() > 0.5
+    assert it["cur_rgb"].shape == (16, 16, 3) and bool(it["has_cur"]) and it["action"].shape == (9,)
+    assert it["proprio"].shape == (4,) and isinstance(it["instruction"], str)
+    ref = ds.samples[batches[0][0][0]]
+    assert np.allclose(it["action"][:3], ds._file(ref.episode)["keyframes/action"][ref.keyframe][:3])
+
+
+def test_missing_demos_say_how_to_make_them(tmp_path):
+    with pytest.raises(FileNotFoundError, match="mg generate-demos"):
+        find_episodes(tmp_path, "train", TASKS, 2)
+    from mgwarp.cli.app import app
+
+    r = CliRunner().invoke(app, ["train", "quick", f"data.root={tmp_path}", f"run_root={tmp_path / 'runs'}"])
+    assert r.exit_code == 2 and "demos missing" in r.stderr and "generate-demos" in r.stderr
+
+
+def test_lr_schedule():
+    from mgwarp.config import OptimConfig
+    from mgwarp.training.optim import lr_factor, make_optimizer, make_scheduler
+
+    assert lr_factor(0, 100, 10, "cosine") == pytest.approx(0.1) and lr_factor(9, 100, 10, "cosine") == pytest.approx(1.0)
+    assert lr_factor(55, 100, 10, "cosine") == pytest.approx(0.5) and lr_factor(100, 100, 10, "cosine") == pytest.approx(0.0)
+    assert lr_factor(50, 100, 10, "constant") == 1.0
+    p = torch.nn.Parameter(torch.zeros(3))
+    opt = make_optimizer([p], OptimConfig())
+    assert type(opt).__name__ == "Lamb" and opt.defaults["lr"] == 5e-4 and opt.defaults["weight_decay"] == 1e-6
+    sch = make_scheduler(opt, OptimConfig(warmup_steps=4), 20)
+    assert opt.param_groups[0]["lr"] == pytest.approx(5e-4 / 4)
+    with pytest.raises(ValueError, match="optim.betas"):
+        make_optimizer([p], OptimConfig(betas=[0.9]))
+    del sch
+
+
+def test_checkpoint_round_trip_and_keep(demos, tmp_path):
+    from mgwarp.training.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+    from mgwarp.training.optim import make_optimizer, make_scheduler
+
+    exp = exp_for(demos, tmp_path)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4))
+    opt = make_optimizer(net.parameters(), exp.optim)
+    sch = make_scheduler(opt, exp.optim, 10)
+    for _ in range(3):
+        net(torch.randn(5, 3)).square().sum().backward()
+        opt.step()
+        sch.step()
+    for step in (1, 2, 3, 4):
+        save_checkpoint(tmp_path, step, net, opt, sch, keep=2)
+    files = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert files == ["last.safetensors", "step_0000003.safetensors", "step_0000004.safetensors"]  # no temporary leftovers
+    rng_before = torch.get_rng_state()
+    torch.rand(10)
+    net2 = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4))
+    opt2 = make_optimizer(net2.parameters(), exp.optim)
+    sch2 = make_scheduler(opt2, exp.optim, 10)
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.safetensors", net2, opt2, sch2) == 4
+    assert torch.equal(torch.get_rng_state(), rng_before)
+    for a, b in zip(net.state_dict().values(), net2.state_dict().values()):
+        assert torch.equal(a, b)
+    assert sch2.last_epoch == sch.last_epoch and opt2.state_dict()["state"][0]["step"] == opt.state_dict()["state"][0]["step"]
+    assert torch.equal(opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+    with pytest.raises(ValueError, match="does not match the model"):
+        load_checkpoint(tmp_path / "checkpoints" / "last.safetensors", torch.nn.Linear(2, 2))
+    (tmp_path / "x.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ")
+    with pytest.raises(ValueError, match="expected an mgwarp checkpoint"):
+        read_checkpoint(tmp_path / "x.safetensors")
+
+
+def _rows(run):
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_short_overfit_drives_action_and_geometry_losses_down(demos, tmp_path):
+    from mgwarp.training.trainer import Trainer
+
+    exp = exp_for(demos, tmp_path, "train.steps=100", "optim.lr=3e-3", "optim.schedule=constant", "train.augment.enabled=false",
+                  "loss.geo=1.0", "loss.sem=0.0", "loss.dyna=0.0", "train.log_every=1", "train.checkpoint_every=1000",
+                  "train.preview_every=1000")
+    run = create_run_dir(exp, ["test"])
+    tr = Trainer(exp, run)
+    assert tr.run()["status"] == "finished"
+    rows = _rows(run)
+    act = np.array([float(r["act"]) for r in rows])
+    geo = np.array([float(r["geo"]) for r in rows])
+    assert len(rows) == 100 and np.isfinite(act).all() and np.isfinite(geo).all()
+    assert act[-5:].mean() < 0.5 * act[:5].mean(), act
+    assert geo[-5:].mean() < 0.6 * geo[:5].mean(), geo
+
+
+def _final_state(tr):
+    return {k: v.clone() for k, v in tr.model.state_dict().items()}
+
+
+def test_interrupted_and_resumed_run_matches_uninterrupted(demos, tmp_path):
+    """SIGINT after step 3 of 6: the run checkpoints and stops; --resume finishes it; weights, optimizer and logs equal a straight run."""
+    from mgwarp.training.trainer import Trainer
+
+    common = ["train.steps=6", "train.log_every=1", "train.checkpoint_every=4", "train.preview_every=3", "train.dyna_warmup=2",
+              "loss.geo=0.5", "loss.sem=0.1", "loss.dyna=0.5", "model.dropout=0.1", "optim.warmup_steps=2"]
+    exp = exp_for(demos, tmp_path, *common)
+    straight_dir = create_run_dir(exp, ["test"])
+    straight = Trainer(exp, straight_dir)
+    straight.run()
+
+    run = create_run_dir(exp, ["test"])
+    first = Trainer(exp, run)
+
+    def interrupt(trainer, step):
+        if step == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends; the trainer finishes the step, checkpoints, stops
+
+    out = first.run(hook=interrupt)
+    assert out["status"] == "interrupted" and out["step"] == 3
+    assert (run / "checkpoints" / "step_0000003.safetensors").is_file()
+    assert (run / "previews" / "step_0000003.png").is_file()
+    del first
+
+    from mgwarp.cli.app import app
+
+    r = CliRunner().invoke(app, ["train", "ignored.yaml", "train.workers=1", "--resume", str(run)])  # workers change nothing
+    assert r.exit_code == 0, r.output + r.stderr
+    resumed = Trainer(exp, run, resume=True)
+    assert resumed.step == 6
+    a, b = _final_state(straight), _final_state(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k  # bit-exact on CPU
+    sa, sb = straight.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
+    for pid in sa:
+        for k, v in sa[pid].items():
+            assert torch.equal(torch.as_tensor(v), torch.as_tensor(sb[pid][k])), (pid, k)
+    ra, rb = _rows(straight_dir), _rows(run)
+    assert [r["step"] for r in rb] == [str(i) for i in range(1, 7)]
+    for x, y in zip(ra, rb):
+        assert all(x[k] == y[k] for k in ("loss", "act", "geo", "sem", "dyna", "lr")), (x, y)
+    assert ra[0]["dyna"] == "" and ra[2]["dyna"] != ""  # L_dyna off during the deformation warm-up
