@@ -1,0 +1,99 @@
+"""Demo generation: HDF5 round trip, determinism (bit for bit on CPU), resume after an interrupted run, mg inspect."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mgwarp.cli.app import app
+from mgwarp.data.episode import read_episode, write_episode
+from mgwarp.tasks.demos import plan_episode, record_episode
+
+SIZE, VIEWS = 32, 2
+
+
+@pytest.fixture(scope="module")
+def episode_pair():
+    v, s = plan_episode("slide_block", 7, 0, 0)
+    a, why = record_episode("slide_block", v, s, "train", image_size=SIZE, views=VIEWS)
+    assert a is not None, why
+    b, why = record_episode("slide_block", v, s, "train", image_size=SIZE, views=VIEWS)
+    assert b is not None, why
+    return a, b
+
+
+def test_episode_contents(episode_pair):
+    ep, _ = episode_pair
+    T = ep.num_frames
+    assert ep.success and ep.instruction.startswith("slide the block to ")
+    assert ep.cameras["front"].rgb.shape == (T, SIZE, SIZE, 3) and ep.cameras["front"].rgb.dtype == np.uint8
+    d = ep.cameras["front"].depth
+    assert d.shape == (T, SIZE, SIZE) and 0.5 < float(np.median(d[d > 0])) < 3.0
+    assert ep.keyframes[-1] == T - 1 and len(ep.keyframes) >= 3
+    assert set(ep.keyframes.tolist()) <= set(ep.view_frames.tolist())
+    assert set(range(0, T, 10)) <= set(ep.view_frames.tolist())
+    assert ep.view_rgb.shape == (len(ep.view_frames), VIEWS, SIZE, SIZE, 3)
+    # Keyframe actions are the gripper pose at the keyframes.
+    assert np.allclose(ep.actions[:, :7], ep.gripper_pose[ep.keyframes])
+    assert np.allclose(np.linalg.norm(ep.actions[:, 3:7], axis=1), 1.0, atol=1e-5)
+
+
+def test_determinism_bit_for_bit(episode_pair):
+    a, b = episode_pair
+    for name in ["gripper_pose", "joint_positions", "joint_velocities", "keyframes", "actions", "view_rgb", "view_depth"]:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.cameras["front"].rgb, b.cameras["front"].rgb)
+    assert np.array_equal(a.cameras["front"].depth, b.cameras["front"].depth)
+
+
+def test_hdf5_round_trip(episode_pair, tmp_path):
+    ep, _ = episode_pair
+    p = write_episode(tmp_path / "e.h5", ep)
+    r = read_episode(p)
+    assert (r.task, r.variation, r.seed, r.instruction, r.success) == (ep.task, ep.variation, ep.seed, ep.instruction, True)
+    assert np.array_equal(r.keyframes, ep.keyframes) and np.array_equal(r.actions, ep.actions)
+    assert np.array_equal(r.cameras["front"].rgb, ep.cameras["front"].rgb)
+    assert np.allclose(r.cameras["front"].depth, ep.cameras["front"].depth, atol=6e-4)
+    assert np.array_equal(r.view_rgb, ep.view_rgb) and np.array_equal(r.view_frames, ep.view_frames)
+
+
+def _config(tmp_path):
+    cfg = tmp_path / "exp.yaml"
+    cfg.write_text(f"tasks: [slide_block]\ndata:\n  image_size: {SIZE}\n  supervision_views: {VIEWS}\n")
+    return cfg
+
+
+def test_generate_resume_index_and_inspect(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "data"
+    cfg = _config(tmp_path)
+    args = ["generate-demos", "--config", str(cfg), "--tasks", "slide_block", "--out", str(out), "--seed", "3"]
+    r = runner.invoke(app, args + ["--episodes", "1"])
+    assert r.exit_code == 0, r.output
+    first = out / "train/slide_block/episode_0000.h5"
+    mtime = first.stat().st_mtime_ns
+    # An interrupted run leaves at most a hidden temporary file: it is not an episode and does not block the rerun.
+    (first.parent / ".episode_0001.h5.abc.tmp").write_bytes(b"partial")
+    r = runner.invoke(app, args + ["--episodes", "2"])
+    assert r.exit_code == 0, r.output
+    assert "1 already complete, 1 to build" in r.output
+    assert first.stat().st_mtime_ns == mtime
+    index = json.loads((out / "train/index.json").read_text())
+    files = [e["file"] for e in index["episodes"]]
+    assert files == ["slide_block/episode_0000.h5", "slide_block/episode_0001.h5"]
+    assert all(len(e["sha256"]) == 64 for e in index["episodes"])
+    sheet = tmp_path / "sheet.png"
+    r = runner.invoke(app, ["inspect", str(first), "--out", str(sheet)])
+    assert r.exit_code == 0, r.output
+    assert "keyframes" in r.output and sheet.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_bad_input_exits_2(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["generate-demos", "--tasks", "no_such_task", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "--tasks" in r.stderr
+    r = runner.invoke(app, ["generate-demos", "--tasks", "slide_block", "--split", "val", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "--split" in r.stderr
+    r = runner.invoke(app, ["inspect", str(tmp_path / "missing.h5")])
+    assert r.exit_code == 2 and "not found" in r.stderr
