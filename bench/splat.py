@@ -116,9 +116,12 @@ def ref_fns(data, grads):
             return rasterize_ref(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=SIZE, height=SIZE)
 
     def fwd_bwd():
+        # One view at a time: views are independent, and the dense graph of one view already holds ~16 GB.
         m, q, s, o, c, f = leaves
-        out = rasterize_ref(m, q, s, o, sh=c, features=f, viewmats=viewmats, Ks=Ks, width=SIZE, height=SIZE)
-        torch.autograd.backward(list(out), list(grads))
+        for v in range(viewmats.shape[0]):
+            out = rasterize_ref(m, q, s, o, sh=c, features=f, viewmats=viewmats[v : v + 1], Ks=Ks[v : v + 1],
+                                width=SIZE, height=SIZE)
+            torch.autograd.backward(list(out), [g_[v : v + 1] for g_ in grads])
 
     return fwd, fwd_bwd
 
@@ -240,6 +243,8 @@ def main(argv=None):
         g = torch.Generator().manual_seed(1)
         grads = [torch.randn(C, SIZE, SIZE, k, generator=g).to(device) for k in (3, 3, 1, 1)]
         impls = [("ours (mgwarp)", lambda: ours_fns(data, grads), reps, warm)]
+        if gpu:
+            impls.append(("ours, per-pixel atomic bwd", lambda: ours_fns(data, grads), reps, warm))
         if not gpu and not args.no_ref:
             impls.append(("dense torch ref", lambda: ref_fns(data, grads), args.ref_reps, 1))
         if gpu:
@@ -247,6 +252,7 @@ def main(argv=None):
             impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v) for v in range(C)], reps, warm))
         res = {}
         for label, make, r, w in impls:
+            kr.BACKWARD_MODE = "atomic" if "atomic" in label else None
             try:
                 fns = make()
                 if isinstance(fns, list):  # one call per view
@@ -260,6 +266,7 @@ def main(argv=None):
                 rows.append((C, label, tf, tb))
             except Exception as e:  # a missing or broken baseline is reported, not fatal
                 print(f"  skip {label} (C={C}): {type(e).__name__}: {str(e).splitlines()[0][:160]}")
+        kr.BACKWARD_MODE = None
         st, total = stage_breakdown(data, grads, run, reps, warm)
         print(f"C={C}: {total} tile intersections; stages (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
         if "dense torch ref" in res and "ours (mgwarp)" in res:
