@@ -6,8 +6,8 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4). The other six paper tasks (issue #5) plug
-into the same registry.
+Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar (issue #5). The other paper
+tasks of issue #5 plug into the same registry.
 """
 
 from __future__ import annotations
@@ -26,12 +26,13 @@ def register(cls: type) -> type:
 def _load() -> None:
     if _REGISTRY:
         return
+    from .close_jar import CloseJar
     from .open_drawer import OpenDrawer
     from .push_buttons import PushButtons
     from .slide_block import SlideBlock
     from .stack_blocks import StackBlocks
 
-    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks):
+    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar):
         register(cls)
 
 

@@ -1,0 +1,97 @@
+"""Issue #5 tasks (close_jar, ...): registry, variations and instructions, expert success over seeds covering distinct
+variations, success false at reset and before the expert's end, strictness of the success checks, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mgwarp.tasks import TaskEnv, get_task, list_tasks
+
+TASKS = {"close_jar": 20}
+INSTRUCTIONS = {
+    "close_jar": (0, "close the red jar"), }
+
+CASES = [
+    ("close_jar", 0, 1), ("close_jar", 7, 3), ("close_jar", 19, 4),
+]
+
+
+def test_registry_and_variation_counts():
+    assert set(list_tasks()) >= set(TASKS)
+    assert {n: get_task(n).variation_count for n in TASKS} == TASKS
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_instructions_and_sampler(name):
+    t = get_task(name)
+    texts = [t.instruction(v) for v in range(t.variation_count)]
+    assert len(set(texts)) == t.variation_count
+    v, text = INSTRUCTIONS[name]
+    assert t.instruction(v) == text
+    rng = np.random.default_rng(0)
+    assert {t.sample_variation(rng) for _ in range(400)} == set(range(t.variation_count))
+    with pytest.raises(ValueError, match="variation"):
+        t.instruction(t.variation_count)
+
+
+def _run(name, variation, seed, record=False):
+    """Run the expert; returns (env, success after each action)."""
+    env = TaskEnv(get_task(name), record=record)
+    env.reset(variation, seed)
+    assert not env.success(), f"{name} variation {variation} seed {seed}: success must be false at reset"
+    trace = []
+    for action in env.task.expert(env):
+        r = env.step(action)
+        assert r.ok, r.reason
+        trace.append(env.success())
+    return env, trace
+
+
+@pytest.mark.parametrize("name,variation,seed", CASES)
+def test_expert_solves(name, variation, seed):
+    env, trace = _run(name, variation, seed)
+    assert trace[-1], f"{name} variation {variation} seed {seed}: expert finished but success is false"
+    # Success comes only with the last actions (the release / the final push), never along the way.
+    assert not any(trace[: len(trace) - 2]), trace
+
+
+def test_close_jar_is_strict():
+    """A lid seated and screwed on the other jar is a failure (a seated lid not yet turned, or still held, fails in
+    test_expert_solves: success is false until the expert's last actions)."""
+    env = TaskEnv(get_task("close_jar"), record=False)
+    env.reset(3, 8)
+    h = env.handles
+    h["target"], h["distractor"] = h["distractor"], h["target"]  # the expert now closes the wrong jar
+    actions = env.task.expert(env)
+    states = []
+    for a in actions:
+        assert env.step(a).ok
+        states.append((env.task._seated(env, h["target"]), h["turn"]))
+    assert states[-1][0] and states[-1][1] < -math.radians(60)  # it did seat and screw the lid on that jar
+    seated_before_turn = [s for s in states if s[0]][0]
+    assert abs(seated_before_turn[1]) < math.radians(5)
+    h["target"], h["distractor"] = h["distractor"], h["target"]
+    h["turn"] = -math.pi  # even with a (fake) full turn recorded, the named jar has no lid on it
+    assert not env.success()
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_determinism(name):
+    """Two resets with one seed give the same scene and the same first expert actions' trajectory, bit for bit."""
+    runs = []
+    for _ in range(2):
+        env = TaskEnv(get_task(name))
+        env.reset(1, 77)
+        q0 = env.sim.body_q().copy()
+        for k, action in enumerate(env.task.expert(env)):
+            assert env.step(action).ok
+            if k == 2:
+                break
+        runs.append((q0, np.stack([f.body_q for f in env.frames])))
+    (a0, at), (b0, bt) = runs
+    assert np.array_equal(a0, b0)
+    assert at.shape == bt.shape and np.array_equal(at, bt)
+    other = TaskEnv(get_task(name))
+    other.reset(1, 78)
+    assert not np.allclose(other.sim.body_q(), a0)
