@@ -16,28 +16,28 @@ def register(app: typer.Typer) -> None:
     )
 
 
-def _demo_generator():
-    """The function ``mg generate-demos`` runs, when the tasks stage provides it (``mgwarp.tasks.generate_demos``)."""
-    try:
-        import mgwarp.tasks as tasks
-    except ImportError:
-        return None
-    return getattr(tasks, "generate_demos", None)
-
-
 def ensure_demos(exp) -> None:
-    """Training demos present, or made now by the demo stage, or a clear exit-2 error saying how to make them."""
+    """Training demos present, or made now by the demo stage (the function ``mg generate-demos`` runs), or a clear error."""
+    import tempfile
+
+    from mgwarp.config import dump_yaml
     from mgwarp.data.dataset import find_episodes
 
     try:
         find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
         return
     except FileNotFoundError as e:
-        gen = _demo_generator()
-        if gen is None:
+        try:
+            from .demos import generate_demos
+            from mgwarp.tasks.demos import generate_one  # noqa: F401  (the demo stage exists)
+        except ImportError:
             raise StageNotBuilt(f"mg train: {e}. (The demo generation stage, issue #4, is not built yet; nothing was trained.)") from None
         print(f"mg train: {e}; generating them now", file=sys.stderr)
-    gen(exp, split="train")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "experiment.yaml"
+        cfg.write_text(dump_yaml(exp))  # the resolved experiment, overrides included
+        generate_demos(config=cfg, tasks=",".join(exp.tasks), episodes=exp.data.train_episodes, split="train",
+                       out=Path(exp.data.root), seed=exp.data.seed, workers=exp.data.workers, cameras=None)
     find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
 
 
