@@ -6,7 +6,7 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar (issue #5). The other paper
+Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap (issue #5). The other paper
 tasks of issue #5 plug into the same registry.
 """
 
@@ -31,8 +31,9 @@ def _load() -> None:
     from .push_buttons import PushButtons
     from .slide_block import SlideBlock
     from .stack_blocks import StackBlocks
+    from .turn_tap import TurnTap
 
-    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar):
+    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap):
         register(cls)
 
 

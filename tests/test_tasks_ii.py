@@ -8,12 +8,15 @@ import pytest
 
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
 
-TASKS = {"close_jar": 20}
+TASKS = {"close_jar": 20, "turn_tap": 2}
 INSTRUCTIONS = {
-    "close_jar": (0, "close the red jar"), }
+    "close_jar": (0, "close the red jar"),
+    "turn_tap": (1, "turn right tap"),
+}
 
 CASES = [
     ("close_jar", 0, 1), ("close_jar", 7, 3), ("close_jar", 19, 4),
+    ("turn_tap", 0, 1), ("turn_tap", 1, 2),
 ]
 
 
@@ -74,6 +77,18 @@ def test_close_jar_is_strict():
     h["target"], h["distractor"] = h["distractor"], h["target"]
     h["turn"] = -math.pi  # even with a (fake) full turn recorded, the named jar has no lid on it
     assert not env.success()
+
+
+def test_turn_tap_wrong_handle_fails():
+    env = TaskEnv(get_task("turn_tap"), record=False)
+    env.reset(0, 5)
+    env.handles["side"] = "right"  # the expert turns the right tap instead of the named left one
+    for a in env.task.expert(env):
+        assert env.step(a).ok
+    assert env.success()  # ... which is success for "turn right tap"
+    env.handles["side"] = "left"
+    assert not env.success()
+    assert env.joint_position("tap_left") < math.radians(5)
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
