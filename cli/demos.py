@@ -33,7 +33,7 @@ def generate_demos(
     episodes: int = typer.Option(None, "--episodes", help="Episodes per task."),
     split: str = typer.Option("train", "--split", help="train or test."),
     out: Path = typer.Option(None, "--out", help="Dataset root directory."),
-    seed: int = typer.Option(None, "--seed", help="Base seed; episode k of a task uses a seed derived from it."),
+    seed: int = typer.Option(None, "--seed", help="Base seed (default data.seed for train, eval.seed for test); episode k of a task uses a seed derived from it and the split."),
     workers: int = typer.Option(None, "--workers", help="Worker processes."),
     cameras: str = typer.Option(None, "--cameras", help="Extra input cameras (left_shoulder,right_shoulder,wrist)."),
 ) -> None:
@@ -41,13 +41,10 @@ def generate_demos(
 
     from mgwarp.config import load_experiment
     from mgwarp.tasks import list_tasks
-    from mgwarp.tasks.demos import episode_path, generate_one, write_index
     from mgwarp.tasks.render import EXTRA_CAMERAS
 
     exp = load_experiment(config) if config is not None else load_experiment(None)
     d = exp.data
-    if split not in ("train", "test"):
-        raise ValueError(f"--split: expected train or test, got {split!r}")
     available = list_tasks()
     if tasks is None:
         task_names = [t for t in exp.tasks if t in available]
@@ -56,15 +53,9 @@ def generate_demos(
     else:
         task_names = _parse_tasks(tasks, available)
     n = episodes if episodes is not None else (d.train_episodes if split == "train" else d.test_episodes)
-    if n < 1:
-        raise ValueError(f"--episodes: expected at least 1, got {n}")
     root = Path(out) if out is not None else Path(d.root)
-    base = seed if seed is not None else d.seed
-    if base < 0:
-        raise ValueError(f"--seed: expected a non-negative integer, got {base}")
-    nw = workers if workers is not None else d.workers
-    if nw < 1:
-        raise ValueError(f"--workers: expected at least 1, got {nw}")
+    base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
+    nw = workers if workers is not None else d.workers  # generate() validates these before any work
     cams = ["front"] + [c for c in d.input_cameras if c != "front"]
     if cameras:
         for c in cameras.split(","):
@@ -73,32 +64,18 @@ def generate_demos(
                 raise ValueError(f"--cameras: expected names from {', '.join(EXTRA_CAMERAS)}, got {c!r}")
             if c not in cams:
                 cams.append(c)
-    jobs, skipped = [], 0
-    for t in task_names:
-        for k in range(n):
-            p = episode_path(root, split, t, k)
-            if p.is_file():
-                skipped += 1
-                continue
-            jobs.append({"task": t, "index": k, "base_seed": base, "split": split, "path": str(p), "image_size": d.image_size,
-                         "views": d.supervision_views, "cameras": cams, "sample_every": d.sample_every})
+    from mgwarp.tasks.demos import generate, missing_episodes
+
+    if split not in ("train", "test"):
+        raise ValueError(f"--split: expected train or test, got {split!r}")
+    todo = missing_episodes(root, split, task_names, max(n, 0))
     print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
-          f"-> {root / split}; {skipped} already complete, {len(jobs)} to build, {nw} worker(s)")
-    reports = []
+          f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, {nw} worker(s)")
     cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
     with Progress(*cols) as bar:
-        tid = bar.add_task("episodes", total=len(jobs))
-        if nw == 1 or len(jobs) <= 1:
-            for job in jobs:
-                reports.append(generate_one(job))
-                bar.advance(tid)
-        else:
-            import multiprocessing as mp
-
-            with mp.get_context("spawn").Pool(nw) as pool:
-                for r in pool.imap_unordered(generate_one, jobs):
-                    reports.append(r)
-                    bar.advance(tid)
+        tid = bar.add_task("episodes", total=todo)
+        reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
+                           progress=lambda done, total: bar.update(tid, completed=done))
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")
@@ -106,7 +83,7 @@ def generate_demos(
     phys = sum(r["timing"][0] for r in reports)
     rend = sum(r["timing"][1] for r in reports)
     wr = sum(r["timing"][2] for r in reports)
-    idx = write_index(root, split)
+    idx = root / split / "index.json"
     print(f"built {len(reports) - len(bad)} episode(s) (physics {phys:.1f}s, rendering {rend:.1f}s, writing {wr:.1f}s); index {idx}")
     if bad:
         for r in bad:

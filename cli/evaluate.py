@@ -22,11 +22,35 @@ def evaluate(
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated tasks (default: the run's tasks)."),
     episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: the config's eval.episodes)."),
     max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps)."),
-    seed: int = typer.Option(None, "--seed", help="Evaluation seed (default: eval.seed)."),
+    seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed); a new seed builds its own test split."),
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
-    video: bool = typer.Option(False, "--video", help="Write a video per episode."),
+    video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),
+    device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
 ) -> None:
-    not_built("eval", "closed-loop evaluation", 7)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.table import Table
+
+    from mgwarp.evaluation.evaluate import evaluate as run_eval
+    from mgwarp.runs import open_run_dir
+
+    run_dir = open_run_dir(run)
+    task_list = [t.strip() for t in tasks.split(",") if t.strip()] if tasks else None
+    console = Console()
+    with Progress(TextColumn("[bold]eval[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
+        tid = bar.add_task("eval", total=None)
+        summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
+                                    progress=lambda done, total: bar.update(tid, completed=done, total=total))
+    table = Table(title=f"success (%) — {run_dir} @ step {summary['checkpoint_step']}")
+    table.add_column("task")
+    table.add_column("success %", justify="right")
+    for t, v in summary["tasks"].items():
+        table.add_row(t, f"{v:.1f}")
+    for c, v in summary["categories"].items():
+        table.add_row(f"[{c}]", f"{v:.1f}", style="cyan")
+    table.add_row("Average", f"{summary['average']:.1f}", style="bold")
+    console.print(table)
+    console.print(f"episodes, tables and videos: {out_dir}")
 
 
 @guarded("ablate")

@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
+import os
+
 import torch
 import warp as wp
 
 _initialized = False
 
+# Quiet by default, for every Warp user in the process (kernels, Newton tasks, workers): warnings only, no init banner
+# or per-module load lines. MGWARP_WARP_VERBOSE=1 restores them.
+if not os.environ.get("MGWARP_WARP_VERBOSE"):
+    wp.config.log_level = 30
+
 
 def init() -> None:
-    """Initialise Warp once, quietly (init banner and module-load lines stay off unless MGWARP_WARP_VERBOSE is set)."""
+    """Initialise Warp once."""
     global _initialized
     if not _initialized:
-        import os
-
-        if not os.environ.get("MGWARP_WARP_VERBOSE"):
-            wp.config.log_level = 30  # warnings only: no init banner or per-module load lines
         wp.init()
         _initialized = True
 

@@ -32,8 +32,12 @@ from .scene import FRAME_DT
 MAX_ATTEMPTS = 5
 
 
-def derive_seed(base: int, task: str, index: int, attempt: int = 0) -> int:
-    return int(np.random.SeedSequence([int(base), zlib.crc32(task.encode()), int(index), int(attempt)]).generate_state(1)[0] & 0x7FFFFFFF)
+SPLIT_SALT = {"train": 0, "test": 1}  # train and test episodes of one base seed never coincide
+
+
+def derive_seed(base: int, task: str, index: int, attempt: int = 0, split: str = "train") -> int:
+    words = [int(base), zlib.crc32(task.encode()), int(index), int(attempt)] + ([SPLIT_SALT[split]] if split != "train" else [])
+    return int(np.random.SeedSequence(words).generate_state(1)[0] & 0x7FFFFFFF)
 
 
 @dataclass
@@ -121,11 +125,11 @@ def episode_path(root: Path, split: str, task: str, index: int) -> Path:
     return Path(root) / split / task / f"episode_{index:04d}.h5"
 
 
-def plan_episode(task_name: str, base_seed: int, index: int, attempt: int) -> tuple[int, int]:
+def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train") -> tuple[int, int]:
     """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only."""
     task = get_task(task_name)
-    v = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, index, 0)))
-    return v, derive_seed(base_seed, task_name, index, attempt)
+    v = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, index, 0, split)))
+    return v, derive_seed(base_seed, task_name, index, attempt, split)
 
 
 def generate_one(job: dict) -> dict:
@@ -134,7 +138,7 @@ def generate_one(job: dict) -> dict:
     path = Path(job["path"])
     failures = []
     for attempt in range(MAX_ATTEMPTS):
-        variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt)
+        variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"])
         ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
                                  job["sample_every"], timing)
         if ep is None:
@@ -149,8 +153,8 @@ def generate_one(job: dict) -> dict:
     return {"ok": False, "path": str(path), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
 
 
-def write_index(root: Path, split: str) -> Path:
-    """Rebuild ``<root>/<split>/index.json`` from the episode files present (checksums included)."""
+def write_index(root: Path, split: str, base_seed: int | None = None) -> Path:
+    """Rebuild ``<root>/<split>/index.json`` from the episode files present (checksums included), with the split's base seed."""
     from mgwarp.data.episode import read_episode
 
     d = Path(root) / split
@@ -163,5 +167,87 @@ def write_index(root: Path, split: str) -> Path:
             "sha256": file_sha256(p),
         })
     out = d / "index.json"
-    atomic_write_text(out, json.dumps({"split": split, "episodes": entries}, indent=1))
+    atomic_write_text(out, json.dumps({"split": split, "base_seed": base_seed, "episodes": entries}, indent=1))
     return out
+
+
+def generate(
+    tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
+    cameras: list[str], sample_every: int, progress=None,
+) -> list[dict]:
+    """Build the missing episodes 0..episodes-1 of each task under ``root/split`` (complete files are kept), then rewrite the
+    split's index. The one implementation behind ``mg generate-demos`` and the stages that produce missing demos.
+
+    ``progress(done, total)`` is called as episodes finish. Returns one plain-data report per built episode.
+    """
+    if split not in ("train", "test"):
+        raise ValueError(f"--split: expected train or test, got {split!r}")
+    if episodes < 1:
+        raise ValueError(f"--episodes: expected at least 1, got {episodes}")
+    if base_seed < 0:
+        raise ValueError(f"--seed: expected a non-negative integer, got {base_seed}")
+    if workers < 1:
+        raise ValueError(f"--workers: expected at least 1, got {workers}")
+    jobs = []
+    for t in tasks:
+        get_task(t)  # unknown names fail before any work
+        for k in range(episodes):
+            p = episode_path(root, split, t, k)
+            if not p.is_file():
+                jobs.append({"task": t, "index": k, "base_seed": base_seed, "split": split, "path": str(p), "image_size": image_size,
+                             "views": views, "cameras": list(cameras), "sample_every": sample_every})
+    stored = split_base_seed(root, split)
+    if stored is not None and stored != base_seed and any(episode_path(root, split, t, 0).is_file() for t in tasks):
+        raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
+    reports = []
+    if workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            reports.append(generate_one(job))
+            if progress:
+                progress(len(reports), len(jobs))
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            for r in pool.imap_unordered(generate_one, jobs):
+                reports.append(r)
+                if progress:
+                    progress(len(reports), len(jobs))
+    write_index(root, split, base_seed)
+    return reports
+
+
+def split_base_seed(root: Path, split: str) -> int | None:
+    """The base seed recorded in a split's index.json, or None when there is none."""
+    p = Path(root) / split / "index.json"
+    if not p.is_file():
+        return None
+    return json.loads(p.read_text()).get("base_seed")
+
+
+def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) -> int:
+    """How many of episodes 0..episodes-1 of each task are not on disk yet."""
+    return sum(not episode_path(root, split, t, k).is_file() for t in tasks for k in range(episodes))
+
+
+def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int | None = None, log=print) -> None:
+    """Produce the experiment's missing demos of ``split`` with the same code as ``mg generate-demos --config EXP``
+    (base seed ``data.seed`` for train, ``eval.seed`` for test).
+
+    Stages that need demos call this, so one experiment file runs end to end on a fresh checkout.
+    """
+    d = exp.data
+    tasks = tasks or exp.tasks
+    n = episodes if episodes is not None else (d.train_episodes if split == "train" else d.test_episodes)
+    root = Path(d.root)
+    todo = missing_episodes(root, split, tasks, n)
+    if not todo:
+        return
+    log(f"{todo} {split} demo(s) missing under {root / split}: generating them (as `mg generate-demos --split {split}` would)")
+    cams = ["front"] + [c for c in d.input_cameras if c != "front"]
+    seed = d.seed if split == "train" else exp.eval.seed
+    reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every)
+    bad = [r["path"] for r in reports if not r["ok"]]
+    if bad:
+        raise RuntimeError(f"demo generation failed after retries for: {', '.join(bad)}")
+

@@ -1,0 +1,255 @@
+"""Closed-loop evaluation: reset each stored test episode, then observe -> predict the keyframe action -> execute it in Newton.
+
+An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged) or
+after ``max_steps`` keyframe steps. Everything is deterministic: episodes reset from their stored (variation, seed), the
+policy runs in eval mode, CPU physics is bit-for-bit repeatable, and worker processes only split the episode list.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..config import Experiment, load_experiment
+from ..io import atomic_write_text
+from . import tables
+
+CATEGORY_OF = {t: c for c, ts in tables.CATEGORIES.items() for t in ts}
+
+
+@dataclass
+class EpisodeSpec:
+    task: str
+    index: int
+    variation: int
+    seed: int
+
+
+# ------------------------------------------------------------------------------------------------ test episodes
+
+
+def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True) -> list[EpisodeSpec]:
+    """(task, index, variation, seed) of the first ``episodes`` stored test episodes per task.
+
+    When the test split is missing or short, it is produced first through the demo generation code (as
+    ``mg generate-demos --split test`` would), so ``mg eval`` runs on a fresh checkout.
+    """
+    import h5py
+
+    from ..data.dataset import find_episodes
+
+    from mgwarp.tasks.demos import ensure_demos, split_base_seed
+
+    stored = split_base_seed(Path(exp.data.root), "test")
+    if stored is not None and stored != exp.eval.seed:
+        raise ValueError(f"--seed: the test split under {Path(exp.data.root) / 'test'} was built with base seed {stored}, "
+                         f"not eval.seed={exp.eval.seed}; build that split elsewhere (mg generate-demos --split test --seed "
+                         f"{exp.eval.seed} --out DIR) and train with data.root=DIR")
+    if generate:
+        ensure_demos(exp, "test", tasks, episodes)
+    files = find_episodes(exp.data.root, "test", tasks, episodes)
+    specs = []
+    for t in tasks:
+        for i, p in enumerate(files[t]):
+            with h5py.File(p, "r") as f:
+                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+    return specs
+
+
+# ------------------------------------------------------------------------------------------------ the policy
+
+
+class Policy:
+    """A trained agent on one device: front RGB-D + proprio + instruction -> RLBench action [9]."""
+
+    def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
+        from ..models.agent import ManiGaussianAgent
+        from ..models.language import make_language_encoder
+        from ..training.checkpoint import load_checkpoint
+        from ..training.trainer import resolve_device
+
+        self.exp = load_experiment(run_dir / "config.yaml")
+        self.device = resolve_device(device)
+        self.path = checkpoint_path(run_dir, ckpt)
+        self.language = make_language_encoder(self.exp.model.language_encoder, self.exp.model.language_tokens)
+        self.model = ManiGaussianAgent(self.exp, self.language.dim).to(self.device)
+        self.step = load_checkpoint(self.path, self.model, restore_rng=False)
+        self.model.eval()
+        self._lang: dict[str, torch.Tensor] = {}
+
+    @torch.no_grad()
+    def act(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray, proprio: np.ndarray, instruction: str) -> np.ndarray:
+        from ..kernels import invert_rigid, lift_points
+        from ..kernels.voxelize import voxelize
+        from ..training.actions import decode_action
+
+        exp, dev = self.exp, self.device
+        if instruction not in self._lang:
+            self._lang[instruction] = self.language.encode([instruction]).to(dev)
+        d = torch.as_tensor(depth, dtype=torch.float32, device=dev)[None]
+        c = torch.as_tensor(rgb, dtype=torch.float32, device=dev)[None] / 127.5 - 1.0  # as in training
+        lifted = lift_points(d, torch.as_tensor(K, dtype=torch.float32, device=dev)[None], torch.as_tensor(invert_rigid(viewmat), dtype=torch.float32, device=dev)[None], rgb=c)
+        vox = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
+        rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
+        return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
+
+
+def checkpoint_path(run_dir: Path, ckpt: str) -> Path:
+    d = Path(run_dir) / "checkpoints"
+    if ckpt in ("last", "best"):
+        p = d / "last.safetensors"  # training keeps no validation split, so the best checkpoint is the last one
+    elif ckpt.isdigit():
+        p = d / f"step_{int(ckpt):07d}.safetensors"
+    else:
+        raise ValueError(f"--ckpt: expected last, best or a step number, got {ckpt!r}")
+    if not p.is_file():
+        have = sorted(x.name for x in d.glob("*.safetensors")) if d.is_dir() else []
+        raise FileNotFoundError(f"checkpoint not found: {p} (available: {', '.join(have) or 'none'})")
+    return p
+
+
+# ------------------------------------------------------------------------------------------------ one episode
+
+
+def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None) -> dict:
+    """Evaluate one episode; returns its JSON record."""
+    from mgwarp.kernels.camera import front_camera
+    from mgwarp.tasks import TaskEnv, get_task
+    from mgwarp.tasks.render import Renderer
+
+    from ..data.dataset import proprioception
+
+    exp = policy.exp
+    size = exp.data.image_size
+    t0 = time.perf_counter()
+    env = TaskEnv(get_task(spec.task), record=False)
+    env.reset(spec.variation, spec.seed)
+    renderer = Renderer(env.sim.model, size)
+    V, K = front_camera(size)
+    record = {**spec.__dict__, "category": CATEGORY_OF.get(spec.task, ""), "instruction": env.instruction}
+    success, reason, steps, actions, frames = False, "max steps reached", 0, [], []
+    for step in range(max_steps):
+        rgb, depth = renderer.render(env.sim.state, V, K)
+        proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
+        action = policy.act(rgb[0], depth[0], K, V, proprio, env.instruction)
+        actions.append([round(float(x), 6) for x in action])
+        if video_dir is not None:
+            frames.append(_mark_target(rgb[0], action[:3], V, K))
+        steps = step + 1
+        try:
+            r = env.step(action)
+        except Exception as e:  # a physics blow-up or solver error ends this episode only
+            success, reason = False, f"physics error: {type(e).__name__}: {e}"
+            break
+        if not r.ok:
+            success, reason = False, f"planning failure: {r.reason}"
+            break
+        if not np.all(np.isfinite(env.sim.body_q())):
+            success, reason = False, "physics error: non-finite body state"
+            break
+        if env.success():
+            success, reason = True, "success"
+            break
+    record.update(success=bool(success), reason=reason, steps=steps, actions=actions, seconds=round(time.perf_counter() - t0, 3))
+    if video_dir is not None and frames:
+        rgb, _ = renderer.render(env.sim.state, V, K)
+        frames.append(rgb[0])
+        record["video"] = str(_write_gif(video_dir / f"{spec.task}_{spec.index:04d}.gif", frames))
+    return record
+
+
+def _mark_target(rgb: np.ndarray, xyz: np.ndarray, V: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The front image with a red cross at the predicted target position."""
+    img = rgb.copy()
+    p = V[:3, :3] @ np.asarray(xyz, np.float64) + V[:3, 3]
+    if p[2] <= 0:
+        return img
+    u, v = int(K[0, 0] * p[0] / p[2] + K[0, 2]), int(K[1, 1] * p[1] / p[2] + K[1, 2])
+    H, W = img.shape[:2]
+    r = max(2, W // 32)
+    for k in range(-r, r + 1):
+        for x, y in ((u + k, v), (u, v + k)):
+            if 0 <= x < W and 0 <= y < H:
+                img[y, x] = (255, 0, 0)
+    return img
+
+
+def _write_gif(path: Path, frames: list[np.ndarray]) -> Path:
+    from PIL import Image
+
+    from ..io import atomic_path
+
+    with atomic_path(path) as tmp:
+        ims = [Image.fromarray(f).resize((256, 256), Image.NEAREST) for f in frames]
+        ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:], duration=600, loop=0)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ many episodes
+
+
+def _worker(args) -> list[dict]:
+    run_dir, ckpt, specs, max_steps, video_dir = args
+    torch.set_num_threads(1)
+    policy = Policy(Path(run_dir), ckpt, "cpu")
+    return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
+
+
+def evaluate(
+    run_dir: str | Path,
+    ckpt: str = "last",
+    tasks: list[str] | None = None,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+    workers: int | None = None,
+    video: bool | None = None,
+    device: str | None = None,
+    seed: int | None = None,
+    progress=None,
+) -> tuple[dict, Path]:
+    """Evaluate a run's checkpoint; writes ``<run>/eval/<ckpt>/`` (episodes.jsonl, summary.json, success.md/.csv) and
+    returns (summary, that directory). ``progress(done, total)`` is called after each episode."""
+    run_dir = Path(run_dir)
+    exp = load_experiment(run_dir / "config.yaml", [f"eval.seed={seed}"] if seed is not None else [])
+    tasks = tasks or exp.tasks
+    episodes = episodes if episodes is not None else exp.eval.episodes
+    max_steps = max_steps if max_steps is not None else exp.eval.max_steps
+    workers = workers if workers is not None else exp.eval.workers
+    video = exp.eval.video if video is None else video
+    if episodes < 1 or max_steps < 1 or workers < 1:
+        raise ValueError(f"--episodes/--max-steps/--workers: expected >= 1, got {episodes}/{max_steps}/{workers}")
+    out_dir = run_dir / "eval" / ckpt
+    video_dir = out_dir / "videos" if video else None
+    policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
+    specs = stored_test_episodes(exp, tasks, episodes)
+    records: list[dict] = []
+    if workers == 1 or policy.device.type == "cuda":
+        for s in specs:
+            records.append(run_episode(policy, s, max_steps, video_dir))
+            if progress:
+                progress(len(records), len(specs))
+    else:
+        chunks = [[s.__dict__ for s in specs[w::workers]] for w in range(workers)]
+        jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None) for c in chunks if c]
+        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+            for part in pool.imap_unordered(_worker, jobs):
+                records.extend(part)
+                if progress:
+                    progress(len(records), len(specs))
+    order = {(s.task, s.index): i for i, s in enumerate(specs)}
+    records.sort(key=lambda r: order[(r["task"], r["index"])])
+    summary = tables.summarize(records)
+    summary.update(run=str(run_dir), checkpoint=str(policy.path), checkpoint_step=policy.step, max_steps=max_steps)
+    atomic_write_text(out_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in records))
+    atomic_write_text(out_dir / "summary.json", tables.to_json(summary))
+    rows, cols = tables.summary_rows(summary)
+    atomic_write_text(out_dir / "success.md", tables.to_markdown(rows, cols))
+    atomic_write_text(out_dir / "success.csv", tables.to_csv(rows, cols))
+    return summary, out_dir
