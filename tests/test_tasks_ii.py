@@ -8,15 +8,17 @@ import pytest
 
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
 
-TASKS = {"close_jar": 20, "turn_tap": 2}
+TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2}
 INSTRUCTIONS = {
     "close_jar": (0, "close the red jar"),
     "turn_tap": (1, "turn right tap"),
+    "meat_off_grill": (0, "take the chicken off the grill"),
 }
 
 CASES = [
     ("close_jar", 0, 1), ("close_jar", 7, 3), ("close_jar", 19, 4),
     ("turn_tap", 0, 1), ("turn_tap", 1, 2),
+    ("meat_off_grill", 0, 1), ("meat_off_grill", 1, 2),
 ]
 
 
@@ -89,6 +91,17 @@ def test_turn_tap_wrong_handle_fails():
     env.handles["side"] = "left"
     assert not env.success()
     assert env.joint_position("tap_left") < math.radians(5)
+
+
+def test_meat_off_grill_wrong_item_fails():
+    env = TaskEnv(get_task("meat_off_grill"), record=False)
+    env.reset(1, 6)
+    env.handles["item"] = "chicken"  # the expert takes the chicken although the steak is named
+    for a in env.task.expert(env):
+        assert env.step(a).ok
+    assert env.success()
+    env.handles["item"] = "steak"
+    assert not env.success()
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
