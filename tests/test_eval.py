@@ -1,0 +1,71 @@
+"""Closed-loop evaluation of a tiny trained checkpoint in Newton: tables written, two evals identical, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from mgwarp.config import load_experiment
+from mgwarp.data.fixture import write_fixture_demos
+from mgwarp.runs import create_run_dir
+
+TINY = [
+    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
+    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
+    "model.regressor_blocks=1", "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.test_episodes=1",
+    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
+    "eval.episodes=1", "eval.max_steps=2",
+]
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    from mgwarp.training.trainer import Trainer
+
+    root = tmp_path_factory.mktemp("eval")
+    write_fixture_demos(root / "data", ["open_drawer"], episodes=1, image_size=16, views=2)  # training data only
+    exp = load_experiment("quick", TINY + [f"data.root={root / 'data'}", f"run_root={root / 'runs'}"])
+    run = create_run_dir(exp, ["test"])
+    assert Trainer(exp, run).run()["status"] == "finished"
+    return run
+
+
+def _records(out_dir):
+    recs = [json.loads(line) for line in (out_dir / "episodes.jsonl").read_text().splitlines()]
+    for r in recs:
+        r.pop("seconds")  # wall time may differ between runs, and the video path exists only with --video
+        r.pop("video", None)
+    return recs
+
+
+def test_eval_writes_tables_and_repeats_exactly(trained_run):
+    from mgwarp.evaluation.evaluate import evaluate
+
+    summary, out = evaluate(trained_run, video=True)  # builds the missing Newton test split first
+    assert (trained_run.parent.parent.parent / "data" / "test" / "open_drawer" / "episode_0000.h5").is_file()
+    for name in ("episodes.jsonl", "summary.json", "success.md", "success.csv"):
+        assert (out / name).is_file()
+    recs = _records(out)
+    assert len(recs) == 1 and recs[0]["task"] == "open_drawer" and recs[0]["category"] == "Occlusion"
+    assert 1 <= recs[0]["steps"] <= 2 and recs[0]["reason"]
+    assert all(len(a) == 9 for a in recs[0]["actions"])
+    assert summary["checkpoint_step"] == 2 and set(summary["tasks"]) == {"open_drawer"}
+    assert "| Average |" in (out / "success.md").read_text()
+    assert (out / "videos" / "open_drawer_0000.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    first = _records(out)
+    summary2, _ = evaluate(trained_run, video=False)
+    assert _records(out) == first and summary2["average"] == summary["average"]
+
+
+def test_eval_cli_and_errors(trained_run):
+    from mgwarp.cli.app import app
+
+    r = CliRunner().invoke(app, ["eval", str(trained_run), "--ckpt", "99"])
+    assert r.exit_code == 2 and "checkpoint not found" in r.stderr and "step_0000002" in r.stderr
+    r = CliRunner().invoke(app, ["eval", str(trained_run.parent)])
+    assert r.exit_code == 2 and "not a run directory" in r.stderr
+    r = CliRunner().invoke(app, ["eval", str(trained_run), "--ckpt", "best"])
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "Average" in r.output
