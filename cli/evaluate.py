@@ -68,7 +68,36 @@ def ablate(
 def render(
     run: Path = typer.Argument(..., help="Run directory written by mg train."),
     episode: Path = typer.Option(..., "--episode", help="Episode HDF5 file."),
-    views: str = typer.Option(None, "--views", help="Comma-separated supervision view indices."),
-    out: Path = typer.Option(None, "--out", help="Output directory."),
+    views: str = typer.Option(None, "--views", help="Comma-separated supervision view indices (default: up to 4 spread over the episode's views)."),
+    out: Path = typer.Option(None, "--out", help="Output directory (default: RUN/render/<episode name>/)."),
+    ckpt: str = typer.Option("last", "--ckpt", help="last, best, or a step number."),
+    device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
 ) -> None:
-    not_built("render", "render", 7)
+    from rich.console import Console
+    from rich.table import Table
+
+    from mgwarp.evaluation.render import render_episode
+    from mgwarp.runs import open_run_dir
+
+    run_dir = open_run_dir(run)
+    view_list = None
+    if views is not None:
+        try:
+            view_list = [int(v) for v in views.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--views: expected comma-separated view indices, got {views!r}") from None
+        if not view_list:
+            raise ValueError(f"--views: expected at least one view index, got {views!r}")
+    result = render_episode(run_dir, episode, ckpt, view_list, out, device)
+    console = Console()
+    table = Table(title=f"PSNR (dB) — {Path(result['episode']).name} @ step {result['checkpoint_step']}")
+    for col, just in (("keyframe", "right"), ("frames", "right"), ("view", "right"), ("current", "right"), ("future", "right")):
+        table.add_column(col, justify=just)
+    for r in result["keyframes"]:
+        for v in result["views"]:
+            p = r["psnr"][str(v)]
+            table.add_row(str(r["keyframe"]), f"{r['obs_frame']}->{r['next_frame']}", str(v), f"{p['current']:.2f}", f"{p['future']:.2f}")
+    m = result["mean_psnr"]
+    table.add_row("mean", "", "", f"{m['current']:.2f}", f"{m['future']:.2f}", style="bold")
+    console.print(table)
+    console.print(f"images (one per keyframe, contact_sheet.png) and psnr.json/psnr.csv: {result['out_dir']}", soft_wrap=True)
