@@ -55,13 +55,36 @@ def evaluate(
 
 @guarded("ablate")
 def ablate(
-    losses: str = typer.Option("geo,sem,dyna", "--losses", help="Loss terms to ablate, comma-separated."),
+    overrides: list[str] = typer.Argument(None, help="Dotted overrides applied to every variant, e.g. train.steps=2000."),
+    losses: str = typer.Option("geo,sem,dyna", "--losses", help="Loss terms to ablate, comma-separated (first term is the base)."),
     config: str = typer.Option("manigaussian", "--config", help="Experiment YAML file or shipped name."),
-    seeds: str = typer.Option("0", "--seeds", help="Comma-separated training seeds."),
+    seeds: str = typer.Option("0", "--seeds", help="Comma-separated training seeds (train.seed); mean ± std over them."),
     workers: int = typer.Option(1, "--workers", help="Variants trained at once."),
-    backend: str = typer.Option("local", "--backend", help="local or ray."),
+    backend: str = typer.Option("local", "--backend", help="local (processes) or ray (Ray tasks)."),
+    address: str = typer.Option(None, "--address", help="Ray cluster address (default: start a local one)."),
 ) -> None:
-    not_built("ablate", "ablation", 7)
+    from rich.console import Console
+    from rich.table import Table
+
+    from mgwarp.evaluation import ablate as ab
+    from mgwarp.evaluation import tables
+
+    loss_list, seed_list = ab.parse_losses(losses), ab.parse_seeds(seeds)
+    console = Console()
+    try:
+        rows, root = ab.run_sweep(config, overrides or [], loss_list, seed_list, workers, backend, address,
+                                  progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"))
+    except KeyboardInterrupt as e:
+        console.print(f"mg ablate: {e or 'interrupted'}; run the same command again to resume")
+        raise typer.Exit(130) from None
+    table = Table(title=f"Table 2 — {root}")
+    cols = ["variant", *loss_list, *tables.CATEGORIES, "Average"]
+    for col in cols:
+        table.add_column(col, justify="left" if col == "variant" else "center")
+    for r in rows:
+        table.add_row(*[tables.cell(r.get(col, "")) for col in cols])
+    console.print(table)
+    console.print(f"tables (md, csv, json) and bar plot: {root}/table2.*")
 
 
 @guarded("render")

@@ -46,6 +46,7 @@ optim:
   schedule: cosine
   warmup_steps: 3000
 train:
+  seed: 0
   steps: 100000
   batch_size: 2
   dyna_warmup: 3000

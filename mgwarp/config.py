@@ -104,6 +104,7 @@ class AugmentConfig:
 
 @dataclass
 class TrainConfig:
+    seed: int = 0  # initialisation, sample order and augmentation (demos use data.seed); mg ablate --seeds sets it
     steps: int = 100000
     batch_size: int = 2
     dyna_warmup: int = 3000  # deformation predictor frozen (L_dyna off) for these iterations
@@ -300,10 +301,11 @@ def validate(exp: Experiment) -> None:
         ("train.steps", exp.train.steps),
         ("train.batch_size", exp.train.batch_size),
         ("eval.episodes", exp.eval.episodes),
-        ("eval.max_steps", exp.eval.max_steps),
     ]:
         if v < 1:
             raise ConfigError(f"{key}: expected an integer >= 1, got {v}")
+    if exp.eval.max_steps < 2:  # it also scales the proprioception's time channel, which needs two ends
+        raise ConfigError(f"eval.max_steps: expected an integer >= 2, got {exp.eval.max_steps}")
     if exp.model.voxel_size % exp.model.patch_size:
         raise ConfigError(f"model.patch_size: expected a divisor of model.voxel_size={exp.model.voxel_size}, got {exp.model.patch_size}")
     for key in ("geo", "sem", "dyna"):

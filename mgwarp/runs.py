@@ -38,7 +38,13 @@ def create_run_dir(exp: Experiment, argv: list[str] | None = None, now: _dt.date
     while run.exists():  # two runs in one second get distinct directories, never a shared one
         run = base / f"{stamp}-{k}"
         k += 1
-    run.mkdir(parents=True)
+    return create_run_dir_at(run, exp, argv)
+
+
+def create_run_dir_at(run: Path, exp: Experiment, argv: list[str] | None = None) -> Path:
+    """Make run directory ``run`` (which must not exist yet) and record config.yaml, command.txt and git.txt in it."""
+    run = Path(run)
+    run.mkdir(parents=True)  # FileExistsError for an existing run: never overwritten
     atomic_write_text(run / "config.yaml", dump_yaml(exp))
     atomic_write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
     atomic_write_text(run / "git.txt", git_revision() + "\n")
@@ -61,4 +67,4 @@ def latest_run(exp: Experiment) -> Path | None:
     return runs[-1] if runs else None
 
 
-__all__ = ["create_run_dir", "git_revision", "latest_run", "open_run_dir"]
+__all__ = ["create_run_dir", "create_run_dir_at", "git_revision", "latest_run", "open_run_dir"]

@@ -109,7 +109,7 @@ def table2(results: dict[str, list[dict]], losses: list[str]) -> list[dict]:
     return rows
 
 
-def _cell(v) -> str:
+def cell(v) -> str:
     if isinstance(v, bool):
         return "✓" if v else "–"
     if isinstance(v, tuple):
@@ -123,7 +123,7 @@ def _cell(v) -> str:
 def to_markdown(rows: list[dict], columns: list[str]) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "|".join(" --- " for _ in columns) + "|"]
     for r in rows:
-        lines.append("| " + " | ".join(_cell(r.get(c, "")) for c in columns) + " |")
+        lines.append("| " + " | ".join(cell(r.get(c, "")) for c in columns) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -79,7 +79,7 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         c2w = invert_rigid(batch["front_viewmat"].to(dev, torch.float32))
         lifted = lift_points(depth, batch["front_K"].to(dev, torch.float32), c2w, rgb=rgb)
         aug = exp.train.augment
-        rng = np.random.default_rng([exp.data.seed, step, 1])
+        rng = np.random.default_rng([exp.train.seed, step, 1])
         points, actions, cur_vm, next_vm = [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
@@ -168,7 +168,7 @@ class Trainer:
         episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
         self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size)
         self.frozen = FrozenEncoders(exp, self.device)
-        torch.manual_seed(exp.data.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
+        torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
         self.optimizer = make_optimizer(self.model.parameters(), exp.optim)
         self.scheduler = make_scheduler(self.optimizer, exp.optim, t.steps)
@@ -241,7 +241,7 @@ class Trainer:
         exp, t = self.exp, self.exp.train
         start, total = self.step, t.steps
         logs = _Logs(self.run_dir, self.step if self.step > 0 else None)
-        sampler = StepSampler(self.dataset, t.batch_size, exp.data.seed, start, total, exp.data.supervision_views)
+        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, exp.data.supervision_views)
         loader = make_loader(self.dataset, sampler, t.workers)
         console = self.console or Console(stderr=True)
         interval: dict[str, list[float]] = {}
