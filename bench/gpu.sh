@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The GPU runs of mgwarp's benchmarks and CUDA tests, on the lent machine (see ../shared/gpu/README.md for the wheels).
+# Expects the wheels installed under $HOME/site; links mgwarp's package layout under $HOME/pkg (no editable install there).
+# Writes logs under ${OUT:-/tmp/mgwarp-gpu}; ends with a short summary.
+set -uo pipefail
+out=${OUT:-/tmp/mgwarp-gpu}
+mkdir -p "$out" "$HOME/pkg/mgwarp"
+for f in mgwarp/*; do ln -sfn "$PWD/$f" "$HOME/pkg/mgwarp/"; done
+for d in kernels tasks cli configs; do ln -sfn "$PWD/$d" "$HOME/pkg/mgwarp/$d"; done
+export PYTHONPATH=$HOME/site:$HOME/pkg HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=16
+export PATH=$HOME/site/bin:$PATH
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+python -c "import torch, warp; print('torch', torch.__version__, 'warp', warp.__version__)" | tee -a "$out/gpu.txt"
+run() {  # name, timeout, command...
+  local name=$1 limit=$2; shift 2
+  echo "== $name"
+  ( cd /tmp && timeout "$limit" "$@" ) >"$out/$name.log" 2>&1
+  echo "rc=$?" >>"$out/$name.log"
+  tail -n 25 "$out/$name.log"
+}
+repo=$(pwd)
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat] [tests] [train]
+for s in $stages; do
+  case $s in
+    voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
+    splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
+    tests) run tests_cuda 300 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
+    train) run train_step 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+             "tasks=[open_drawer,slide_block]" data.supervision_views=4 --json "$out/train_step.json" ;;
+    *) echo "unknown stage $s"; exit 2 ;;
+  esac
+done
+echo "== summary"; grep -H "rc=" "$out"/*.log
