@@ -1,4 +1,4 @@
-"""``mg info`` (versions, devices, kernel cache) and ``mg quickstart`` (the README's main job)."""
+"""``mg info`` (versions, devices, kernel cache) and ``mg quickstart`` (the README's main job: the whole pipeline)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from ._common import guarded
 
 def register(app: typer.Typer) -> None:
     app.command("info", help="Versions of mgwarp/warp/newton/torch, devices seen by Warp and torch, the Warp kernel cache.")(info)
-    app.command("quickstart", help="Run the smallest end-to-end job that exists on built-in defaults and say where its outputs are.")(
+    app.command("quickstart", help="generate-demos -> train -> eval on configs/quick.yaml (resumable); says where the results are.")(
         quickstart
     )
 
@@ -43,34 +43,71 @@ def info() -> None:
 
 @guarded("quickstart")
 def quickstart(
-    out: Path = typer.Option(Path("runs/quickstart"), "--out", help="Directory for the pictures and the summary."),
-    image_size: int = typer.Option(128, "--image-size", help="Side of the synthetic front view in pixels."),
-    resolution: int = typer.Option(100, "--voxels", help="Voxels per side of the grid (the paper: 100)."),
+    overrides: list[str] = typer.Argument(None, help="Dotted overrides of configs/quick.yaml, e.g. train.steps=50."),
+    config: str = typer.Option("quick", "--config", help="Experiment YAML file or shipped name."),
 ) -> None:
-    """At this stage: a synthetic front RGB-D view -> Warp lifting -> Warp voxelization -> a picture of the grid."""
+    """generate-demos -> train -> eval on ``configs/quick.yaml``: the whole pipeline, resumable at every stage.
+
+    Demos already on disk are kept, an unfinished training run of this experiment resumes, a finished one is evaluated.
+    """
+    from rich.console import Console
+
+    from mgwarp.config import load_experiment
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.runs import create_run_dir, latest_run
+    from mgwarp.tasks.demos import ensure_demos
+    from mgwarp.training.checkpoint import read_checkpoint
+    from mgwarp.training.trainer import Trainer
+
+    console = Console()
+    exp = load_experiment(config, overrides or [])
+    console.rule("1/3 demos")
+    ensure_demos(exp, "train", log=console.print)
+    ensure_demos(exp, "test", log=console.print)
+    picture = voxel_picture(exp)
+    console.print(f"demos under {exp.data.root} (first front view voxelized: {picture})")
+    console.rule("2/3 train")
+    run = latest_run(exp)
+    if run is not None and load_experiment(run / "config.yaml") != exp:
+        run = None  # the latest run under this name had other settings: never reuse its directory
+    last = run / "checkpoints" / "last.safetensors" if run is not None else None
+    step = int(read_checkpoint(last)[1]["step"]) if last is not None and last.is_file() else 0
+    if run is None:
+        run = create_run_dir(exp, ["mg", "quickstart", *(overrides or [])])
+    if step < exp.train.steps:
+        trainer = Trainer(exp, run, resume=step > 0)
+        console.print(f"run {run}: step {trainer.step} of {exp.train.steps} on {trainer.device}, {len(trainer.dataset)} samples")
+        result = trainer.run()
+        if result["status"] != "finished":
+            console.print(f"interrupted at step {result['step']}; run `mg quickstart` again to resume")
+            raise typer.Exit(130)
+    else:
+        console.print(f"run {run}: already trained ({step} steps)")
+    console.rule("3/3 eval")
+    summary, out_dir = evaluate(run)
+    for t, v in summary["tasks"].items():
+        console.print(f"  {t:<18} {v:5.1f} %")
+    console.print(f"  {'average':<18} {summary['average']:5.1f} %")
+    console.print(f"run directory: {run} (config, metrics.csv, previews/, checkpoints/); eval tables and episodes: {out_dir}")
+
+
+def voxel_picture(exp) -> str:
+    """rgb | depth | voxels (top, front, side) of the first training demo's first front frame, as the policy sees it."""
     import torch
 
-    from mgwarp.config import DataConfig
+    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.episode import read_episode
     from mgwarp.kernels import invert_rigid, lift_points
     from mgwarp.kernels.voxelize import voxelize
-    from mgwarp.synthetic import render_view
     from mgwarp.viz import depth_to_rgb, save_png, tile, upscale, voxel_projections
 
-    if image_size < 8:
-        raise ValueError(f"--image-size: expected at least 8 pixels, got {image_size}")
-    view = render_view(image_size)
-    depth = torch.from_numpy(view.depth)[None]
-    K = torch.from_numpy(view.K).float()[None]
-    c2w = torch.from_numpy(invert_rigid(view.viewmat)).float()[None]
-    lifted = lift_points(depth, K, c2w, rgb=torch.from_numpy(view.rgb)[None])
-    bounds = DataConfig().bounds
-    grid = voxelize(lifted.points, lifted.colors, bounds, resolution, valid=lifted.valid)[0].numpy()
-    occupied = int(grid[9].sum())
-    if occupied == 0:  # the synthetic scene lies inside the bounds: an empty grid means lifting or voxelization broke
-        raise RuntimeError("quickstart: the voxel grid came out empty")
-    h = 3 * image_size
-    sheet = tile([upscale(view.rgb, h), upscale(depth_to_rgb(view.depth), h), upscale(voxel_projections(grid), h)])
-    path = save_png(out / "voxels.png", sheet)
-    print(f"front view {image_size}x{image_size}: {int(lifted.valid.sum())} valid points, {occupied} of {resolution}^3 voxels occupied")
-    print(f"picture (rgb | depth | voxels top, front, side): {path}")
-    print("next stages (generate-demos, train, eval) are not built yet; see `mg --help`")
+    path = find_episodes(exp.data.root, "train", exp.tasks[:1], 1)[exp.tasks[0]][0]
+    cam = read_episode(path).cameras["front"]
+    viewmat = cam.viewmat if cam.viewmat.ndim == 2 else cam.viewmat[0]
+    rgb = cam.rgb[0].astype("float32") / 255.0
+    lifted = lift_points(torch.from_numpy(cam.depth[:1]), torch.tensor(cam.K, dtype=torch.float32)[None],
+                         torch.tensor(invert_rigid(viewmat), dtype=torch.float32)[None], rgb=torch.from_numpy(rgb)[None])
+    grid = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)[0].numpy()
+    h = 3 * max(64, exp.data.image_size)
+    sheet = tile([upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)])
+    return str(save_png(Path(exp.run_root) / exp.name / "voxels.png", sheet))

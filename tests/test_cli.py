@@ -47,11 +47,20 @@ def test_debug_shows_traceback():
     assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
 
 
-def test_quickstart_writes_voxel_picture(tmp_path):
-    r = runner.invoke(app, ["quickstart", "--out", str(tmp_path), "--image-size", "32", "--voxels", "20"])
-    assert r.exit_code == 0, r.output
-    png = tmp_path / "voxels.png"
-    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "voxels occupied" in r.output
-    r = runner.invoke(app, ["quickstart", "--out", str(tmp_path), "--image-size", "4"])
-    assert r.exit_code == 2 and "--image-size" in r.stderr
+def test_quickstart_runs_the_pipeline_and_resumes(tmp_path):
+    """generate -> train -> eval at toy size; a second call reuses the demos and the finished run."""
+    ov = [f"data.root={tmp_path / 'data'}", f"run_root={tmp_path / 'runs'}", "tasks=[open_drawer]", "data.train_episodes=1",
+          "data.test_episodes=1", "data.image_size=16", "data.supervision_views=2", "model.voxel_size=10", "model.encoder_channels=[4,4]",
+          "model.feature_dim=8", "model.num_latents=8", "model.latent_dim=16", "model.regressor_width=16", "model.regressor_blocks=1",
+          "train.steps=2", "eval.episodes=1", "eval.max_steps=2", "loss.sem=0"]
+    r = runner.invoke(app, ["quickstart", *ov])
+    assert r.exit_code == 0, r.output + (r.stderr or "")
+    runs = list((tmp_path / "runs" / "quick").glob("2*"))
+    assert len(runs) == 1 and (runs[0] / "eval" / "last" / "success.md").is_file()
+    assert (tmp_path / "runs" / "quick" / "voxels.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "average" in r.output
+    r = runner.invoke(app, ["quickstart", *ov])
+    assert r.exit_code == 0 and "already trained (2 steps)" in r.output
+    assert len(list((tmp_path / "runs" / "quick").glob("2*"))) == 1
+    r = runner.invoke(app, ["quickstart", "train.steps=x"])
+    assert r.exit_code == 2 and "train.steps" in r.stderr
