@@ -23,12 +23,12 @@ model:
 optim:
   warmup_steps: 20
 train:
-  steps: 200
+  steps: 120                  # ~0.3 it/s on 2 CPU cores: the whole quickstart fits in about 10 minutes
   batch_size: 2
-  dyna_warmup: 50
-  checkpoint_every: 100
+  dyna_warmup: 40
+  checkpoint_every: 40
   log_every: 10
-  preview_every: 100
+  preview_every: 40
   workers: 0
 eval:
   episodes: 2

@@ -118,8 +118,16 @@ def checkpoint_path(run_dir: Path, ckpt: str) -> Path:
 # ------------------------------------------------------------------------------------------------ one episode
 
 
-def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None) -> dict:
-    """Evaluate one episode; returns its JSON record."""
+def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None, timing: dict | None = None) -> dict:
+    """Evaluate one episode; returns its JSON record. ``timing`` (optional) accumulates seconds per stage: reset, observe
+    (front camera render), policy, physics (motion layer + simulation)."""
+    timing = timing if timing is not None else {}
+
+    def tick(stage: str, since: float) -> float:
+        now = time.perf_counter()
+        timing[stage] = timing.get(stage, 0.0) + now - since
+        return now
+
     from mgwarp.kernels.camera import front_camera
     from mgwarp.tasks import TaskEnv, get_task
     from mgwarp.tasks.render import Renderer
@@ -133,12 +141,15 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     env.reset(spec.variation, spec.seed)
     renderer = Renderer(env.sim.model, size)
     V, K = front_camera(size)
+    t = tick("reset", t0)
     record = {**spec.__dict__, "category": CATEGORY_OF.get(spec.task, ""), "instruction": env.instruction}
     success, reason, steps, actions, frames = False, "max steps reached", 0, [], []
     for step in range(max_steps):
         rgb, depth = renderer.render(env.sim.state, V, K)
+        t = tick("observe", t)
         proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
         action = policy.act(rgb[0], depth[0], K, V, proprio, env.instruction)
+        t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:
             frames.append(_mark_target(rgb[0], action[:3], V, K))
@@ -148,6 +159,8 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         except Exception as e:  # a physics blow-up or solver error ends this episode only
             success, reason = False, f"physics error: {type(e).__name__}: {e}"
             break
+        finally:
+            t = tick("physics", t)
         if not r.ok:
             success, reason = False, f"planning failure: {r.reason}"
             break
