@@ -8,17 +8,19 @@ import pytest
 
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
 
-TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2}
+TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2, "put_in_drawer": 3}
 INSTRUCTIONS = {
     "close_jar": (0, "close the red jar"),
     "turn_tap": (1, "turn right tap"),
     "meat_off_grill": (0, "take the chicken off the grill"),
+    "put_in_drawer": (2, "put the item in the top drawer"),
 }
 
 CASES = [
     ("close_jar", 0, 1), ("close_jar", 7, 3), ("close_jar", 19, 4),
     ("turn_tap", 0, 1), ("turn_tap", 1, 2),
     ("meat_off_grill", 0, 1), ("meat_off_grill", 1, 2),
+    ("put_in_drawer", 0, 1), ("put_in_drawer", 1, 2), ("put_in_drawer", 2, 3),
 ]
 
 
@@ -101,6 +103,17 @@ def test_meat_off_grill_wrong_item_fails():
         assert env.step(a).ok
     assert env.success()
     env.handles["item"] = "steak"
+    assert not env.success()
+
+
+def test_put_in_drawer_wrong_drawer_fails():
+    env = TaskEnv(get_task("put_in_drawer"), record=False)
+    env.reset(0, 4)
+    env.handles["drawer"] = 2  # the expert fills the top drawer although the bottom one is named
+    for a in env.task.expert(env):
+        assert env.step(a).ok
+    assert env.success()
+    env.handles["drawer"] = 0
     assert not env.success()
 
 
