@@ -1,4 +1,10 @@
-"""``mg train exp.yaml [key=value ...] [--resume RUN]``: the PerceiverIO policy with ManiGaussian's Gaussian world model."""
+"""``mg train exp.yaml [key=value ...] [--resume RUN] [--gpus N]``: the PerceiverIO policy with ManiGaussian's Gaussian world model.
+
+``--gpus N`` (N > 1) launches ``torchrun --standalone --nproc_per_node=N -m mgwarp.cli train ...`` with the same arguments: one
+process per GPU (per CPU process with gloo when the experiment's device is cpu), ``train.batch_size`` per process, so the
+effective batch is N times it. Running that torchrun line directly works the same. Rank 0 makes the run directory and tells
+the other ranks its path (a broadcast string); it alone writes logs, previews and checkpoints.
+"""
 
 from __future__ import annotations
 
@@ -46,9 +52,18 @@ def train(
     experiment: str = typer.Argument(..., help="Experiment YAML file, or a shipped name (quick, manigaussian)."),
     overrides: list[str] = typer.Argument(None, help="Dotted overrides, e.g. optim.lr=1e-4 tasks=[open_drawer,slide_block]."),
     resume: Path = typer.Option(None, "--resume", help="Continue this run directory (its config.yaml; overrides still apply)."),
+    gpus: int = typer.Option(None, "--gpus", help="Train with N processes under torchrun (DDP, one GPU each; gloo processes when device=cpu). "
+                             "train.batch_size is per process: the effective batch is N times it."),
 ) -> None:
     from mgwarp.config import load_experiment
     from mgwarp.runs import create_run_dir, open_run_dir
+    from mgwarp.training import distributed
+
+    info = distributed.from_env()
+    if gpus is not None and gpus < 1:
+        raise ValueError(f"--gpus: expected at least 1, got {gpus}")
+    if gpus is not None and info.enabled and gpus != info.world_size:
+        raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
 
     if resume is not None:
         run = open_run_dir(resume)
@@ -57,16 +72,40 @@ def train(
         exp = load_experiment(run / "config.yaml", overrides or [])
     else:
         exp = load_experiment(experiment, overrides or [])
-    ensure_demos(exp)
 
-    from mgwarp.training.trainer import Trainer
+    if gpus is not None and gpus > 1 and not info.enabled:  # the launcher: check, make the demos once, then torchrun
+        distributed.check_gpus(gpus, exp.device)
+        ensure_demos(exp)
+        argv = ["train", experiment, *(overrides or [])] + (["--resume", str(resume)] if resume is not None else [])
+        print(f"mg train: launching {gpus} processes: {' '.join(distributed.torchrun_command(gpus, argv))}", file=sys.stderr)
+        rc = distributed.launch(gpus, argv)
+        if rc != 0:
+            raise typer.Exit(rc)
+        return
 
-    if resume is None:
-        run = create_run_dir(exp, ["mg", "train", experiment, *(overrides or [])])
-    trainer = Trainer(exp, run, resume=resume is not None)
-    print(f"mg train: run {run} on {trainer.device}, step {trainer.step} of {exp.train.steps}, {len(trainer.dataset)} samples", file=sys.stderr)
-    summary = trainer.run()
+    info, device = distributed.setup(exp.device)
+    try:
+        if info.is_main:
+            ensure_demos(exp)
+        distributed.barrier(info)  # the other ranks wait for demos rank 0 may be generating
+
+        from mgwarp.training.trainer import Trainer
+
+        if resume is None:
+            made = str(create_run_dir(exp, ["mg", "train", experiment, *(overrides or [])])) if info.is_main else None
+            run = Path(distributed.broadcast_str(made, info, device))
+        trainer = Trainer(exp, run, resume=resume is not None)
+        if info.is_main:
+            procs = f" x {info.world_size} processes (DDP, {'NCCL' if device.type == 'cuda' else 'gloo'})" if info.enabled else ""
+            print(f"mg train: run {run} on {trainer.device}{procs}, step {trainer.step} of {exp.train.steps}, {len(trainer.dataset)} samples",
+                  file=sys.stderr)
+        summary = trainer.run()
+    finally:
+        distributed.cleanup()
     if summary["status"] == "interrupted":
-        print(f"mg train: interrupted at step {summary['step']}; checkpoint written. Continue with: mg train {experiment} --resume {run}", file=sys.stderr)
+        if info.is_main:
+            print(f"mg train: interrupted at step {summary['step']}; checkpoint written. Continue with: mg train {experiment} --resume {run}",
+                  file=sys.stderr)
         raise typer.Exit(130)
-    print(f"mg train: finished {summary['step']} steps; checkpoints in {run / 'checkpoints'}, logs in {run / 'metrics.csv'}")
+    if info.is_main:
+        print(f"mg train: finished {summary['step']} steps; checkpoints in {run / 'checkpoints'}, logs in {run / 'metrics.csv'}")

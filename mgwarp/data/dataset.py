@@ -14,6 +14,12 @@ frame has none is still a policy sample; its ``has_cur`` (``has_next``) flag is 
 uniformly, a sample of that task uniformly and two independent supervision views (current, next). A resumed run therefore sees exactly
 the batches the uninterrupted run would have, whatever the number of workers.
 
+**Multi-process (DDP) sharding** -- the role of torch's ``DistributedSampler``: with ``world_size`` W processes and a per-process
+``batch_size`` b, every process draws the same *global* batch of b * W items for step s (the same RNG stream as above, so the first
+b * W draws of a one-process run with batch b * W) and keeps its slice ``[rank * b, (rank + 1) * b)``. The effective batch is
+b * W; a resumed DDP run still sees exactly its uninterrupted batches, and sample g of a step's global batch is the same item
+whatever W is.
+
 Workers: the dataset holds file paths and small index arrays only; each worker process opens its own read-only h5py handles on first
 use (nothing is pickled but paths and integers).
 """
@@ -156,6 +162,11 @@ class DemoDataset(torch.utils.data.Dataset):
         v = v % self.num_views[e]
         return f["views/rgb"][i, v], f["views/viewmat"][v].astype(np.float32), f["views/K"][v].astype(np.float32), True, v
 
+    def action(self, idx: int) -> np.ndarray:
+        """The action label [9] of sample ``idx`` alone (no images read)."""
+        s = self.samples[idx]
+        return self._file(s.episode)["keyframes/action"][s.keyframe].astype(np.float32)
+
     def __getitem__(self, item) -> dict:
         idx, vcur, vnext = item
         s = self.samples[idx]
@@ -181,22 +192,38 @@ class DemoDataset(torch.utils.data.Dataset):
 
 
 class StepSampler(torch.utils.data.Sampler):
-    """Yields, for steps ``start .. stop-1``, one batch of ``(sample, view_cur, view_next)`` tuples each (see module docstring)."""
+    """Yields, for steps ``start .. stop-1``, one batch of ``(sample, view_cur, view_next)`` tuples each (see module docstring).
 
-    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, views: int):
+    ``rank``/``world_size``: this process's slice of the step's global batch of ``batch_size * world_size`` items (DDP); the
+    defaults (0 of 1) give the whole batch.
+    """
+
+    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, views: int, rank: int = 0,
+                 world_size: int = 1):
+        if batch_size < 1:
+            raise ValueError(f"train.batch_size: expected >= 1, got {batch_size}")
+        if world_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(f"StepSampler: expected 0 <= rank < world_size, got rank {rank} of {world_size}")
         self.ds, self.batch_size, self.seed, self.start, self.stop = dataset, batch_size, seed, start, stop
         self.views = max(1, views)
+        self.rank, self.world_size = rank, world_size
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
 
-    def batch(self, step: int) -> list[tuple[int, int, int]]:
+    def global_batch(self, step: int) -> list[tuple[int, int, int]]:
+        """All ``batch_size * world_size`` items of step ``step``, in the order the ranks' slices take them."""
         rng = np.random.default_rng([self.seed, step])
         out = []
-        for _ in range(self.batch_size):
+        for _ in range(self.batch_size * self.world_size):
             ids = self.ds.task_samples[int(rng.integers(len(self.ds.task_samples)))]
             out.append((int(ids[rng.integers(len(ids))]), int(rng.integers(self.views)), int(rng.integers(self.views))))
         return out
+
+    def batch(self, step: int) -> list[tuple[int, int, int]]:
+        """This rank's slice of :meth:`global_batch` (the whole batch in one process)."""
+        lo = self.rank * self.batch_size
+        return self.global_batch(step)[lo : lo + self.batch_size]
 
     def __iter__(self):
         for s in range(self.start, self.stop):

@@ -1,12 +1,14 @@
 """torch.distributed plumbing for ``mg train``: one process per GPU under torchrun (NCCL on CUDA, gloo on CPU).
 
-Single-process runs go through the same functions with world size 1, so the trainer has one code path.
+``mg train exp.yaml --gpus N`` re-runs itself as ``torchrun --standalone --nproc_per_node=N -m mgwarp.cli train exp.yaml ...``
+(:func:`launch`, with ``NCCL_NVLS_ENABLE=0``); each process reads its rank from torchrun's environment (:func:`from_env`) and
+joins the group in :func:`setup`. Single-process runs go through the same functions with world size 1 and do no collective.
+Nothing is pickled between ranks: strings (the run directory) travel as byte tensors (:func:`broadcast_str`).
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -42,7 +44,7 @@ def setup(device: str) -> tuple[DistInfo, torch.device]:
     """Join the process group when launched by torchrun and pick this rank's device.
 
     ``device`` is the experiment's device key (auto | cpu | cuda | cuda:N). Under torchrun with CUDA, rank r uses
-    cuda:LOCAL_RANK and NCCL; on CPU, gloo.
+    cuda:LOCAL_RANK and NCCL; on CPU, gloo. Joining twice is a no-op.
     """
     info = from_env()
     want_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
@@ -50,16 +52,32 @@ def setup(device: str) -> tuple[DistInfo, torch.device]:
         raise ValueError(f"device: {device!r} asked for CUDA but torch sees no GPU")
     if info.enabled:
         if want_cuda:
+            n = torch.cuda.device_count()
+            if info.local_rank >= n:
+                raise ValueError(f"--gpus/--nproc_per_node: local rank {info.local_rank} needs cuda:{info.local_rank}, but torch sees {n} GPU(s)")
             torch.cuda.set_device(info.local_rank)
             dev = torch.device("cuda", info.local_rank)
         else:
             dev = torch.device("cpu")
         if not dist.is_initialized():
             dist.init_process_group(backend="nccl" if want_cuda else "gloo")
+        if dist.get_world_size() != info.world_size:
+            raise ValueError(f"WORLD_SIZE={info.world_size} but the process group has {dist.get_world_size()} ranks")
         return info, dev
     if want_cuda:
         return info, torch.device(device if device.startswith("cuda") else "cuda")
     return info, torch.device("cpu")
+
+
+def check_gpus(nproc: int, device: str) -> None:
+    """``mg train --gpus N`` before launching: N >= 1, and N GPUs present when the experiment runs on CUDA."""
+    if nproc < 1:
+        raise ValueError(f"--gpus: expected at least 1, got {nproc}")
+    want_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+    if want_cuda:
+        n = torch.cuda.device_count()
+        if n < nproc:
+            raise ValueError(f"--gpus {nproc}: device={device!r} needs {nproc} GPUs (one process each), but torch sees {n}")
 
 
 def cleanup() -> None:
@@ -83,18 +101,58 @@ def mean_across(values: dict[str, float], info: DistInfo, device: torch.device) 
     return dict(zip(keys, t.tolist()))
 
 
+def broadcast_str(text: str | None, info: DistInfo, device: torch.device) -> str:
+    """Rank 0's ``text`` on every rank (UTF-8 bytes in a tensor; no pickling). One process: ``text`` itself."""
+    if not info.enabled:
+        return text
+    data = (text or "").encode() if info.is_main else b""
+    n = torch.tensor([len(data)], dtype=torch.int64, device=device)
+    dist.broadcast(n, 0)
+    buf = torch.zeros(int(n), dtype=torch.uint8, device=device)
+    if info.is_main and len(data):
+        buf.copy_(torch.frombuffer(bytearray(data), dtype=torch.uint8))
+    dist.broadcast(buf, 0)
+    return bytes(buf.cpu().tolist()).decode()
+
+
+def any_across(flag: bool, info: DistInfo, device: torch.device) -> bool:
+    """True on every rank if ``flag`` is True on any (so all ranks stop at the same step)."""
+    if not info.enabled:
+        return flag
+    t = torch.tensor([1.0 if flag else 0.0], device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item() > 0)
+
+
+def sum_across(values: list[float], info: DistInfo, device: torch.device) -> list[float]:
+    """Element-wise sum over ranks (e.g. how many samples of the global batch have a supervision view)."""
+    if not info.enabled:
+        return list(values)
+    t = torch.tensor([float(v) for v in values], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return t.tolist()
+
+
 def torchrun_command(nproc: int, argv: list[str]) -> list[str]:
     """The command ``mg train --gpus N`` runs: torchrun over ``python -m mgwarp.cli`` with the same arguments."""
     if nproc < 1:
         raise ValueError(f"--gpus: expected at least 1, got {nproc}")
-    exe = shutil.which("torchrun")
-    head = [exe] if exe else [sys.executable, "-m", "torch.distributed.run"]
-    return head + ["--standalone", f"--nproc_per_node={nproc}", "-m", "mgwarp.cli"] + argv
+    # torchrun's module under this interpreter (a `torchrun` on PATH may belong to another environment)
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}", "-m", "mgwarp.cli"] + argv
 
 
 def launch(nproc: int, argv: list[str]) -> int:
-    """Run ``mg`` under torchrun with ``nproc`` processes and return its exit code."""
+    """Run ``mg`` under torchrun with ``nproc`` processes and return its exit code.
+
+    On Ctrl-C torchrun forwards one SIGINT to each worker (they run in their own sessions) and SIGKILLs them 30 s later; the
+    trainer's ranks agree to stop after the current step and rank 0 checkpoints. This process keeps waiting for torchrun.
+    """
     env = dict(os.environ)
     env.setdefault("NCCL_NVLS_ENABLE", "0")  # NVLink multicast off, as the lent machines require
     env.setdefault("OMP_NUM_THREADS", "1")
-    return subprocess.call(torchrun_command(nproc, argv), env=env)
+    proc = subprocess.Popen(torchrun_command(nproc, argv), env=env)
+    while True:
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            continue

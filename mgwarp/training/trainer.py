@@ -10,6 +10,28 @@ Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_
 predicted future render, all from one supervision view of the next keyframe), ``checkpoints/`` every ``train.checkpoint_every``
 steps and at the end. Ctrl-C finishes the current step, writes a checkpoint and stops (a second Ctrl-C aborts at once);
 ``--resume`` continues from ``checkpoints/last.safetensors`` and, on CPU, reproduces the uninterrupted run exactly.
+
+**Multi-process (DDP)**: under torchrun (``mg train --gpus N``) each rank trains the same model wrapped in
+:class:`torch.nn.parallel.DistributedDataParallel` on its own device (cuda:LOCAL_RANK with NCCL; CPU with gloo) and its slice of
+each step's global batch (:class:`~mgwarp.data.dataset.StepSampler`): the effective batch is ``train.batch_size`` (per process) x
+world size, and the gradients DDP averages are those of the global batch's loss:
+
+- L_act is a batch mean over equal slices, so the mean of the ranks' losses is the global batch mean.
+- The render losses are means over the samples that have a supervision view; each rank's term is rescaled by
+  ``n_rank * W / n_global`` (counts all-reduced each step), so the ranks' mean is the global batch's masked mean.
+- The augmentation transform of global sample g is the one a single process draws for it (rank r replays the draws of the
+  samples before its slice).
+- BatchNorm (3D encoder): on CUDA the layers become :class:`torch.nn.SyncBatchNorm`, so statistics are over the global batch as
+  in one process. torch's SyncBatchNorm is CUDA-only, so on CPU/gloo statistics are per rank (per-rank batch); the only
+  difference from a one-process run of the same effective batch (tested within a tolerance).
+- Parameters without a gradient (the deformation predictor during ``train.dyna_warmup``, branches whose lambda is 0):
+  ``find_unused_parameters`` is on only when some step of the run leaves a parameter unused (off for a run, or resumed run,
+  that starts after the warm-up with every lambda > 0).
+- Dropout: each rank reseeds torch's RNG at every step from (seed, step, rank), so ranks drop different units and a resumed
+  DDP run repeats its uninterrupted masks.
+- Rank 0 alone writes metrics.csv (terms averaged over ranks), previews and checkpoints; a checkpoint holds the unwrapped
+  module's state dict (SyncBatchNorm keys equal BatchNorm's), so DDP and one-process runs resume from each other. Ctrl-C:
+  torchrun forwards SIGINT to every rank; the ranks agree (all-reduce) to stop after the same step.
 """
 
 from __future__ import annotations
@@ -34,6 +56,7 @@ from mgwarp.models.semantic import TeacherCache, make_teacher
 
 from .actions import encode_action
 from .augment import sample_transform, transform_action, transform_points, transform_viewmat
+from . import distributed
 from .checkpoint import load_checkpoint, save_checkpoint
 from .losses import total_loss
 from .optim import make_optimizer, make_scheduler
@@ -69,8 +92,13 @@ class FrozenEncoders:
             self.teacher = TeacherCache(make_teacher(exp.model.semantic_teacher).to(device), exp.model.semantic_channels)
 
 
-def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER):
-    """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled."""
+def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER,
+                  skip_actions=()):
+    """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled.
+
+    ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
+    are replayed and discarded first, so each sample gets the transform a single process would draw for it.
+    """
     with timer("prepare"):
         B = len(batch["instruction"])
         dev = torch.device(device)
@@ -80,6 +108,9 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         lifted = lift_points(depth, batch["front_K"].to(dev, torch.float32), c2w, rgb=rgb)
         aug = exp.train.augment
         rng = np.random.default_rng([exp.train.seed, step, 1])
+        if aug.enabled:
+            for a in skip_actions:
+                sample_transform(rng, np.asarray(a)[:3], exp.data.bounds, aug)
         points, actions, cur_vm, next_vm = [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
@@ -159,6 +190,9 @@ class Trainer:
         self.exp = exp
         self.run_dir = Path(run_dir)
         self.device = resolve_device(device or exp.device)
+        self.dist = distributed.from_env()
+        if self.dist.enabled:  # under torchrun: join the group; rank r's device is cuda:LOCAL_RANK (or the CPU)
+            self.dist, self.device = distributed.setup(device or exp.device)
         t = exp.train
         for key, v in [("train.log_every", t.log_every), ("train.checkpoint_every", t.checkpoint_every), ("train.preview_every", t.preview_every)]:
             if v < 1:
@@ -170,11 +204,22 @@ class Trainer:
         self.frozen = FrozenEncoders(exp, self.device)
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
+        if self.dist.enabled and self.device.type == "cuda":
+            self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)  # global-batch statistics, as one process
         self.optimizer = make_optimizer(self.model.parameters(), exp.optim)
         self.scheduler = make_scheduler(self.optimizer, exp.optim, t.steps)
         self.step = 0
         if resume:
             self.step = load_checkpoint(self.run_dir / "checkpoints" / "last.safetensors", self.model, self.optimizer, self.scheduler)
+        self.net = self.model  # what the forward goes through: the module itself, or its DDP wrapper
+        self.find_unused = False
+        if self.dist.enabled:
+            self.find_unused = not all_parameters_used(exp, self.step)
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=self.find_unused,
+            )
+        self.sampler: StepSampler | None = None
         self.timer = StageTimer(self.device)
         self.console = console
         self._stop = False
@@ -185,11 +230,17 @@ class Trainer:
         weights = loss_weights(exp, step)
         branches = Branches.from_weights(weights["geo"], weights["sem"], weights["dyna"])
         self.model.train()
-        inputs, labels, targets = prepare_batch(batch, exp, step, self.frozen, self.device, weights, timer)
+        skip = ()
+        if self.dist.enabled:
+            torch.manual_seed(step_seed(exp.train.seed, step, self.dist.rank))  # dropout: per rank, per step
+            skip = self._actions_before_slice(step)
+        inputs, labels, targets = prepare_batch(batch, exp, step, self.frozen, self.device, weights, timer, skip)
         amp = torch.autocast("cuda", dtype=torch.bfloat16) if exp.train.precision == "bf16" else contextlib.nullcontext()
         with amp:
-            out = self.model(inputs, branches, timer)
+            out = self.net(inputs, branches, timer)
             total, terms = total_loss(out, labels, targets, weights)
+        if self.dist.enabled:
+            total, terms = self._global_render_means(total, terms, targets, weights)
         if not torch.isfinite(total):
             raise FloatingPointError(f"step {step}: the loss is {float(total)} ({ {k: float(v) for k, v in terms.items()} })")
         with timer("backward"):
@@ -201,6 +252,29 @@ class Trainer:
         self._last = (inputs, targets, out)
         return {k: float(v.detach()) for k, v in terms.items()}
 
+    def _actions_before_slice(self, step: int) -> list:
+        """DDP rank r > 0 with augmentation: the actions of global samples 0 .. r*b-1 (their transform draws come first)."""
+        if not self.exp.train.augment.enabled or self.dist.rank == 0 or self.sampler is None:
+            return []
+        items = self.sampler.global_batch(step)[: self.dist.rank * self.sampler.batch_size]
+        return [self.dataset.action(idx) for idx, _, _ in items]
+
+    def _global_render_means(self, total, terms: dict, targets: dict, weights: dict):
+        """Rescale this rank's masked render means so that their mean over ranks is the global batch's masked mean."""
+        keys = [k for k in ("geo", "sem", "dyna") if k in terms]
+        if not keys:
+            return total, terms
+        local = [float(targets["has_cur"].sum()), float(targets["has_next"].sum())]
+        glob = distributed.sum_across(local, self.dist, self.device)
+        W = self.dist.world_size
+        total = terms["act"]
+        for k in keys:
+            i = 1 if k == "dyna" else 0
+            terms[k] = terms[k] * (local[i] * W / max(glob[i], 1.0))
+            total = total + weights[k] * terms[k]
+        terms["loss"] = total
+        return total, terms
+
     # ------------------------------------------------------------------------------------------------------ previews
     @torch.no_grad()
     def preview(self, step: int) -> Path | None:
@@ -208,6 +282,8 @@ class Trainer:
         from mgwarp.viz import save_png, tile, upscale
 
         inputs, targets, out = self._last
+        if self.dist.enabled:
+            self.model.eval()  # rank 0 alone: SyncBatchNorm must not wait for the other ranks (train_step sets train() again)
         has = targets["has_next"].nonzero()
         if len(has) == 0 or "gaussians" not in out:
             return None
@@ -240,8 +316,10 @@ class Trainer:
 
         exp, t = self.exp, self.exp.train
         start, total = self.step, t.steps
-        logs = _Logs(self.run_dir, self.step if self.step > 0 else None)
-        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, exp.data.supervision_views)
+        main, info = self.dist.is_main, self.dist
+        logs = _Logs(self.run_dir, self.step if self.step > 0 else None) if main else None
+        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, exp.data.supervision_views, info.rank, info.world_size)
+        self.sampler = sampler
         loader = make_loader(self.dataset, sampler, t.workers)
         console = self.console or Console(stderr=True)
         interval: dict[str, list[float]] = {}
@@ -251,7 +329,7 @@ class Trainer:
         old = signal.signal(signal.SIGINT, self._on_sigint) if _main_thread() else None
         progress = Progress(
             TextColumn("[bold]train[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
-            TextColumn("{task.fields[terms]}"), console=console, transient=False,
+            TextColumn("{task.fields[terms]}"), console=console, transient=False, disable=not main,
         )
         try:
             with progress:
@@ -269,29 +347,49 @@ class Trainer:
                         now = time.perf_counter()
                         n = len(interval["loss"])
                         it_s = n / max(now - t_interval, 1e-9)
-                        row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now:.3f}"}
-                        row.update({k: f"{np.mean(v):.6g}" for k, v in interval.items()})
-                        logs.write(row)
-                        shown = " ".join(f"{k}={np.mean(interval[k]):.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in interval)
+                        means = {k: np.mean(v) for k, v in interval.items()}
+                        if info.enabled:  # every rank reaches the same log steps with the same terms
+                            means = distributed.mean_across({k: float(v) for k, v in means.items()}, info, self.device)
+                        if main:
+                            row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now:.3f}"}
+                            row.update({k: f"{v:.6g}" for k, v in means.items()})
+                            logs.write(row)
+                        shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
                         progress.update(bar, rate=f"{it_s:.2f} it/s", terms=shown)
                         interval, t_interval = {}, now
                     progress.update(bar, completed=done)
-                    if done % t.preview_every == 0:
+                    if main and done % t.preview_every == 0:
                         self.preview(done)
-                    if done % t.checkpoint_every == 0 or done == total:
+                    if main and (done % t.checkpoint_every == 0 or done == total):
                         save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                     if hook is not None:
                         hook(self, done)
+                    if info.enabled:
+                        self._stop = distributed.any_across(self._stop, info, self.device)  # all ranks stop at one step
                     if self._stop:
-                        if done % t.checkpoint_every and done != total:
+                        if main and done % t.checkpoint_every and done != total:
                             save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                         status = "interrupted"
                         break
+            distributed.barrier(info)  # every rank returns after rank 0's last checkpoint is written
         finally:
             if old is not None:
                 signal.signal(signal.SIGINT, old)
-            logs.close()
+            if logs is not None:
+                logs.close()
         return {"status": status, "step": self.step, "it_per_s": it_s, "run_dir": str(self.run_dir)}
+
+
+def all_parameters_used(exp: Experiment, step: int) -> bool:
+    """Whether every step from ``step`` on gives every agent parameter a gradient: all three world-model lambdas > 0 and the
+    deformation warm-up over (else DDP needs ``find_unused_parameters``)."""
+    l = exp.loss
+    return l.geo > 0 and l.sem > 0 and l.dyna > 0 and step >= exp.train.dyna_warmup
+
+
+def step_seed(seed: int, step: int, rank: int) -> int:
+    """torch's seed for rank ``rank`` at ``step`` of a DDP run (dropout masks)."""
+    return int(np.random.SeedSequence([seed, step, 2, rank]).generate_state(1, np.uint64)[0] >> 1)
 
 
 def _main_thread() -> bool:
@@ -300,4 +398,4 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-__all__ = ["FrozenEncoders", "Trainer", "loss_weights", "prepare_batch", "resolve_device"]
+__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "resolve_device", "step_seed"]
