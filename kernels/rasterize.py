@@ -57,7 +57,8 @@ SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4 = SH_C2
 SH_C3_0, SH_C3_1, SH_C3_2, SH_C3_3, SH_C3_4, SH_C3_5, SH_C3_6 = SH_C3
 
 
-# Blend backward: "tiled" (block-reduced atomics; default on CUDA) or "atomic" (per-pixel atomics; default on CPU).
+# Blend backward: "atomic" (per-pixel atomics; the default: on an H100 it measured 2.55 ms fwd+bwd against 3.47 ms for
+# "tiled" at the ManiGaussian workload, docs/benchmarks.md) or "tiled" (block-reduced atomics with wp.tile_sum).
 BACKWARD_MODE = os.environ.get("MGWARP_SPLAT_BACKWARD") or None
 
 
@@ -921,7 +922,7 @@ def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_fe
     )
     outputs = [tw(d_xy, _vec(2, F)), tw(d_conic, _vec(3, F)), tw(d_rgbz, _vec(4, F)), tw(d_opac), tw(d_feat, _vec(FP, F))]
     n = geo.V * geo.tiles_per_view * TILE_PIXELS
-    mode = BACKWARD_MODE or ("tiled" if proj.rgbz.device.type == "cuda" else "atomic")
+    mode = BACKWARD_MODE or "atomic"
     if mode == "atomic":
         _bridge.launch(bwd, n, inputs=inputs, outputs=outputs, like=proj.rgbz)
     else:

@@ -81,7 +81,9 @@ def _index_grid(res: int, device) -> torch.Tensor:
 
 def check_bounds(bounds, batch: int, device) -> torch.Tensor:
     """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis."""
-    b = torch.as_tensor(bounds, dtype=torch.float32, device=device)
+    on_device = isinstance(bounds, torch.Tensor) and bounds.device.type != "cpu"
+    # Validate on the host (bounds given as a list or CPU tensor cost no device sync), then move.
+    b = torch.as_tensor(bounds, dtype=torch.float32) if not on_device else bounds.to(torch.float32)
     if b.ndim == 1 and b.shape[0] == 6:
         b = b[None].expand(batch, 6)
     if b.ndim != 2 or b.shape[-1] != 6 or b.shape[0] != batch:
@@ -90,7 +92,7 @@ def check_bounds(bounds, batch: int, device) -> torch.Tensor:
         raise ValueError(f"bounds: expected finite values, got {b.tolist()}")
     if not bool((b[:, :3] < b[:, 3:]).all()):
         raise ValueError(f"bounds: expected min < max on every axis, got {b.tolist()}")
-    return b.contiguous()
+    return b.to(device).contiguous()
 
 
 def voxelize(
