@@ -6,7 +6,7 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap, meat_off_grill, put_in_drawer (issue #5). The other paper
+Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap, meat_off_grill, put_in_drawer, sweep_to_dustpan (issue #5). The other paper
 tasks of issue #5 plug into the same registry.
 """
 
@@ -33,9 +33,10 @@ def _load() -> None:
     from .put_in_drawer import PutInDrawer
     from .slide_block import SlideBlock
     from .stack_blocks import StackBlocks
+    from .sweep_to_dustpan import SweepToDustpan
     from .turn_tap import TurnTap
 
-    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap, MeatOffGrill, PutInDrawer):
+    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap, MeatOffGrill, PutInDrawer, SweepToDustpan):
         register(cls)
 
 

@@ -8,12 +8,13 @@ import pytest
 
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
 
-TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2, "put_in_drawer": 3}
+TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2, "put_in_drawer": 3, "sweep_to_dustpan": 2}
 INSTRUCTIONS = {
     "close_jar": (0, "close the red jar"),
     "turn_tap": (1, "turn right tap"),
     "meat_off_grill": (0, "take the chicken off the grill"),
     "put_in_drawer": (2, "put the item in the top drawer"),
+    "sweep_to_dustpan": (0, "sweep dirt to the short dustpan"),
 }
 
 CASES = [
@@ -21,6 +22,7 @@ CASES = [
     ("turn_tap", 0, 1), ("turn_tap", 1, 2),
     ("meat_off_grill", 0, 1), ("meat_off_grill", 1, 2),
     ("put_in_drawer", 0, 1), ("put_in_drawer", 1, 2), ("put_in_drawer", 2, 3),
+    ("sweep_to_dustpan", 0, 2), ("sweep_to_dustpan", 1, 5),
 ]
 
 
@@ -114,6 +116,17 @@ def test_put_in_drawer_wrong_drawer_fails():
         assert env.step(a).ok
     assert env.success()
     env.handles["drawer"] = 0
+    assert not env.success()
+
+
+def test_sweep_into_the_other_dustpan_fails():
+    env = TaskEnv(get_task("sweep_to_dustpan"), record=False)
+    env.reset(0, 10)
+    env.handles["size"] = "tall"  # the expert sweeps into the tall dustpan although the short one is named
+    for a in env.task.expert(env):
+        assert env.step(a).ok
+    assert env.success()
+    env.handles["size"] = "short"
     assert not env.success()
 
 
