@@ -104,7 +104,8 @@ def train(
         distributed.cleanup()
     if summary["status"] == "interrupted":
         if info.is_main:
-            print(f"mg train: interrupted at step {summary['step']}; checkpoint written. Continue with: mg train {experiment} --resume {run}",
+            print(f"mg train: interrupted at step {summary['step']}; checkpoint written. Continue with: mg train {experiment} --resume {run}"
+                  + (f" --gpus {info.world_size}" if info.enabled else ""),
                   file=sys.stderr)
         raise typer.Exit(130)
     if info.is_main:

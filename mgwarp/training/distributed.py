@@ -151,8 +151,10 @@ def launch(nproc: int, argv: list[str]) -> int:
     env.setdefault("NCCL_NVLS_ENABLE", "0")  # NVLink multicast off, as the lent machines require
     env.setdefault("OMP_NUM_THREADS", "1")
     proc = subprocess.Popen(torchrun_command(nproc, argv), env=env)
+    interrupted = False
     while True:
         try:
-            return proc.wait()
+            rc = proc.wait()
+            return 130 if interrupted and rc != 0 else rc  # torchrun itself exits 1 on SIGINT; say "interrupted" as one process does
         except KeyboardInterrupt:
-            continue
+            interrupted = True
