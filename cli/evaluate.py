@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded, not_built
+from ._common import guarded
 
 
 def register(app: typer.Typer) -> None:

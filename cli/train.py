@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import StageNotBuilt, guarded
+from ._common import guarded
 
 
 def register(app: typer.Typer) -> None:
@@ -23,27 +23,12 @@ def register(app: typer.Typer) -> None:
 
 
 def ensure_demos(exp) -> None:
-    """Training demos present, or made now by the demo stage (the function ``mg generate-demos`` runs), or a clear error."""
-    import tempfile
-
-    from mgwarp.config import dump_yaml
+    """Training demos present, or made now by the demo stage (``mgwarp.tasks.demos.ensure_demos``, the code behind
+    ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2)."""
     from mgwarp.data.dataset import find_episodes
+    from mgwarp.tasks.demos import ensure_demos as make_missing
 
-    try:
-        find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
-        return
-    except FileNotFoundError as e:
-        try:
-            from .demos import generate_demos
-            from mgwarp.tasks.demos import generate_one  # noqa: F401  (the demo stage exists)
-        except ImportError:
-            raise StageNotBuilt(f"mg train: {e}. (The demo generation stage, issue #4, is not built yet; nothing was trained.)") from None
-        print(f"mg train: {e}; generating them now", file=sys.stderr)
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = Path(tmp) / "experiment.yaml"
-        cfg.write_text(dump_yaml(exp))  # the resolved experiment, overrides included
-        generate_demos(config=cfg, tasks=",".join(exp.tasks), episodes=exp.data.train_episodes, split="train",
-                       out=Path(exp.data.root), seed=exp.data.seed, workers=exp.data.workers, cameras=None)
+    make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr))
     find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
 
 

@@ -1,4 +1,4 @@
-"""The mg command line: real help, one-line errors with exit code 2, stages not built yet say so."""
+"""The mg command line: real help, one-line errors with exit code 2, the quickstart pipeline."""
 
 import subprocess
 import sys

@@ -64,19 +64,19 @@ def test_dataset_items_and_sampler(demos):
 def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="mg generate-demos"):
         find_episodes(tmp_path, "train", TASKS, 2)
-    import mgwarp.cli.demos as demos_cli
+    import mgwarp.tasks.demos as demos_lib
     from mgwarp.cli.app import app
 
     calls = []
 
-    def fake_generate(**kw):  # stands in for the Newton demo stage; writes nothing, so training must still refuse
-        calls.append(kw)
-        assert load_experiment(kw["config"]).data.root == str(tmp_path)  # the resolved experiment, overrides included
+    def fake_generate(tasks, episodes, split, root, base_seed, *args, **kw):  # stands in for the Newton demo stage; writes nothing
+        calls.append({"tasks": tasks, "episodes": episodes, "split": split, "root": root, "seed": base_seed})
+        return []
 
-    monkeypatch.setattr(demos_cli, "generate_demos", fake_generate)
+    monkeypatch.setattr(demos_lib, "generate", fake_generate)
     r = CliRunner().invoke(app, ["train", "quick", f"data.root={tmp_path}", f"run_root={tmp_path / 'runs'}"])
-    assert len(calls) == 1 and calls[0]["split"] == "train" and calls[0]["tasks"] == "open_drawer,slide_block"
-    assert calls[0]["episodes"] == 2 and str(calls[0]["out"]) == str(tmp_path)
+    assert len(calls) == 1 and calls[0]["split"] == "train" and calls[0]["tasks"] == ["open_drawer", "slide_block"]
+    assert calls[0]["episodes"] == 2 and str(calls[0]["root"]) == str(tmp_path) and calls[0]["seed"] == 0
     assert r.exit_code == 2 and "demos missing" in r.stderr and "generate-demos" in r.stderr
     assert not (tmp_path / "runs").exists()  # no run directory for a run that never started
 
