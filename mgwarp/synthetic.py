@@ -49,11 +49,11 @@ def _ray_sphere(o, d, c, r):
     return np.where((disc >= 0) & (t > 0), t, np.inf)
 
 
-def render_view(image_size: int = 128) -> SyntheticView:
-    """Ray-cast the fixed tabletop scene from the front camera of the standard rig."""
-    viewmat, K = front_camera(image_size)
+def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, boxes=(), spheres=(), table: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast axis-aligned ``boxes`` (centre, half extents, colour) and ``spheres`` (centre, radius, colour) standing on
+    the table: (rgb float [H, W, 3] in [0, 1], forward depth float32 [H, W], 0 where nothing is hit)."""
     c2w = invert_rigid(viewmat)
-    j, i = np.meshgrid(np.arange(image_size), np.arange(image_size), indexing="ij")
+    j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
     dirs_cam = np.stack([(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1)
     d = dirs_cam @ c2w[:3, :3].T  # not normalised: t along d is then the forward depth itself
     o = np.broadcast_to(c2w[:3, 3], d.shape)
@@ -66,18 +66,26 @@ def render_view(image_size: int = 128) -> SyntheticView:
         best = np.where(closer, t, best)
         color[closer] = col
 
-    (x0, y0), (x1, y1), tcol = _TABLE
-    t_table = np.where(d[..., 2] < 0, (TABLE_Z - o[..., 2]) / np.where(d[..., 2] < 0, d[..., 2], -1.0), np.inf)
-    p = o + t_table[..., None] * d
-    inside = (p[..., 0] >= x0) & (p[..., 0] <= x1) & (p[..., 1] >= y0) & (p[..., 1] <= y1)
-    hit(np.where(inside & (t_table > 0), t_table, np.inf), tcol)
-    for c, h, col in _BOXES:
+    if table:
+        (x0, y0), (x1, y1), tcol = _TABLE
+        t_table = np.where(d[..., 2] < 0, (TABLE_Z - o[..., 2]) / np.where(d[..., 2] < 0, d[..., 2], -1.0), np.inf)
+        p = o + t_table[..., None] * d
+        inside = (p[..., 0] >= x0) & (p[..., 0] <= x1) & (p[..., 1] >= y0) & (p[..., 1] <= y1)
+        hit(np.where(inside & (t_table > 0), t_table, np.inf), tcol)
+    for c, h, col in boxes:
         hit(_ray_box(o, d, c, h), col)
-    for c, r, col in _SPHERES:
-        # A sphere needs a unit ray; convert its distance back to forward depth.
-        n = np.linalg.norm(d, axis=-1)
-        hit(_ray_sphere(o, d / n[..., None], c, r) / n, col)
-    shade = 0.75 + 0.25 * (1.0 - j / image_size)[..., None]  # a soft vertical gradient so flat colours show depth cues
+    if len(spheres):
+        n = np.linalg.norm(d, axis=-1)  # a sphere needs a unit ray; its distance converts back to forward depth
+        for c, r, col in spheres:
+            hit(_ray_sphere(o, d / n[..., None], c, r) / n, col)
     depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
-    rgb = np.clip(color * shade, 0, 1).astype(np.float32) * (depth[..., None] > 0)
-    return SyntheticView(rgb=rgb, depth=depth, K=K, viewmat=viewmat)
+    return np.clip(color, 0, 1) * (depth[..., None] > 0), depth
+
+
+def render_view(image_size: int = 128) -> SyntheticView:
+    """Ray-cast the fixed tabletop scene from the front camera of the standard rig."""
+    viewmat, K = front_camera(image_size)
+    rgb, depth = ray_cast(viewmat, K, image_size, _BOXES, _SPHERES)
+    j = np.arange(image_size)[:, None, None]
+    shade = 0.75 + 0.25 * (1.0 - j / image_size)  # a soft vertical gradient so flat colours show depth cues
+    return SyntheticView(rgb=(rgb * shade).astype(np.float32), depth=depth, K=K, viewmat=viewmat)

@@ -12,47 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-from mgwarp.kernels.camera import PIXEL_CENTER, front_camera, invert_rigid, supervision_cameras
+from mgwarp import synthetic
+from mgwarp.kernels.camera import front_camera, supervision_cameras
 
 from .episode import CameraStream, Episode, write_episode
 
-TABLE_Z = 0.752
+TABLE_Z = synthetic.TABLE_Z
 _BOXES = [((0.15, -0.20, TABLE_Z + 0.04), (0.04, 0.04, 0.04), (0.9, 0.1, 0.1)), ((0.30, 0.15, TABLE_Z + 0.06), (0.05, 0.08, 0.06), (0.1, 0.3, 0.9))]
 _SPHERE_R, _SPHERE_COL = 0.045, (0.95, 0.85, 0.1)
 
 
 def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, sphere_centre) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb uint8 [H,W,3], forward depth float32 [H,W]) of the fixture scene."""
-    c2w = invert_rigid(viewmat)
-    j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
-    d = np.stack([(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1) @ c2w[:3, :3].T
-    o = c2w[:3, 3]
-    best = np.full((size, size), np.inf)
-    col = np.zeros((size, size, 3))
-
-    def hit(t, c):
-        nonlocal best
-        m = (t > 0) & (t < best)
-        best = np.where(m, t, best)
-        col[m] = c
-
-    tz = np.where(d[..., 2] < 0, (TABLE_Z - o[2]) / np.where(d[..., 2] < 0, d[..., 2], -1.0), np.inf)
-    p = o + tz[..., None] * d
-    on = (np.abs(p[..., 0] - 0.2) < 0.7) & (np.abs(p[..., 1]) < 0.7)
-    hit(np.where(on, tz, np.inf), (0.55, 0.42, 0.3))
-    for c, h, cc in _BOXES:
-        inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
-        t0, t1 = (np.asarray(c) - h - o) * inv, (np.asarray(c) + h - o) * inv
-        tn, tf = np.minimum(t0, t1).max(-1), np.maximum(t0, t1).min(-1)
-        hit(np.where(tf >= tn, tn, np.inf), cc)
-    n = np.linalg.norm(d, axis=-1)
-    u = d / n[..., None]
-    oc = o - np.asarray(sphere_centre)
-    b = (oc * u).sum(-1)
-    disc = b * b - (oc @ oc - _SPHERE_R**2)
-    hit(np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / n, np.inf), _SPHERE_COL)
-    depth = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
-    return (np.clip(col, 0, 1) * 255).round().astype(np.uint8), depth
+    """(rgb uint8 [H,W,3], forward depth float32 [H,W]) of the fixture scene: two boxes and the moving "gripper" sphere."""
+    rgb, depth = synthetic.ray_cast(viewmat, K, size, _BOXES, [(sphere_centre, _SPHERE_R, _SPHERE_COL)])
+    return (rgb * 255).round().astype(np.uint8), depth
 
 
 def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, frames: int = 12, instruction: str | None = None) -> Episode:
