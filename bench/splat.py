@@ -242,9 +242,7 @@ def main(argv=None):
         data = scene(device, C)
         g = torch.Generator().manual_seed(1)
         grads = [torch.randn(C, SIZE, SIZE, k, generator=g).to(device) for k in (3, 3, 1, 1)]
-        impls = [("ours (mgwarp, atomic bwd)", lambda: ours_fns(data, grads), reps, warm)]
-        if gpu:
-            impls.append(("ours, tiled bwd", lambda: ours_fns(data, grads), reps, warm))
+        impls = [("ours (mgwarp)", lambda: ours_fns(data, grads), reps, warm)]
         if not gpu and not args.no_ref:
             impls.append(("dense torch ref", lambda: ref_fns(data, grads), args.ref_reps, 1))
         if gpu:
@@ -252,7 +250,6 @@ def main(argv=None):
             impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v) for v in range(C)], reps, warm))
         res = {}
         for label, make, r, w in impls:
-            kr.BACKWARD_MODE = "tiled" if "tiled" in label else None
             try:
                 fns = make()
                 if isinstance(fns, list):  # one call per view
@@ -266,7 +263,6 @@ def main(argv=None):
                 rows.append((C, label, tf, tb))
             except Exception as e:  # a missing or broken baseline is reported, not fatal
                 print(f"  skip {label} (C={C}): {type(e).__name__}: {str(e).splitlines()[0][:160]}")
-        kr.BACKWARD_MODE = None
         st, total = stage_breakdown(data, grads, run, reps, warm)
         print(f"C={C}: {total} tile intersections; stages (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
         if "dense torch ref" in res and "ours (mgwarp)" in res:

@@ -19,7 +19,6 @@ by closures compiled as their own Warp modules; they are cached here.
 
 # No `from __future__ import annotations`: closure kernels need their annotations evaluated eagerly.
 
-import os
 from typing import NamedTuple
 
 import torch
@@ -57,9 +56,6 @@ SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4 = SH_C2
 SH_C3_0, SH_C3_1, SH_C3_2, SH_C3_3, SH_C3_4, SH_C3_5, SH_C3_6 = SH_C3
 
 
-# Blend backward: "atomic" (per-pixel atomics; the default: on an H100 it measured 2.55 ms fwd+bwd against 3.47 ms for
-# "tiled" at the ManiGaussian workload, docs/benchmarks.md) or "tiled" (block-reduced atomics with wp.tile_sum).
-BACKWARD_MODE = os.environ.get("MGWARP_SPLAT_BACKWARD") or None
 
 
 def feature_width(F: int) -> int:
@@ -469,135 +465,7 @@ def _blend_kernels(F, FP: int):
                 # d = pixel - mean, so d/dmean = -d/dd
                 wp.atomic_add(d_xy, g, vec2(dp * (cn[0] * dx + cn[1] * dy), dp * (cn[1] * dx + cn[2] * dy)))
 
-    NP = 9 + FP  # packed per-splat gradient: xy 2 | conic 3 | rgbz 4 | features FP | opacity (index NP)
-    vecp = wp.types.vector(NP + 1, F)
-
-    # Same math as blend_bwd, but the threads of a block walk their tile's list together and each per-splat gradient
-    # is summed over the block (wp.tile_sum) before one thread adds it: ~256x fewer same-address atomics on CUDA.
-    # bd is the launch's block_dim (256 on CUDA, 1 on CPU, where the reductions are trivial).
-    @wp.kernel(module="unique", enable_backward=False)
-    def blend_bwd_tiled(
-        start: wp.array(dtype=wp.int32),
-        vals: wp.array(dtype=wp.int32),
-        xy: wp.array(dtype=vec2),
-        conic: wp.array(dtype=vec3),
-        rgbz: wp.array(dtype=vec4),
-        radius: wp.array(dtype=F),
-        opac: wp.array(dtype=F),
-        feats: wp.array(dtype=vecf),
-        bg: wp.array(dtype=vec3),
-        N: int,
-        views_per_scene: int,
-        width: int,
-        height: int,
-        tiles_x: int,
-        tiles_per_view: int,
-        out_depth: wp.array(dtype=F),
-        out_alpha: wp.array(dtype=F),
-        out_T: wp.array(dtype=F),
-        out_last: wp.array(dtype=wp.int32),
-        g_rgb: wp.array(dtype=vec3),
-        g_feat: wp.array(dtype=vecf),
-        g_depth: wp.array(dtype=F),
-        g_alpha: wp.array(dtype=F),
-        bd: int,
-        d_xy: wp.array(dtype=vec2),
-        d_conic: wp.array(dtype=vec3),
-        d_rgbz: wp.array(dtype=vec4),
-        d_opac: wp.array(dtype=F),
-        d_feat: wp.array(dtype=vecf),
-    ):
-        blk, lane = wp.tid()
-        tid = blk * bd + lane
-        tv = tid // 256
-        lp = tid - tv * 256
-        v = tv // tiles_per_view
-        tile = tv - v * tiles_per_view
-        tyi = tile // tiles_x
-        i = (tile - tyi * tiles_x) * 16 + lp % 16
-        j = tyi * 16 + lp // 16
-        inside = i < width and j < height
-        pix = int(0)
-        if inside:
-            pix = (v * height + j) * width + i
-        px = F(i) + F(0.5)
-        py = F(j) + F(0.5)
-        src_shift = (v // views_per_scene) * N - v * N
-        s = start[tv]
-        last = s
-        if inside:
-            last = out_last[pix]
-        T = out_T[pix]
-        A = out_alpha[pix]
-        gc = g_rgb[pix]
-        gf = g_feat[pix]
-        gd = g_depth[pix]
-        gz = gd / wp.max(A, F(DEPTH_EPS))
-        ga = g_alpha[pix]
-        if A > F(DEPTH_EPS):
-            ga = ga - gd * out_depth[pix] / A
-        S_c = bg[v]
-        S_f = vecf()
-        S_z = F(0.0)
-        S_a = F(0.0)
-        one = F(1.0)
-        zero = F(0.0)
-        # The block walks from the largest `last` of its pixels; each thread contributes zeros beyond its own.
-        kmax = wp.tile_extract(wp.tile_max(wp.tile(last)), 0)
-        for kk in range(kmax - s):
-            k = kmax - 1 - kk
-            g = vals[k]
-            pk = vecp()
-            if k < last:
-                m = xy[g]
-                dx = px - m[0]
-                dy = py - m[1]
-                r = radius[g]
-                if wp.abs(dx) <= r and wp.abs(dy) <= r:
-                    cn = conic[g]
-                    power = F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy
-                    G = wp.exp(power)
-                    o = opac[g + src_shift]
-                    ag = o * G
-                    alpha = wp.min(F(ALPHA_MAX), ag)
-                    if alpha >= F(ALPHA_MIN):
-                        T = T / (one - alpha)
-                        w = alpha * T
-                        cz = rgbz[g]
-                        c = vec3(cz[0], cz[1], cz[2])
-                        f = feats[g + src_shift]
-                        pk[5] = w * gc[0]
-                        pk[6] = w * gc[1]
-                        pk[7] = w * gc[2]
-                        pk[8] = w * gz
-                        for q in range(FP):
-                            pk[9 + q] = w * gf[q]
-                        dalpha = T * (wp.dot(c - S_c, gc) + wp.dot(f - S_f, gf) + (cz[3] - S_z) * gz + (one - S_a) * ga)
-                        S_c = alpha * c + (one - alpha) * S_c
-                        S_f = alpha * f + (one - alpha) * S_f
-                        S_z = alpha * cz[3] + (one - alpha) * S_z
-                        S_a = alpha + (one - alpha) * S_a
-                        if ag < F(ALPHA_MAX):
-                            dp = dalpha * o * G
-                            pk[NP] = dalpha * G
-                            pk[0] = dp * (cn[0] * dx + cn[1] * dy)
-                            pk[1] = dp * (cn[1] * dx + cn[2] * dy)
-                            pk[2] = F(-0.5) * dx * dx * dp
-                            pk[3] = -dx * dy * dp
-                            pk[4] = F(-0.5) * dy * dy * dp
-            tot = wp.tile_extract(wp.tile_sum(wp.tile(pk, preserve_type=True)), 0)
-            if lane == 0:
-                if tot[NP] != zero or tot[0] != zero or tot[1] != zero or tot[2] != zero or tot[3] != zero or tot[4] != zero:
-                    wp.atomic_add(d_xy, g, vec2(tot[0], tot[1]))
-                    wp.atomic_add(d_conic, g, vec3(tot[2], tot[3], tot[4]))
-                    wp.atomic_add(d_opac, g + src_shift, tot[NP])
-                wp.atomic_add(d_rgbz, g, vec4(tot[5], tot[6], tot[7], tot[8]))
-                fsum = vecf()
-                for q in range(FP):
-                    fsum[q] = tot[9 + q]
-                wp.atomic_add(d_feat, g + src_shift, fsum)
-
-    _blend_cache[key] = (blend_fwd, blend_bwd, blend_bwd_tiled)
+    _blend_cache[key] = (blend_fwd, blend_bwd)
     return _blend_cache[key]
 
 
@@ -898,7 +766,7 @@ def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_fe
     """Hand-written backward of :func:`blend_forward`: grads of xy, conic, rgbz (per view), opac and feats (per scene)."""
     F = wp_float(proj.rgbz.dtype)
     FP = feats.shape[1]
-    _, bwd, bwd_tiled = _blend_kernels(F, FP)
+    _, bwd = _blend_kernels(F, FP)
     d_xy = torch.zeros_like(proj.xy)
     d_conic = torch.zeros_like(proj.conic)
     d_rgbz = torch.zeros_like(proj.rgbz)
@@ -922,11 +790,7 @@ def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_fe
     )
     outputs = [tw(d_xy, _vec(2, F)), tw(d_conic, _vec(3, F)), tw(d_rgbz, _vec(4, F)), tw(d_opac), tw(d_feat, _vec(FP, F))]
     n = geo.V * geo.tiles_per_view * TILE_PIXELS
-    mode = BACKWARD_MODE or "atomic"
-    if mode == "atomic":
-        _bridge.launch(bwd, n, inputs=inputs, outputs=outputs, like=proj.rgbz)
-    else:
-        bd = TILE_PIXELS if proj.rgbz.device.type == "cuda" else 1
-        wp.launch_tiled(bwd_tiled, dim=[n // bd], inputs=inputs + [bd], outputs=outputs, block_dim=bd,
-                        device=_bridge.device_of(proj.rgbz), stream=_bridge.stream_of(proj.rgbz))
+    # Per-pixel atomics. A block-reduced variant (wp.tile_sum per splat before one atomic) was slower on an H100
+    # (3.47 against 2.55 ms forward+backward at the ManiGaussian workload, docs/benchmarks.md) and was removed.
+    _bridge.launch(bwd, n, inputs=inputs, outputs=outputs, like=proj.rgbz)
     return d_xy, d_conic, d_rgbz, d_opac, d_feat

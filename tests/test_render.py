@@ -105,9 +105,7 @@ def _upstream(outs, seed=3):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("dense", [False, True])
-@pytest.mark.parametrize("backward", ["atomic", "tiled"])
-def test_gradients_match_dense_reference(device, dense, backward, monkeypatch):
-    monkeypatch.setattr(kr, "BACKWARD_MODE", backward)  # both blend backward kernels, on every device
+def test_gradients_match_dense_reference(device, dense):
     N = 120
     kw = dict(opacity=(0.5, 1.2), scale=(0.03, 0.09), spread=0.6) if dense else {}
     means, quats, scales, opac, sh, feats = gaussians(N, seed=4, **kw)
