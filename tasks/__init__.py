@@ -6,8 +6,8 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap, meat_off_grill, put_in_drawer, sweep_to_dustpan (issue #5). The other paper
-tasks of issue #5 plug into the same registry.
+Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap, meat_off_grill, put_in_drawer, sweep_to_dustpan, drag_stick
+(issue #5): the paper's ten tasks, 166 variations.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ def _load() -> None:
     if _REGISTRY:
         return
     from .close_jar import CloseJar
+    from .drag_stick import DragStick
     from .meat_off_grill import MeatOffGrill
     from .open_drawer import OpenDrawer
     from .push_buttons import PushButtons
@@ -36,7 +37,7 @@ def _load() -> None:
     from .sweep_to_dustpan import SweepToDustpan
     from .turn_tap import TurnTap
 
-    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap, MeatOffGrill, PutInDrawer, SweepToDustpan):
+    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap, MeatOffGrill, PutInDrawer, SweepToDustpan, DragStick):
         register(cls)
 
 

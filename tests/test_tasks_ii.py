@@ -8,13 +8,14 @@ import pytest
 
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
 
-TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2, "put_in_drawer": 3, "sweep_to_dustpan": 2}
+TASKS = {"close_jar": 20, "turn_tap": 2, "meat_off_grill": 2, "put_in_drawer": 3, "sweep_to_dustpan": 2, "drag_stick": 20}
 INSTRUCTIONS = {
     "close_jar": (0, "close the red jar"),
     "turn_tap": (1, "turn right tap"),
     "meat_off_grill": (0, "take the chicken off the grill"),
     "put_in_drawer": (2, "put the item in the top drawer"),
     "sweep_to_dustpan": (0, "sweep dirt to the short dustpan"),
+    "drag_stick": (15, "use the stick to drag the cube onto the azure target"),
 }
 
 CASES = [
@@ -23,12 +24,14 @@ CASES = [
     ("meat_off_grill", 0, 1), ("meat_off_grill", 1, 2),
     ("put_in_drawer", 0, 1), ("put_in_drawer", 1, 2), ("put_in_drawer", 2, 3),
     ("sweep_to_dustpan", 0, 2), ("sweep_to_dustpan", 1, 5),
+    ("drag_stick", 0, 220), ("drag_stick", 9, 229), ("drag_stick", 19, 239),
 ]
 
 
 def test_registry_and_variation_counts():
     assert set(list_tasks()) >= set(TASKS)
     assert {n: get_task(n).variation_count for n in TASKS} == TASKS
+    assert sum(get_task(n).variation_count for n in list_tasks()) == 166  # the paper's suite
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -44,9 +47,10 @@ def test_instructions_and_sampler(name):
         t.instruction(t.variation_count)
 
 
-def _run(name, variation, seed, record=False):
-    """Run the expert; returns (env, success after each action)."""
-    env = TaskEnv(get_task(name), record=record)
+def _run(name, variation, seed):
+    """Run the expert as mg generate-demos does (recording: the motion layer's settle waits read the recorded frames);
+    returns (env, success after each action)."""
+    env = TaskEnv(get_task(name), record=True)
     env.reset(variation, seed)
     assert not env.success(), f"{name} variation {variation} seed {seed}: success must be false at reset"
     trace = []
@@ -61,14 +65,15 @@ def _run(name, variation, seed, record=False):
 def test_expert_solves(name, variation, seed):
     env, trace = _run(name, variation, seed)
     assert trace[-1], f"{name} variation {variation} seed {seed}: expert finished but success is false"
-    # Success comes only with the last actions (the release / the final push), never along the way.
-    assert not any(trace[: len(trace) - 2]), trace
+    # Success comes only with the last actions (the final push / the release and retreat), never along the way.
+    last = 3 if name == "drag_stick" else 2  # drag, release, lift
+    assert not any(trace[: len(trace) - last]), trace
 
 
 def test_close_jar_is_strict():
     """A lid seated and screwed on the other jar is a failure (a seated lid not yet turned, or still held, fails in
     test_expert_solves: success is false until the expert's last actions)."""
-    env = TaskEnv(get_task("close_jar"), record=False)
+    env = TaskEnv(get_task("close_jar"), record=True)
     env.reset(3, 8)
     h = env.handles
     h["target"], h["distractor"] = h["distractor"], h["target"]  # the expert now closes the wrong jar
@@ -86,7 +91,7 @@ def test_close_jar_is_strict():
 
 
 def test_turn_tap_wrong_handle_fails():
-    env = TaskEnv(get_task("turn_tap"), record=False)
+    env = TaskEnv(get_task("turn_tap"), record=True)
     env.reset(0, 5)
     env.handles["side"] = "right"  # the expert turns the right tap instead of the named left one
     for a in env.task.expert(env):
@@ -98,7 +103,7 @@ def test_turn_tap_wrong_handle_fails():
 
 
 def test_meat_off_grill_wrong_item_fails():
-    env = TaskEnv(get_task("meat_off_grill"), record=False)
+    env = TaskEnv(get_task("meat_off_grill"), record=True)
     env.reset(1, 6)
     env.handles["item"] = "chicken"  # the expert takes the chicken although the steak is named
     for a in env.task.expert(env):
@@ -109,7 +114,7 @@ def test_meat_off_grill_wrong_item_fails():
 
 
 def test_put_in_drawer_wrong_drawer_fails():
-    env = TaskEnv(get_task("put_in_drawer"), record=False)
+    env = TaskEnv(get_task("put_in_drawer"), record=True)
     env.reset(0, 4)
     env.handles["drawer"] = 2  # the expert fills the top drawer although the bottom one is named
     for a in env.task.expert(env):
@@ -120,7 +125,7 @@ def test_put_in_drawer_wrong_drawer_fails():
 
 
 def test_sweep_into_the_other_dustpan_fails():
-    env = TaskEnv(get_task("sweep_to_dustpan"), record=False)
+    env = TaskEnv(get_task("sweep_to_dustpan"), record=True)
     env.reset(0, 10)
     env.handles["size"] = "tall"  # the expert sweeps into the tall dustpan although the short one is named
     for a in env.task.expert(env):
