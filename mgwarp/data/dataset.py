@@ -20,6 +20,11 @@ b * W draws of a one-process run with batch b * W) and keeps its slice ``[rank *
 b * W; a resumed DDP run still sees exactly its uninterrupted batches, and sample g of a step's global batch is the same item
 whatever W is.
 
+**Input cameras** (``data.input_cameras``, :func:`camera_order`): the front camera always comes first; each further camera
+(PerAct's left_shoulder, right_shoulder, wrist) adds ``<name>_rgb``, ``<name>_depth``, ``<name>_K`` and ``<name>_viewmat`` to
+the items (the observation frame's; the wrist camera moves, so its viewmat is that frame's). Training and evaluation fuse every
+input camera into the voxel grid; the Gaussian regressor uses the front camera's pixels only.
+
 Workers: the dataset holds file paths and small index arrays only; each worker process opens its own read-only h5py handles on first
 use (nothing is pickled but paths and integers).
 """
@@ -48,6 +53,15 @@ def proprioception(gripper_open: float, fingers, step: int, max_steps: int) -> n
     """[4]: gripper open, two finger positions clipped to [0, 0.04] m, the walk step scaled to [-1, 1]."""
     f = np.clip(np.asarray(fingers, np.float64), 0.0, FINGER_MAX)
     return np.array([float(gripper_open), f[0], f[1], time_feature(step, max_steps)], np.float32)
+
+
+def camera_order(names) -> list[str]:
+    """The input cameras in their fixed order: front first (always), then the others as listed (duplicates dropped)."""
+    out = ["front"]
+    for c in names:
+        if c not in out:
+            out.append(str(c))
+    return out
 
 
 def find_episodes(root: str | Path, split: str, tasks: list[str], per_task: int) -> dict[str, list[Path]]:
@@ -95,8 +109,10 @@ def build_samples(keyframes: np.ndarray, num_frames: int, every: int) -> list[tu
 class DemoDataset(torch.utils.data.Dataset):
     """Map-style dataset; items are addressed by ``(sample, view_cur, view_next)`` tuples from :class:`StepSampler`."""
 
-    def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int):
+    def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int, cameras=("front",)):
         import h5py
+
+        self.cameras = camera_order(cameras)
 
         self.tasks = list(episodes)
         self.files: list[str] = []
@@ -112,11 +128,17 @@ class DemoDataset(torch.utils.data.Dataset):
                 with h5py.File(path, "r") as f:
                     if int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
                         raise ValueError(f"{path}: expected episode format_version {FORMAT_VERSION}, got {f.attrs.get('format_version')}")
-                    if "front" not in f["cameras"]:
-                        raise ValueError(f"{path}: expected a 'front' input camera, found {list(f['cameras'])}")
-                    size = f["cameras/front/rgb"].shape[1:3]
-                    if tuple(size) != (image_size, image_size):
-                        raise ValueError(f"{path}: front camera is {size[0]}x{size[1]}, expected data.image_size={image_size}")
+                    have = list(f["cameras"])
+                    for cam in self.cameras:
+                        if cam not in have:
+                            raise ValueError(
+                                f"{path}: data.input_cameras asks for the {cam!r} camera, but this episode has only {have}; regenerate "
+                                f"the demos with those cameras (delete them and run `mg generate-demos --config EXP.yaml`, which "
+                                f"records data.input_cameras={self.cameras}, or use another data.root)"
+                            )
+                        size = f[f"cameras/{cam}/rgb"].shape[1:3]
+                        if tuple(size) != (image_size, image_size):
+                            raise ValueError(f"{path}: {cam} camera is {size[0]}x{size[1]}, expected data.image_size={image_size}")
                     kf = f["keyframes/index"][()]
                     T = f["state/gripper_pose"].shape[0]
                     vf = f["views/frame_index"][()] if "views" in f else np.zeros(0, np.int64)
@@ -171,17 +193,20 @@ class DemoDataset(torch.utils.data.Dataset):
         idx, vcur, vnext = item
         s = self.samples[idx]
         f = self._file(s.episode)
-        front = f["cameras/front"]
-        vm = front["viewmat"]
-        viewmat = vm[s.obs] if vm.ndim == 3 else vm[()]
+        cams = {}
+        for name in self.cameras:
+            cam = f[f"cameras/{name}"]
+            vm = cam["viewmat"]
+            viewmat = vm[s.obs] if vm.ndim == 3 else vm[()]  # the wrist camera moves: [T, 4, 4]
+            cams[f"{name}_rgb"] = cam["rgb"][s.obs]
+            cams[f"{name}_depth"] = mm_to_depth(cam["depth"][s.obs])
+            cams[f"{name}_K"] = cam["K"][()].astype(np.float32)
+            cams[f"{name}_viewmat"] = viewmat.astype(np.float32)
         action = f["keyframes/action"][s.keyframe].astype(np.float32)
         cur = self._view(f, s.episode, s.obs, vcur)
         nxt = self._view(f, s.episode, s.next_obs, vnext)
         return {
-            "front_rgb": front["rgb"][s.obs],
-            "front_depth": mm_to_depth(front["depth"][s.obs]),
-            "front_K": front["K"][()].astype(np.float32),
-            "front_viewmat": viewmat.astype(np.float32),
+            **cams,
             "proprio": proprioception(f["state/gripper_open"][s.obs], f["state/finger_positions"][s.obs], s.step, self.max_steps),
             "action": action,
             "instruction": self.instructions[s.episode],

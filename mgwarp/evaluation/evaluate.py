@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from ..config import Experiment, load_experiment
+from ..data.dataset import camera_order
 from ..io import atomic_write_text
 from . import tables
 
@@ -66,7 +67,11 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
 
 
 class Policy:
-    """A trained agent on one device: front RGB-D + proprio + instruction -> RLBench action [9]."""
+    """A trained agent on one device: RGB-D of its input cameras + proprio + instruction -> RLBench action [9].
+
+    ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.data.dataset.camera_order`); :meth:`act`
+    takes one image per camera, stacked in that order, and fuses their points into the voxel grid as training does.
+    """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
         from ..models.agent import ManiGaussianAgent
@@ -81,10 +86,13 @@ class Policy:
         self.model = ManiGaussianAgent(self.exp, self.language.dim).to(self.device)
         self.step = load_checkpoint(self.path, self.model, restore_rng=False)
         self.model.eval()
+        self.cameras = camera_order(self.exp.data.input_cameras)
         self._lang: dict[str, torch.Tensor] = {}
 
     @torch.no_grad()
     def act(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray, proprio: np.ndarray, instruction: str) -> np.ndarray:
+        """``rgb`` [C,H,W,3] uint8, ``depth`` [C,H,W] metres, ``K`` [C,3,3], ``viewmat`` [C,4,4] for the C = len(cameras) input
+        cameras in :attr:`cameras` order; a one-camera policy also takes the unstacked [H,W,3], [H,W], [3,3], [4,4]."""
         from ..kernels import invert_rigid, lift_points
         from ..kernels.voxelize import voxelize
         from ..training.actions import decode_action
@@ -92,10 +100,21 @@ class Policy:
         exp, dev = self.exp, self.device
         if instruction not in self._lang:
             self._lang[instruction] = self.language.encode([instruction]).to(dev)
-        d = torch.as_tensor(depth, dtype=torch.float32, device=dev)[None]
-        c = torch.as_tensor(rgb, dtype=torch.float32, device=dev)[None] / 127.5 - 1.0  # as in training
-        lifted = lift_points(d, torch.as_tensor(K, dtype=torch.float32, device=dev)[None], torch.as_tensor(invert_rigid(viewmat), dtype=torch.float32, device=dev)[None], rgb=c)
-        vox = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        rgb, depth = np.asarray(rgb), np.asarray(depth)
+        K, viewmat = np.asarray(K).reshape(-1, 3, 3), np.asarray(viewmat).reshape(-1, 4, 4)
+        if depth.ndim == 2:
+            rgb, depth = rgb[None], depth[None]
+        C = len(self.cameras)
+        if not (len(rgb) == len(depth) == len(K) == len(viewmat) == C):
+            raise ValueError(f"act: expected one image, K and viewmat per input camera {self.cameras}, got {len(rgb)} images, "
+                             f"{len(depth)} depths, {len(K)} K, {len(viewmat)} viewmats")
+        d = torch.as_tensor(depth, dtype=torch.float32, device=dev)
+        c = torch.as_tensor(rgb, dtype=torch.float32, device=dev) / 127.5 - 1.0  # as in training
+        c2w = torch.as_tensor(np.stack([invert_rigid(v) for v in viewmat]), dtype=torch.float32, device=dev)
+        lifted = lift_points(d, torch.as_tensor(K, dtype=torch.float32, device=dev), c2w, rgb=c)
+        # every camera's points into one cloud (front first, as training concatenates them)
+        pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
+        vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)
         out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
         rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
         return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
@@ -120,7 +139,7 @@ def checkpoint_path(run_dir: Path, ckpt: str) -> Path:
 
 def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None, timing: dict | None = None) -> dict:
     """Evaluate one episode; returns its JSON record. ``timing`` (optional) accumulates seconds per stage: reset, observe
-    (front camera render), policy, physics (motion layer + simulation)."""
+    (render of every input camera; the wrist camera from the current tip pose), policy, physics (motion layer + simulation)."""
     timing = timing if timing is not None else {}
 
     def tick(stage: str, since: float) -> float:
@@ -130,7 +149,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
 
     from mgwarp.kernels.camera import front_camera
     from mgwarp.tasks import TaskEnv, get_task
-    from mgwarp.tasks.render import Renderer
+    from mgwarp.tasks.render import Renderer, extra_camera
 
     from ..data.dataset import proprioception
 
@@ -141,14 +160,20 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     env.reset(spec.variation, spec.seed)
     renderer = Renderer(env.sim.model, size)
     V, K = front_camera(size)
+    fixed = {c: extra_camera(c, size) for c in policy.cameras[1:] if c != "wrist"}  # the moving wrist camera: each step
     t = tick("reset", t0)
     record = {**spec.__dict__, "category": CATEGORY_OF.get(spec.task, ""), "instruction": env.instruction}
     success, reason, steps, actions, frames = False, "max steps reached", 0, [], []
     for step in range(max_steps):
         rgb, depth = renderer.render(env.sim.state, V, K)
+        obs = [(rgb[0], depth[0], K, V)]
+        for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
+            Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
+            rc, dc = renderer.render(env.sim.state, Vc, Kc)
+            obs.append((rc[0], dc[0], Kc, Vc))
         t = tick("observe", t)
         proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
-        action = policy.act(rgb[0], depth[0], K, V, proprio, env.instruction)
+        action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
         t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:

@@ -46,7 +46,7 @@ import numpy as np
 import torch
 
 from mgwarp.config import Experiment
-from mgwarp.data.dataset import DemoDataset, StepSampler, find_episodes, make_loader
+from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
 from mgwarp.kernels.camera import invert_rigid
 from mgwarp.kernels.lifting import lift_points
 from mgwarp.kernels.voxelize import voxelize
@@ -98,6 +98,10 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
 
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
+
+    Every camera of ``data.input_cameras`` is lifted; the voxel grid gets all their points (concatenated per sample, front first,
+    as PerAct fuses its cameras), while ``inputs["points"]``/``inputs["valid"]`` (the Gaussian regressor's, one per pixel) stay
+    the front camera's.
     """
     with timer("prepare"):
         B = len(batch["instruction"])
@@ -106,21 +110,35 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         rgb = batch["front_rgb"].to(dev, torch.float32) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
         c2w = invert_rigid(batch["front_viewmat"].to(dev, torch.float32))
         lifted = lift_points(depth, batch["front_K"].to(dev, torch.float32), c2w, rgb=rgb)
+        extra = []  # the other input cameras: into the voxel grid only
+        for cam in camera_order(exp.data.input_cameras)[1:]:
+            extra.append(lift_points(
+                batch[f"{cam}_depth"].to(dev, torch.float32), batch[f"{cam}_K"].to(dev, torch.float32),
+                invert_rigid(batch[f"{cam}_viewmat"].to(dev, torch.float32)), rgb=batch[f"{cam}_rgb"].to(dev, torch.float32) / 127.5 - 1.0,
+            ))
         aug = exp.train.augment
         rng = np.random.default_rng([exp.train.seed, step, 1])
         if aug.enabled:
             for a in skip_actions:
                 sample_transform(rng, np.asarray(a)[:3], exp.data.bounds, aug)
-        points, actions, cur_vm, next_vm = [], [], [], []
+        points, extra_points, actions, cur_vm, next_vm = [], [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
             T = sample_transform(rng, a[:3], exp.data.bounds, aug) if aug.enabled else np.eye(4)
             points.append(transform_points(lifted.points[b], T))
+            if extra:
+                extra_points.append(torch.cat([transform_points(x.points[b], T) for x in extra]))
             actions.append(transform_action(a, T))
             cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
             next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
         points = torch.stack(points)
-        voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        if extra:
+            fused = torch.cat([points, torch.stack(extra_points)], 1)
+            colors = torch.cat([lifted.colors] + [x.colors for x in extra], 1)
+            valid = torch.cat([lifted.valid] + [x.valid for x in extra], 1)
+            voxels = voxelize(fused, colors, exp.data.bounds, exp.model.voxel_size, valid=valid)
+        else:
+            voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
         labels = {k: torch.as_tensor(np.stack([e[k] for e in enc])).to(dev) for k in ("trans", "rot", "grip", "collide")}
         act = np.stack(actions)
@@ -200,7 +218,7 @@ class Trainer:
         if t.precision == "bf16" and self.device.type != "cuda":
             raise ValueError(f"train.precision: bf16 autocast needs a CUDA device, got device {self.device}")
         episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
-        self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size)
+        self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size, exp.data.input_cameras)
         self.frozen = FrozenEncoders(exp, self.device)
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
