@@ -120,7 +120,9 @@ class DragStick(Task):
             dyaw += 2 * math.pi * round((quat_yaw(tip[3:]) - dyaw) / (2 * math.pi))
             qd = down_quat(dyaw)
             start = np.array([xy[0], xy[1], TABLE_TOP + HOVER + 2 * STICK_HALF[2] + 0.002])
-            yield pose_action(start + (0, 0, 0.1), qd, False, False)
+            # The motion layer does not know the stick is held (its body origin is not between the fingers) and would take
+            # it for an obstacle, so the carry at 10 cm (above everything but the held stick) ignores collisions.
+            yield pose_action(start + (0, 0, 0.1), qd, False, True)
             yield pose_action(start, qd, False, True)
             end = start.copy()
             end[:2] += goal - pocket
