@@ -100,6 +100,7 @@ class TaskEnv:
         self.rng = episode_rng(self.task.name, variation, seed)
         self.handles = {}
         self.frames = []
+        self.frame_count = 0  # physics frames since reset (the settle frames excluded), with or without recording
         self.scene = Scene()
         self.robot = self.robot_factory()
         self.robot.build(self.scene, HOME_POSE)
@@ -118,15 +119,16 @@ class TaskEnv:
 
     # --------------------------------------------------------------------------------------------- stepping
     def _frame(self) -> None:
-        if len(self.frames) >= MAX_FRAMES:
+        if self.frame_count >= MAX_FRAMES:
             raise PlanningError(f"episode exceeded {MAX_FRAMES} frames")
+        self.frame_count += 1
         self.sim.step_frame()
         self.task.on_frame(self)
         self._record()
 
     def _record(self) -> None:
-        if not self.record and self.frames:
-            return
+        # Without ``record`` only the latest frame is kept, but it is still updated every frame: the motion layer's settle
+        # and gripper waits read its joint velocities, so both modes must follow the same physics.
         r, s = self.robot, self.sim
         q = r.joint_positions(s)
         # Robot joint velocities as finite differences over the frame (what the keyframe heuristic thresholds).
@@ -149,7 +151,7 @@ class TaskEnv:
         except PlanningError as e:
             self.planning_failure = e.reason
             return StepResult(False, e.reason, 0)
-        n0 = len(self.frames)
+        n0 = self.frame_count
         self.ignore = action.ignore_collisions
         for pose in trajectory(waypoints, FRAME_DT):
             self.robot.set_pose_target(self.sim, pose)
@@ -166,7 +168,7 @@ class TaskEnv:
                 self._frame()
                 if k + 1 >= GRIPPER_FRAMES[0] and np.all(np.abs(self.frames[-1].joint_velocities[-2:]) < 0.02):
                     break
-        return StepResult(True, "", len(self.frames) - n0)
+        return StepResult(True, "", self.frame_count - n0)
 
     def run_expert(self, trim: bool = True) -> StepResult:
         """Run the task's expert to the end; a planning failure stops it.
