@@ -12,11 +12,10 @@ from mgwarp.models.encoder import UNet3D
 from mgwarp.models.gaussians import DeformationPredictor, GaussianRegressor, positional_encoding, sample_volume
 from mgwarp.models.perceiver import PerceiverIOPolicy
 from mgwarp.training.actions import decode_action, discrete_euler_to_quat, encode_action, quat_to_discrete_euler
+from tiny import TINY_MODEL
 
-TINY = [
-    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
-    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
-    "model.regressor_blocks=1", "data.image_size=16", "model.dropout=0.0",
+TINY = TINY_MODEL + [
+    "data.image_size=16", "model.dropout=0.0",
 ]
 
 

@@ -15,12 +15,11 @@ from typer.testing import CliRunner
 from mgwarp.config import load_experiment
 from mgwarp.data.fixture import write_fixture_demos
 from mgwarp.runs import create_run_dir
+from tiny import TINY_MODEL
 
 SIZE, VIEWS = 16, 3
-TINY = [
-    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
-    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
-    "model.regressor_blocks=1", f"data.image_size={SIZE}", f"data.supervision_views={VIEWS}", "data.train_episodes=1",
+TINY = TINY_MODEL + [
+    f"data.image_size={SIZE}", f"data.supervision_views={VIEWS}", "data.train_episodes=1",
     "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]", "eval.max_steps=4",
 ]
 
