@@ -198,27 +198,33 @@ def gswarp_fns(data, grads, view):
 
 
 def stage_breakdown(data, grads, run, reps, warm):
-    """Per-stage medians of our pipeline (ms): project, bin/sort, blend fwd, blend bwd, project bwd."""
+    """Per-stage medians of our pipeline (ms), each stage launched eagerly on a plan: project, bin/sort, blend fwd,
+    blend bwd, project bwd. With graphs the stages of one direction run as one replay, so their sum is an upper bound."""
     means, quats, scales, opac, sh, feats, viewmats, Ks = data
     C = viewmats.shape[0]
     geo = kr.make_geometry(C, means.shape[0], C, SIZE, SIZE, 0.1, 4.0)
     fp = kr.feature_width(3)
-    fpad = torch.nn.functional.pad(feats, (0, fp - 3)).contiguous()
-    bg = torch.zeros(C, 3, device=means.device)
-    st = {}
-    proj = kr.project(geo, means, quats, scales, sh, 1, viewmats, Ks)
-    binned = kr.bin_and_sort(geo, proj)
-    out = kr.blend_forward(geo, proj, binned, opac, fpad, bg)
-    gf = torch.nn.functional.pad(grads[1], (0, fp - 3)).contiguous()
-    d = kr.blend_backward(geo, proj, binned, opac, fpad, bg, out, grads[0], gf, grads[2], grads[3])
-    st["project"] = run(lambda: kr.project(geo, means, quats, scales, sh, 1, viewmats, Ks), reps, warm)
-    st["bin/sort"] = run(lambda: kr.bin_and_sort(geo, proj), reps, warm)
-    st["blend fwd"] = run(lambda: kr.blend_forward(geo, proj, binned, opac, fpad, bg), reps, warm)
-    st["blend bwd"] = run(lambda: kr.blend_backward(geo, proj, binned, opac, fpad, bg, out, grads[0], gf, grads[2], grads[3]), reps, warm)
-    st["project bwd"] = run(
-        lambda: kr.project_backward(geo, means, quats, scales, sh, 1, viewmats, Ks, proj, d[0], d[1], d[2]), reps, warm
-    )
-    return st, binned.total
+    plan = kr.Plan(geo, torch.float32, means.device, sh.shape[1], 1, fp, capture=False)
+    plan.load(means, quats, scales, opac, sh, torch.nn.functional.pad(feats, (0, fp - 3)),
+              torch.zeros(C, 3, device=means.device), viewmats, Ks)
+    total = plan.forward()
+    plan.backward(grads[0], torch.nn.functional.pad(grads[1], (0, fp - 3)), grads[2], grads[3])
+
+    def stage(fn):
+        def go():
+            with kr._stream_scope(kr.wp.stream_from_torch(torch.cuda.current_stream()) if means.is_cuda else None):
+                fn()
+        return go
+
+    st = {
+        "project": run(stage(plan.stage_project), reps, warm),
+        "bin/sort": run(stage(plan.stage_bin), reps, warm),
+        "blend fwd": run(stage(plan.stage_blend), reps, warm),
+        "blend bwd": run(stage(plan.stage_blend_backward), reps, warm),
+        "project bwd": run(stage(plan.stage_project_backward), reps, warm),
+    }
+    st["capacity"] = plan.capacity
+    return st, total
 
 
 def main(argv=None):
@@ -264,7 +270,9 @@ def main(argv=None):
             except Exception as e:  # a missing or broken baseline is reported, not fatal
                 print(f"  skip {label} (C={C}): {type(e).__name__}: {str(e).splitlines()[0][:160]}")
         st, total = stage_breakdown(data, grads, run, reps, warm)
-        print(f"C={C}: {total} tile intersections; stages (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+        cap = st.pop("capacity")
+        print(f"C={C}: {total} tile intersections (capacity {cap}); eager stages (ms): "
+              + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
         if "dense torch ref" in res and "ours (mgwarp)" in res:
             o, d = res["ours (mgwarp)"], res["dense torch ref"]
             print(f"C={C}: speed-up over the dense reference: forward {d[0] / o[0]:.1f}x, forward+backward {d[1] / o[1]:.1f}x")

@@ -19,6 +19,7 @@ by closures compiled as their own Warp modules; they are cached here.
 
 # No `from __future__ import annotations`: closure kernels need their annotations evaluated eagerly.
 
+import warnings
 from typing import NamedTuple
 
 import torch
@@ -101,12 +102,18 @@ def _project_kernels(F):
         radius: wp.array(dtype=F),
         rect: wp.array(dtype=wp.vec4i),
         count: wp.array(dtype=wp.int32),
+        stats: wp.array(dtype=wp.int32),
     ):
         v, n = wp.tid()
         g = v * N + n
         src = (v // views_per_scene) * N + n
         count[g] = 0
         rect[g] = wp.vec4i(0, 0, 0, 0)
+        if n == 0:
+            # Bad intrinsics are reported through stats[1] (1 + view), read with the capacity check: no extra sync.
+            K0 = Ks[v]
+            if not (K0[0, 0] != F(0.0) and K0[1, 1] != F(0.0) and wp.isfinite(K0[0, 0]) and wp.isfinite(K0[1, 1])):
+                wp.atomic_max(stats, 1, v + 1)
         VM = viewmats[v]
         mu = means[src]
         pcx = VM[0, 0] * mu[0] + VM[0, 1] * mu[1] + VM[0, 2] * mu[2] + VM[0, 3]
@@ -262,16 +269,36 @@ def _project_kernels(F):
 
 
 @wp.kernel(enable_backward=False)
+def _pad_kernel(
+    offsets: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+    last: int,
+    sentinel: wp.int64,
+    keys: wp.array(dtype=wp.int64),
+    stats: wp.array(dtype=wp.int32),
+):
+    """Sentinel keys (tile = V * tiles, past every real tile) after the last intersection; stats[0] = intersections."""
+    i = wp.tid()
+    total = offsets[last] + count[last]
+    if i == 0:
+        stats[0] = total
+    if i >= total:
+        keys[i] = sentinel
+
+
+@wp.kernel(enable_backward=False)
 def _tile_ranges_kernel(
-    keys: wp.array(dtype=wp.int64), total: int, start: wp.array(dtype=wp.int32), end: wp.array(dtype=wp.int32)
+    keys: wp.array(dtype=wp.int64), n: int, tiles: int, start: wp.array(dtype=wp.int32), end: wp.array(dtype=wp.int32)
 ):
     i = wp.tid()
     t = int(keys[i] // wp.int64(4294967296))
+    if t >= tiles:  # sentinel
+        return
     if i == 0:
         start[t] = i
     elif int(keys[i - 1] // wp.int64(4294967296)) != t:
         start[t] = i
-    if i == total - 1:
+    if i == n - 1:
         end[t] = i + 1
     elif int(keys[i + 1] // wp.int64(4294967296)) != t:
         end[t] = i + 1
@@ -469,21 +496,6 @@ def _blend_kernels(F, FP: int):
     return _blend_cache[key]
 
 
-class WpViews:
-    """Memo of zero-copy Warp views for one forward/backward: building a wp.array costs ~10-40 us of Python, and the
-    same buffers go to several launches. Entries keep their tensors alive, so a data pointer cannot be reused."""
-
-    def __init__(self):
-        self._d = {}
-
-    def __call__(self, t: torch.Tensor, dtype=None):
-        key = (t.data_ptr(), tuple(t.shape), t.dtype, dtype)
-        a = self._d.get(key)
-        if a is None:
-            a = self._d[key] = _bridge.to_wp(t, dtype)
-        return a
-
-
 def wp_float(dtype: torch.dtype):
     if dtype == torch.float64:
         return wp.float64
@@ -492,27 +504,13 @@ def wp_float(dtype: torch.dtype):
     raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
 
 
-class Projected(NamedTuple):
-    """Per-view, per-Gaussian outputs of :func:`project` (flattened [V*N, ...])."""
-
-    xy: torch.Tensor  # [V*N, 2] pixel-space mean
-    conic: torch.Tensor  # [V*N, 3] (a, b, c) of the inverse 2D covariance
-    rgbz: torch.Tensor  # [V*N, 4] colour and camera z
-    radius: torch.Tensor  # [V*N] 3-sigma half-extent (pixels)
-    rect: torch.Tensor  # [V*N, 4] int32 touched tiles [x0, y0, x1, y1)
-    count: torch.Tensor  # [V*N] int32 tiles touched (0: culled)
-
-
-class Binned(NamedTuple):
-    start: torch.Tensor  # [V*tiles] int32 first sorted intersection of each tile
-    end: torch.Tensor  # [V*tiles] int32 one past the last
-    vals: torch.Tensor  # [>= total] int32 per-view Gaussian index g of each sorted intersection
-    total: int
+def _vec(n, dt):
+    return wp.types.vector(n, dt)
 
 
 class Geometry(NamedTuple):
-    V: int
-    N: int
+    V: int  # views, all scenes together
+    N: int  # Gaussians per scene
     views_per_scene: int
     width: int
     height: int
@@ -530,267 +528,267 @@ def make_geometry(V, N, views_per_scene, width, height, near, far) -> Geometry:
     return Geometry(V, N, views_per_scene, width, height, -(-width // TILE), -(-height // TILE), float(near), float(far))
 
 
-def _vec(n, dt):
-    return wp.types.vector(n, dt)
+#: Capture each plan's forward and backward into a graph (CUDA graph / Warp's CPU op stream) after one eager run.
+#: Tests switch it off to compare the two paths.
+CAPTURE = True
+#: Pooled plans per geometry; a forward that finds all of them leased (awaiting their backward) gets a throwaway one.
+POOL_SIZE = 8
+
+_plans: dict = {}
 
 
-def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks, tw=None) -> Projected:
-    """Stage 1. Parameters are flattened over scenes ([B*N, ...]); sh is [B*N, K, 3] (K = 1 with sh_degree -1)."""
-    F = wp_float(means.dtype)
-    project_kernel, _ = _project_kernels(F)
-    dev, dt = means.device, means.dtype
-    VN = geo.V * geo.N
-    out = Projected(
-        torch.zeros(VN, 2, dtype=dt, device=dev),
-        torch.zeros(VN, 3, dtype=dt, device=dev),
-        torch.zeros(VN, 4, dtype=dt, device=dev),
-        torch.zeros(VN, dtype=dt, device=dev),
-        torch.empty(VN, 4, dtype=torch.int32, device=dev),
-        torch.empty(VN, dtype=torch.int32, device=dev),
-    )
-    if VN == 0:
-        return out
-    tw = tw or WpViews()
-    _bridge.launch(
-        project_kernel,
-        (geo.V, geo.N),
-        inputs=_project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw),
-        outputs=_project_outputs(F, out, tw),
-        like=means,
-    )
-    return out
+def clear_plans() -> None:
+    """Free every pooled plan (their buffers and graphs)."""
+    _plans.clear()
 
 
-def _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw):
-    return [
-        tw(means, _vec(3, F)),
-        tw(quats, _vec(4, F)),
-        tw(scales, _vec(3, F)),
-        tw(sh, _vec(3, F)),
-        tw(viewmats, wp.types.matrix((4, 4), F)),
-        tw(Ks, wp.types.matrix((3, 3), F)),
-        geo.N,
-        geo.views_per_scene,
-        int(sh_degree),
-        geo.width,
-        geo.height,
-        geo.near,
-        geo.far,
-        geo.tiles_x,
-        geo.tiles_y,
-    ]
+class Plan:
+    """Everything one render and its backward need, allocated once per geometry and reused.
 
-
-def _project_outputs(F, p: Projected, tw):
-    return [
-        tw(p.xy, _vec(2, F)),
-        tw(p.conic, _vec(3, F)),
-        tw(p.rgbz, _vec(4, F)),
-        tw(p.radius),
-        tw(p.rect, wp.vec4i),
-        tw(p.count),
-    ]
-
-
-def project_backward(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, proj: Projected, d_xy, d_conic, d_rgbz, tw=None):
-    """Warp's generated adjoint of the projection kernel: grads of (means, quats, scales, sh) from the per-view ones."""
-    F = wp_float(means.dtype)
-    project_kernel, _ = _project_kernels(F)
-    grads = [torch.zeros_like(t) for t in (means, quats, scales, sh)]
-    if geo.V * geo.N == 0:
-        return grads
-    tw = tw or WpViews()
-    inputs = _project_inputs(geo, F, means, quats, scales, sh, sh_degree, viewmats, Ks, tw)
-    adj_inputs = [
-        tw(grads[0], _vec(3, F)),
-        tw(grads[1], _vec(4, F)),
-        tw(grads[2], _vec(3, F)),
-        tw(grads[3], _vec(3, F)),
-        None,  # no gradients for cameras
-        None,
-        0,
-        0,
-        0,
-        0,
-        0,
-        0.0,
-        0.0,
-        0,
-        0,
-    ]
-    # The adjoint replays the forward, which rewrites these outputs with the same values (each thread its own entry).
-    adj_outputs = [
-        tw(d_xy.contiguous(), _vec(2, F)),
-        tw(d_conic.contiguous(), _vec(3, F)),
-        tw(d_rgbz.contiguous(), _vec(4, F)),
-        tw(torch.zeros_like(proj.radius)),
-        None,
-        None,
-    ]
-    wp.launch(
-        project_kernel,
-        dim=(geo.V, geo.N),
-        inputs=inputs,
-        outputs=_project_outputs(F, proj, tw),
-        adj_inputs=adj_inputs,
-        adj_outputs=adj_outputs,
-        adjoint=True,
-        device=_bridge.device_of(means),
-        stream=_bridge.stream_of(means),
-    )
-    return grads
-
-
-def bin_and_sort(geo: Geometry, proj: Projected, tw=None) -> Binned:
-    """Stage 2: one key per (Gaussian, touched tile), one stable radix sort for all views, per-tile ranges.
-
-    The total intersection count is read back to size the sort (one host sync per call on CUDA).
+    Inputs are copied into the plan's own buffers, so every launch sees the same pointers: the forward (project, scan,
+    emit, pad, one sort, tile ranges, blend) and the backward (blend backward, projection adjoint) are each captured
+    into one graph after a first eager run and replayed afterwards. The intersection buffers have a fixed capacity;
+    the count is read back once at the end of the forward (after all of its work is queued) and a forward that
+    overflowed grows the capacity and runs again, so results are always exact.
     """
-    dev = proj.count.device
-    F = wp_float(proj.rgbz.dtype)
-    _, emit_kernel = _project_kernels(F)
-    VT = geo.V * geo.tiles_per_view
-    start = torch.zeros(VT, dtype=torch.int32, device=dev)
-    end = torch.zeros(VT, dtype=torch.int32, device=dev)
-    VN = geo.V * geo.N
-    if VN == 0:
-        return Binned(start, end, torch.zeros(1, dtype=torch.int32, device=dev), 0)
-    offsets = torch.empty(VN, dtype=torch.int32, device=dev)
-    tw = tw or WpViews()
-    with wp.ScopedStream(_bridge.stream_of(proj.count)) if dev.type == "cuda" else _nullctx():
-        wp.utils.array_scan(tw(proj.count), tw(offsets), inclusive=False)
-    total = int((offsets[-1] + proj.count[-1]).item())
-    n = max(total, 1)
-    keys = torch.empty(2 * n, dtype=torch.int64, device=dev)
-    vals = torch.empty(2 * n, dtype=torch.int32, device=dev)
-    if total == 0:
-        return Binned(start, end, vals, 0)
-    _bridge.launch(
-        emit_kernel,
-        VN,
-        inputs=[
-            tw(proj.rect, wp.vec4i),
-            tw(proj.count),
-            tw(offsets),
-            tw(proj.rgbz, _vec(4, F)),
-            geo.N,
-            geo.near,
-            geo.far,
-            geo.tiles_per_view,
-            geo.tiles_x,
-            total,
-        ],
-        outputs=[tw(keys), tw(vals)],
-        like=proj.count,
-    )
-    # Only the bits in use are sorted: 32 of depth plus enough for the (view, tile) index.
-    end_bit = 32 + max(1, int(VT - 1).bit_length())
-    wk, wv = tw(keys), tw(vals)
-    with wp.ScopedStream(_bridge.stream_of(keys)) if dev.type == "cuda" else _nullctx():
-        wp.utils.radix_sort_pairs(wk, wv, total, 0, min(end_bit, 63))
-    _bridge.launch(_tile_ranges_kernel, total, inputs=[wk, total], outputs=[tw(start), tw(end)], like=keys)
-    return Binned(start, end, vals, total)
+
+    def __init__(self, geo: Geometry, dtype, device, K: int, sh_degree: int, FP: int, capacity: int | None = None,
+                 capture: bool = True):
+        self.geo, self.dtype, self.device = geo, dtype, torch.device(device)
+        self.K, self.sh_degree, self.FP = K, int(sh_degree), FP
+        self.F = F = wp_float(dtype)
+        self.capture = capture
+        self.busy = False
+        V, N, H, W = geo.V, geo.N, geo.height, geo.width
+        BN, VN, VT = (V // geo.views_per_scene) * N, V * N, V * geo.tiles_per_view
+        self.VT = VT
+
+        def z(*shape, dt=dtype):
+            return torch.zeros(*shape, dtype=dt, device=self.device)
+
+        i32 = torch.int32
+        # inputs
+        self.means, self.quats, self.scales, self.opac = z(BN, 3), z(BN, 4), z(BN, 3), z(BN)
+        self.sh, self.feats, self.bg = z(BN, K, 3), z(BN, FP), z(V, 3)
+        self.viewmats, self.Ks = z(V, 4, 4), z(V, 3, 3)
+        # projection (per view and Gaussian) and binning
+        self.xy, self.conic, self.rgbz, self.radius = z(VN, 2), z(VN, 3), z(VN, 4), z(VN)
+        self.rect, self.count, self.offsets = z(VN, 4, dt=i32), z(VN, dt=i32), z(VN, dt=i32)
+        self.start, self.end = z(VT, dt=i32), z(VT, dt=i32)
+        self.stats = z(2, dt=i32)  # [intersections, 1 + a view with bad intrinsics (0: none)]
+        # outputs
+        self.rgb, self.feat = z(V, H, W, 3), z(V, H, W, FP)
+        self.depth, self.alpha, self.T, self.last = z(V, H, W, 1), z(V, H, W, 1), z(V, H, W), z(V, H, W, dt=i32)
+        # backward: upstream gradients in, per-view gradients, parameter gradients out
+        self.g_rgb, self.g_feat, self.g_depth, self.g_alpha = z(V, H, W, 3), z(V, H, W, FP), z(V, H, W, 1), z(V, H, W, 1)
+        self.d_xy, self.d_conic, self.d_rgbz, self.d_radius = z(VN, 2), z(VN, 3), z(VN, 4), z(VN)
+        self.d_opac, self.d_feat = z(BN), z(BN, FP)
+        self.d_means, self.d_quats, self.d_scales, self.d_sh = z(BN, 3), z(BN, 4), z(BN, 3), z(BN, K, 3)
+
+        _bridge.init()
+        self.wdev = wp.device_from_torch(self.device)
+        self._cap_stream = wp.Stream(self.wdev) if self.wdev.is_cuda else None
+        self._build_args()
+        self._alloc_sort(capacity or max(1024, 4 * VN))
+
+    # ------------------------------------------------------------------ buffers and launch arguments (built once)
+    def _build_args(self):
+        F, FP, geo = self.F, self.FP, self.geo
+        w = _bridge.to_wp
+        v2, v3, v4, vf = _vec(2, F), _vec(3, F), _vec(4, F), _vec(FP, F)
+        self.w_count, self.w_offsets, self.w_stats = w(self.count), w(self.offsets), w(self.stats)
+        self.w_start, self.w_end = w(self.start), w(self.end)
+        proj_in = [w(self.means, v3), w(self.quats, v4), w(self.scales, v3), w(self.sh, v3),
+                   w(self.viewmats, wp.types.matrix((4, 4), F)), w(self.Ks, wp.types.matrix((3, 3), F)),
+                   geo.N, geo.views_per_scene, self.sh_degree, geo.width, geo.height, geo.near, geo.far,
+                   geo.tiles_x, geo.tiles_y]
+        proj_out = [w(self.xy, v2), w(self.conic, v3), w(self.rgbz, v4), w(self.radius), w(self.rect, wp.vec4i),
+                    self.w_count, self.w_stats]
+        self.proj_in, self.proj_out = proj_in, proj_out
+        self.proj_adj_in = [w(self.d_means, v3), w(self.d_quats, v4), w(self.d_scales, v3), w(self.d_sh, v3),
+                            None, None, 0, 0, 0, 0, 0, 0.0, 0.0, 0, 0]
+        # The adjoint replays the forward, which rewrites its outputs with the same values (each thread its own entry).
+        self.proj_adj_out = [w(self.d_xy, v2), w(self.d_conic, v3), w(self.d_rgbz, v4), w(self.d_radius), None, None,
+                             None]
+        blend_common = [w(self.opac), w(self.feats, vf), w(self.bg, v3), geo.N, geo.views_per_scene, geo.width,
+                        geo.height, geo.tiles_x, geo.tiles_per_view]
+        self.blend_geom = [proj_out[0], proj_out[1], proj_out[2], proj_out[3]] + blend_common
+        self.fwd_out = [w(self.rgb.view(-1, 3), v3), w(self.feat.view(-1, FP), vf), w(self.depth.view(-1)),
+                        w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1))]
+        self.bwd_in = [w(self.depth.view(-1)), w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1)),
+                       w(self.g_rgb.view(-1, 3), v3), w(self.g_feat.view(-1, FP), vf), w(self.g_depth.view(-1)),
+                       w(self.g_alpha.view(-1))]
+        self.bwd_out = [self.proj_adj_out[0], self.proj_adj_out[1], self.proj_adj_out[2], w(self.d_opac),
+                        w(self.d_feat, vf)]
+        self.zero_fwd = [self.w_stats, self.w_start, self.w_end]
+        self.zero_bwd = self.bwd_out + [self.proj_adj_out[3]] + self.proj_adj_in[:4]
+
+    def _alloc_sort(self, capacity: int):
+        self.capacity = int(capacity)
+        # radix_sort_pairs needs room for 2 * count elements
+        self.keys = torch.empty(2 * self.capacity, dtype=torch.int64, device=self.device)
+        self.vals = torch.empty(2 * self.capacity, dtype=torch.int32, device=self.device)
+        self.w_keys, self.w_vals = _bridge.to_wp(self.keys), _bridge.to_wp(self.vals)
+        # Sort only the bits in use: 32 of depth and enough for the (view, tile) index up to the sentinel.
+        self.end_bit = min(32 + max(1, self.VT.bit_length()), 63)
+        self.graphs, self.warm = {}, set()
+
+    # ------------------------------------------------------------------ stages (launched on the current Warp stream)
+    def _launch(self, kernel, dim, inputs, outputs=()):
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=list(outputs), device=self.wdev)
+
+    def stage_project(self):
+        for a in self.zero_fwd:
+            a.zero_()
+        project_kernel, _ = _project_kernels(self.F)
+        self._launch(project_kernel, (self.geo.V, self.geo.N), self.proj_in, self.proj_out)
+
+    def stage_bin(self):
+        geo, VN = self.geo, self.geo.V * self.geo.N
+        _, emit_kernel = _project_kernels(self.F)
+        wp.utils.array_scan(self.w_count, self.w_offsets, inclusive=False)
+        self._launch(emit_kernel, VN, [self.proj_out[4], self.w_count, self.w_offsets, self.proj_out[2], geo.N, geo.near,
+                                       geo.far, geo.tiles_per_view, geo.tiles_x, self.capacity], [self.w_keys, self.w_vals])
+        sentinel = self.VT * 4294967296
+        self._launch(_pad_kernel, self.capacity, [self.w_offsets, self.w_count, VN - 1, sentinel], [self.w_keys, self.w_stats])
+        wp.utils.radix_sort_pairs(self.w_keys, self.w_vals, self.capacity, 0, self.end_bit)
+        self._launch(_tile_ranges_kernel, self.capacity, [self.w_keys, self.capacity, self.VT], [self.w_start, self.w_end])
+
+    def stage_blend(self):
+        fwd = _blend_kernels(self.F, self.FP)[0]
+        n = self.geo.V * self.geo.tiles_per_view * TILE_PIXELS
+        self._launch(fwd, n, [self.w_start, self.w_end, self.w_vals] + self.blend_geom, self.fwd_out)
+
+    def stage_blend_backward(self):
+        for a in self.zero_bwd:
+            a.zero_()
+        bwd = _blend_kernels(self.F, self.FP)[1]
+        n = self.geo.V * self.geo.tiles_per_view * TILE_PIXELS
+        # Per-pixel atomics. A block-reduced variant (wp.tile_sum per splat before one atomic) was slower on an H100
+        # (3.47 against 2.55 ms forward+backward at the ManiGaussian workload, docs/benchmarks.md) and was removed.
+        self._launch(bwd, n, [self.w_start, self.w_vals] + self.blend_geom + self.bwd_in, self.bwd_out)
+
+    def stage_project_backward(self):
+        project_kernel, _ = _project_kernels(self.F)
+        wp.launch(project_kernel, dim=(self.geo.V, self.geo.N), inputs=self.proj_in, outputs=self.proj_out,
+                  adj_inputs=self.proj_adj_in, adj_outputs=self.proj_adj_out, adjoint=True, device=self.wdev)
+
+    def _ops(self, which):
+        if which == "fwd":
+            self.stage_project()
+            self.stage_bin()
+            self.stage_blend()
+        else:
+            self.stage_blend_backward()
+            self.stage_project_backward()
+
+    def run(self, which: str):
+        """Run the forward ("fwd") or backward ("bwd") program on torch's current stream: eagerly the first time,
+        then as a captured graph (when capture is on and the capture succeeds)."""
+        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device)) if self.wdev.is_cuda else None
+        graph = self.graphs.get(which)
+        if graph is None and self.capture and CAPTURE and which in self.warm:
+            try:
+                # CUDA graphs cannot be captured on the legacy default stream: record on a side stream (recording
+                # executes nothing), replay on the current one.
+                with wp.ScopedCapture(device=self.wdev, stream=self._cap_stream) as cap:
+                    with _stream_scope(self._cap_stream):
+                        self._ops(which)
+                graph = self.graphs[which] = cap.graph
+            except Exception as e:  # an unsupported capture: stay eager for this plan
+                self.capture = False
+                warnings.warn(f"mgwarp.render: graph capture failed ({type(e).__name__}: {e}); running eagerly")
+        if graph is not None:
+            wp.capture_launch(graph, stream=stream)
+            return
+        with _stream_scope(stream):
+            self._ops(which)
+        self.warm.add(which)
+
+    # ------------------------------------------------------------------ forward / backward with torch tensors
+    def load(self, means, quats, scales, opac, sh, feats, bg, viewmats, Ks):
+        for dst, src in ((self.means, means), (self.quats, quats), (self.scales, scales), (self.opac, opac),
+                         (self.sh, sh), (self.feats, feats), (self.bg, bg), (self.viewmats, viewmats), (self.Ks, Ks)):
+            dst.copy_(src.detach().reshape(dst.shape))
+
+    def forward(self) -> int:
+        """Run the forward; returns the intersection count. One host sync (the count and the intrinsics check)."""
+        while True:
+            self.run("fwd")
+            total, bad = self.stats.tolist()
+            if bad:
+                v = bad - 1
+                fx, fy = float(self.Ks[v, 0, 0]), float(self.Ks[v, 1, 1])
+                raise ValueError(f"Ks: expected non-zero finite focal lengths, got fx={fx}, fy={fy} for camera {v}")
+            if total <= self.capacity:
+                self.total = total
+                return total
+            self._alloc_sort(int(total * 1.5) + 1024)  # new buffers: graphs are recaptured
+
+    def backward(self, g_rgb, g_feat, g_depth, g_alpha):
+        for dst, src in ((self.g_rgb, g_rgb), (self.g_feat, g_feat), (self.g_depth, g_depth), (self.g_alpha, g_alpha)):
+            dst.copy_(src.reshape(dst.shape))
+        self.run("bwd")
 
 
-class _nullctx:
+class _stream_scope:
+    """wp.ScopedStream for a CUDA stream, nothing on CPU."""
+
+    def __init__(self, stream):
+        self.s = wp.ScopedStream(stream) if stream is not None else None
+
     def __enter__(self):
+        if self.s is not None:
+            self.s.__enter__()
         return self
 
     def __exit__(self, *a):
+        if self.s is not None:
+            self.s.__exit__(*a)
         return False
 
 
-class Blended(NamedTuple):
-    rgb: torch.Tensor  # [V, H, W, 3]
-    features: torch.Tensor  # [V, H, W, FP]
-    depth: torch.Tensor  # [V, H, W, 1]
-    alpha: torch.Tensor  # [V, H, W, 1]
-    T: torch.Tensor  # [V, H, W] final transmittance
-    last: torch.Tensor  # [V, H, W] int32 one past the last blended intersection
+class Lease:
+    """A plan held by one forward until its autograd context is freed (after its backward, or with it)."""
+
+    def __init__(self, plan: Plan):
+        self.plan = plan
+        plan.busy = True
+
+    def __del__(self):
+        self.plan.busy = False
 
 
-def _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw):
-    return [
-        tw(binned.vals),
-        tw(proj.xy, _vec(2, F)),
-        tw(proj.conic, _vec(3, F)),
-        tw(proj.rgbz, _vec(4, F)),
-        tw(proj.radius),
-        tw(opac),
-        tw(feats, _vec(FP, F)),
-        tw(bg, _vec(3, F)),
-        geo.N,
-        geo.views_per_scene,
-        geo.width,
-        geo.height,
-        geo.tiles_x,
-        geo.tiles_per_view,
-    ]
+def lease(geo: Geometry, dtype, device, K: int, sh_degree: int, FP: int) -> Lease:
+    """A free plan for this geometry from the pool (a new one when all are leased)."""
+    key = (geo, dtype, str(torch.device(device)), K, int(sh_degree), FP)
+    pool = _plans.setdefault(key, [])
+    for p in pool:
+        if not p.busy:
+            return Lease(p)
+    cap = max((p.capacity for p in pool), default=None)
+    p = Plan(geo, dtype, device, K, sh_degree, FP, capacity=cap, capture=len(pool) < POOL_SIZE)
+    if len(pool) < POOL_SIZE:
+        pool.append(p)
+    return Lease(p)
 
 
-def blend_forward(geo: Geometry, proj: Projected, binned: Binned, opac, feats, bg, tw=None) -> Blended:
-    """Stage 3. opac [B*N], feats [B*N, FP] (FP = feature_width), bg [V, 3]."""
-    F = wp_float(proj.rgbz.dtype)
-    FP = feats.shape[1]
-    fwd = _blend_kernels(F, FP)[0]
-    dev, dt = proj.rgbz.device, proj.rgbz.dtype
-    V, H, W = geo.V, geo.height, geo.width
-    out = Blended(
-        torch.empty(V, H, W, 3, dtype=dt, device=dev),
-        torch.empty(V, H, W, FP, dtype=dt, device=dev),
-        torch.empty(V, H, W, 1, dtype=dt, device=dev),
-        torch.empty(V, H, W, 1, dtype=dt, device=dev),
-        torch.empty(V, H, W, dtype=dt, device=dev),
-        torch.empty(V, H, W, dtype=torch.int32, device=dev),
-    )
-    tw = tw or WpViews()
-    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw)
-    _bridge.launch(
-        fwd,
-        V * geo.tiles_per_view * TILE_PIXELS,
-        inputs=[tw(binned.start), tw(binned.end)] + common,
-        outputs=[
-            tw(out.rgb.view(-1, 3), _vec(3, F)),
-            tw(out.features.view(-1, FP), _vec(FP, F)),
-            tw(out.depth.view(-1)),
-            tw(out.alpha.view(-1)),
-            tw(out.T.view(-1)),
-            tw(out.last.view(-1)),
-        ],
-        like=proj.rgbz,
-    )
-    return out
+class Projected(NamedTuple):
+    """Per-view, per-Gaussian outputs of the projection (flattened [V*N, ...])."""
+
+    xy: torch.Tensor  # [V*N, 2] pixel-space mean
+    conic: torch.Tensor  # [V*N, 3] (a, b, c) of the inverse 2D covariance
+    rgbz: torch.Tensor  # [V*N, 4] colour and camera z
+    radius: torch.Tensor  # [V*N] 3-sigma half-extent (pixels)
+    rect: torch.Tensor  # [V*N, 4] int32 touched tiles [x0, y0, x1, y1)
+    count: torch.Tensor  # [V*N] int32 tiles touched (0: culled)
 
 
-def blend_backward(geo, proj, binned, opac, feats, bg, out: Blended, g_rgb, g_feat, g_depth, g_alpha, tw=None):
-    """Hand-written backward of :func:`blend_forward`: grads of xy, conic, rgbz (per view), opac and feats (per scene)."""
-    F = wp_float(proj.rgbz.dtype)
-    FP = feats.shape[1]
-    _, bwd = _blend_kernels(F, FP)
-    d_xy = torch.zeros_like(proj.xy)
-    d_conic = torch.zeros_like(proj.conic)
-    d_rgbz = torch.zeros_like(proj.rgbz)
-    d_opac = torch.zeros_like(opac)
-    d_feat = torch.zeros_like(feats)
-    tw = tw or WpViews()
-    common = _common_blend_inputs(geo, F, FP, binned, proj, opac, feats, bg, tw)
-    inputs = (
-        [tw(binned.start)]
-        + common
-        + [
-            tw(out.depth.view(-1)),
-            tw(out.alpha.view(-1)),
-            tw(out.T.view(-1)),
-            tw(out.last.view(-1)),
-            tw(g_rgb.contiguous().view(-1, 3), _vec(3, F)),
-            tw(g_feat.contiguous().view(-1, FP), _vec(FP, F)),
-            tw(g_depth.contiguous().view(-1)),
-            tw(g_alpha.contiguous().view(-1)),
-        ]
-    )
-    outputs = [tw(d_xy, _vec(2, F)), tw(d_conic, _vec(3, F)), tw(d_rgbz, _vec(4, F)), tw(d_opac), tw(d_feat, _vec(FP, F))]
-    n = geo.V * geo.tiles_per_view * TILE_PIXELS
-    # Per-pixel atomics. A block-reduced variant (wp.tile_sum per splat before one atomic) was slower on an H100
-    # (3.47 against 2.55 ms forward+backward at the ManiGaussian workload, docs/benchmarks.md) and was removed.
-    _bridge.launch(bwd, n, inputs=inputs, outputs=outputs, like=proj.rgbz)
-    return d_xy, d_conic, d_rgbz, d_opac, d_feat
+def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks) -> Projected:
+    """The projection stage alone (for tests and tools): parameters flattened over scenes, sh [B*N, K, 3]."""
+    plan = Plan(geo, means.dtype, means.device, sh.shape[1], sh_degree, 4, capacity=1, capture=False)
+    BN = means.shape[0]
+    plan.load(means, quats, scales, torch.zeros(BN), sh, torch.zeros(BN, 4), torch.zeros(geo.V, 3), viewmats, Ks)
+    with _stream_scope(wp.stream_from_torch(torch.cuda.current_stream(plan.device)) if plan.wdev.is_cuda else None):
+        plan.stage_project()
+    return Projected(plan.xy, plan.conic, plan.rgbz, plan.radius, plan.rect, plan.count)

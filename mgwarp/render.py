@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._bridge import check_float_tensor
@@ -25,28 +26,31 @@ class RenderResult(NamedTuple):
 class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, scales, opac, sh, feats, bg, viewmats, Ks, geo, sh_degree):
-        tw = kr.WpViews()  # Warp views shared by all launches of this forward and its backward
-        proj = kr.project(geo, means, quats, scales, sh, sh_degree, viewmats, Ks, tw)
-        binned = kr.bin_and_sort(geo, proj, tw)
-        out = kr.blend_forward(geo, proj, binned, opac, feats, bg, tw)
-        ctx.geo, ctx.sh_degree, ctx.proj, ctx.binned, ctx.tw = geo, sh_degree, proj, binned, tw
-        ctx.save_for_backward(means, quats, scales, opac, sh, feats, bg, viewmats, Ks, out.depth, out.alpha, out.T, out.last)
-        return out.rgb, out.features, out.depth, out.alpha
+        lease = kr.lease(geo, means.dtype, means.device, sh.shape[1], sh_degree, feats.shape[1])
+        plan = lease.plan
+        plan.load(means, quats, scales, opac, sh, feats, bg, viewmats, Ks)
+        plan.forward()
+        if any(ctx.needs_input_grad):
+            ctx.lease = lease  # the plan's buffers stay this forward's until the context is freed
+        return plan.rgb.clone(), plan.feat.clone(), plan.depth.clone(), plan.alpha.clone()
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, g_rgb, g_feat, g_depth, g_alpha):
-        means, quats, scales, opac, sh, feats, bg, viewmats, Ks, depth, alpha, T, last = ctx.saved_tensors
-        geo, proj, binned = ctx.geo, ctx.proj, ctx.binned
-        out = kr.Blended(None, None, depth, alpha, T, last)
-        d_xy, d_conic, d_rgbz, d_opac, d_feat = kr.blend_backward(
-            geo, proj, binned, opac, feats, bg, out, g_rgb, g_feat, g_depth, g_alpha, ctx.tw
-        )
-        d_means, d_quats, d_scales, d_sh = kr.project_backward(
-            geo, means, quats, scales, sh, ctx.sh_degree, viewmats, Ks, proj, d_xy, d_conic, d_rgbz, ctx.tw
-        )
-        ctx.tw = None
-        d_bg = (T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None
-        return d_means, d_quats, d_scales, d_opac, d_sh, d_feat, d_bg, None, None, None, None
+        plan = ctx.lease.plan
+        plan.backward(g_rgb, g_feat, g_depth, g_alpha)
+        d_bg = (plan.T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None
+        return (plan.d_means.clone(), plan.d_quats.clone(), plan.d_scales.clone(), plan.d_opac.clone(),
+                plan.d_sh.clone(), plan.d_feat.clone(), d_bg, None, None, None, None)
+
+
+def _empty_render(B, C, N, H, W, F, bg, params):
+    """N = 0 or C = 0: background only; the empty parameters still get (empty) gradients."""
+    dt, dev = bg.dtype, bg.device
+    zero = sum(p.sum() for p in params) * 0  # keeps the graph connected to every input
+    rgb = bg.reshape(B * C, 1, 1, 3).expand(B * C, H, W, 3) + zero
+    return (rgb, torch.zeros(B * C, H, W, F, dtype=dt, device=dev) + zero,
+            torch.zeros(B * C, H, W, 1, dtype=dt, device=dev), torch.zeros(B * C, H, W, 1, dtype=dt, device=dev))
 
 
 def rasterize(
@@ -100,7 +104,9 @@ def rasterize(
     - Gradients are exact for this forward function, including the quaternion normalization and the Jacobian clamp
       (thresholds - culling, the box, 1/255, 0.99, T < 1e-4, the colour clamp - have zero derivative).
 
-    On CUDA the intersection count is read back once per forward to size the sort (the only host sync).
+    Each geometry (sizes, dtype, device) gets a pooled plan: fixed buffers whose forward and backward are captured
+    into graphs after a first eager run. The intersection count is read back once at the end of each forward (the
+    only host sync, after all its work is queued); an overflow of the plan's capacity grows it and renders again.
     """
     batched = isinstance(means, torch.Tensor) and means.ndim == 3
     lead = 1 if batched else 0
@@ -154,7 +160,8 @@ def rasterize(
     check_float_tensor(Ks, "Ks")
     if list(Ks.shape) != vpre + [C, 3, 3]:
         raise ValueError(f"Ks: expected shape {vpre + [C, 3, 3]} to match viewmats, got {list(Ks.shape)}")
-    check_intrinsics(Ks.reshape(-1, 3, 3), "Ks")
+    if N == 0:  # otherwise the projection kernel checks them, read back with the intersection count (no extra sync)
+        check_intrinsics(Ks.reshape(-1, 3, 3), "Ks")
     if background is not None:
         check_float_tensor(background, "background")
         if list(background.shape) != vpre + [C, 3]:
@@ -180,20 +187,14 @@ def rasterize(
             feats = torch.nn.functional.pad(feats, (0, FP - F))
     bg = torch.zeros(V, 3, dtype=dt, device=dev) if background is None else background.to(dev, dt).reshape(V, 3)
     geo = kr.make_geometry(V, N, C, int(width), int(height), near, far)
-    rgb, feat, depth, alpha = _Rasterize.apply(
-        flat(means, (3,)),
-        flat(quats, (4,)),
-        flat(scales, (3,)),
-        flat(opacities, ()),
-        flat(shc, tuple(shc.shape[-2:])),
-        feats,
-        bg.contiguous(),
-        viewmats.detach().to(dev, dt).reshape(V, 4, 4).contiguous(),
-        Ks.detach().to(dev, dt).reshape(V, 3, 3).contiguous(),
-        geo,
-        deg,
-    )
     H, W = int(height), int(width)
+    params = (flat(means, (3,)), flat(quats, (4,)), flat(scales, (3,)), flat(opacities, ()),
+              flat(shc, tuple(shc.shape[-2:])), feats, bg)
+    if V == 0 or N == 0:
+        rgb, feat, depth, alpha = _empty_render(B, C, N, H, W, FP, bg, params)
+    else:
+        rgb, feat, depth, alpha = _Rasterize.apply(*params, viewmats.detach().to(dev, dt).reshape(V, 4, 4),
+                                                   Ks.detach().to(dev, dt).reshape(V, 3, 3), geo, deg)
     shape = ([B, C] if batched else [C]) + [H, W]
     return RenderResult(
         rgb.reshape(shape + [3]),

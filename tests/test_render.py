@@ -334,3 +334,75 @@ def test_errors_name_the_argument():
         rasterize(means, quats, scales, opac, sh=sh, features=torch.zeros(5, 33, dtype=torch.float64), **args)
     with pytest.raises(ValueError, match="near/far"):
         rasterize(means, quats, scales, opac, sh=sh, near=1.0, far=0.5, **args)
+    bad = K.clone()
+    bad[0, 1, 1] = 0.0
+    with pytest.raises(ValueError, match=r"Ks: expected non-zero finite focal lengths, got fx=.*fy=0.0 for camera 0"):
+        rasterize(means, quats, scales, opac, sh=sh, viewmats=vm, Ks=bad, width=W, height=H)
+
+
+def _render_and_grads(inputs, vm, K, ups, device):
+    leaves = [t.float().to(device).requires_grad_(True) for t in inputs]
+    out = rasterize(*leaves[:4], sh=leaves[4], features=leaves[5], viewmats=vm.float().to(device),
+                    Ks=K.float().to(device), width=W, height=H)
+    torch.autograd.backward(list(out), [u.to(device) for u in ups])
+    return [o.detach() for o in out], [p.grad for p in leaves]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_graph_replay_matches_eager_runs(device, monkeypatch):
+    """Pooled plans replay captured graphs from their second call; results equal eager runs of fresh plans."""
+    vm, K = cameras(2)
+    scenes = [gaussians(60, seed=40 + i) for i in range(4)]
+    g = torch.Generator().manual_seed(3)
+    ups = [torch.randn(2, H, W, k, generator=g) for k in (3, 3, 1, 1)]
+    kr.clear_plans()
+    replayed = [_render_and_grads(s, vm, K, ups, device) for s in scenes]
+    (plan,) = next(v for k, v in kr._plans.items() if k[0].N == 60)
+    assert set(plan.graphs) == {"fwd", "bwd"}  # calls 3 and 4 ran from graphs
+    monkeypatch.setattr(kr, "CAPTURE", False)
+    for s, (out_r, grads_r) in zip(scenes, replayed):
+        kr.clear_plans()
+        out_e, grads_e = _render_and_grads(s, vm, K, ups, device)
+        for a, b in zip(out_r + grads_r, out_e + grads_e):
+            assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_capacity_overflow_grows_and_stays_exact(device):
+    vm, K = cameras(1)
+    small = gaussians(40, seed=5, scale=(0.005, 0.01))
+    big = gaussians(40, seed=6, scale=(0.2, 0.4))
+    kr.clear_plans()
+    _render_and_grads(small, vm, K, [torch.zeros(1, H, W, k) for k in (3, 3, 1, 1)], device)
+    (plan,) = next(v for k, v in kr._plans.items() if k[0].N == 40)
+    cap = plan.capacity
+    plan._alloc_sort(8)  # far below what the big splats touch
+    ours, ref = render_both(*big, vm, K, device=device)
+    assert plan.capacity > 8 and plan.total > 8
+    for a, b in zip(ours, ref):
+        assert rel_err(a, b) <= 1e-5
+    assert cap >= 1024
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_renders_held_for_backward_keep_their_own_buffers(device):
+    """Two forwards of one geometry before either backward (ManiGaussian's current and future renders)."""
+    vm, K = cameras(2)
+    a, b = gaussians(50, seed=50), gaussians(50, seed=51)
+    g = torch.Generator().manual_seed(4)
+    ups = [[torch.randn(2, H, W, k, generator=g) for k in (3, 3, 1, 1)] for _ in range(2)]
+    want = [_render_and_grads(s, vm, K, u, device) for s, u in ((a, ups[0]), (b, ups[1]))]
+    kr.clear_plans()
+    la = [t.float().to(device).requires_grad_(True) for t in a]
+    lb = [t.float().to(device).requires_grad_(True) for t in b]
+    args = dict(viewmats=vm.float().to(device), Ks=K.float().to(device), width=W, height=H)
+    oa = rasterize(*la[:4], sh=la[4], features=la[5], **args)
+    ob = rasterize(*lb[:4], sh=lb[4], features=lb[5], **args)
+    assert len(next(v for k, v in kr._plans.items() if k[0].N == 50)) == 2
+    torch.autograd.backward(list(ob), [u.to(device) for u in ups[1]])
+    torch.autograd.backward(list(oa), [u.to(device) for u in ups[0]])
+    for (out_w, grads_w), out, leaves in zip(want, (oa, ob), (la, lb)):
+        for x, y in zip(out, out_w):
+            assert torch.equal(x.detach(), y)
+        for p, gw in zip(leaves, grads_w):
+            assert torch.equal(p.grad, gw)
