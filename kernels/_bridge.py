@@ -23,9 +23,15 @@ def init() -> None:
         _initialized = True
 
 
+_devices: dict = {}
+
+
 def device_of(t: torch.Tensor) -> wp.context.Device:
-    init()
-    return wp.device_from_torch(t.device)
+    d = _devices.get(t.device)
+    if d is None:
+        init()
+        d = _devices[t.device] = wp.device_from_torch(t.device)
+    return d
 
 
 def stream_of(t: torch.Tensor):
@@ -47,6 +53,14 @@ def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
     if not t.is_contiguous():
         t = t.contiguous()
     return wp.from_torch(t, dtype=dtype, requires_grad=False)
+
+
+def to_ctype(t: torch.Tensor, dtype=None):
+    """Like :func:`to_wp` but a bare array descriptor for one launch: several times cheaper to build than a wp.array.
+    It holds no reference: ``t`` must be contiguous and stay referenced by the caller until the launch is queued."""
+    if not t.is_contiguous():
+        raise ValueError("to_ctype: expected a contiguous tensor (a temporary copy would be freed before the launch)")
+    return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False, return_ctype=True)
 
 
 def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int | None = None) -> torch.Tensor:

@@ -101,14 +101,16 @@ def project(points: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor):
 
 
 def check_intrinsics(K: torch.Tensor, name: str = "K") -> None:
-    """Raise ValueError unless K is [C,3,3] with non-zero finite focal lengths."""
+    """Raise ValueError unless K is [C,3,3] with non-zero finite focal lengths.
+
+    Checked on the host: a device K costs one tiny copy, cheaper than a chain of device ops and their sync."""
     if K.ndim != 3 or tuple(K.shape[1:]) != (3, 3):
         raise ValueError(f"{name}: expected shape [C, 3, 3], got {list(K.shape)}")
-    f = torch.stack([K[:, 0, 0], K[:, 1, 1]], -1)
-    bad = (f == 0) | ~torch.isfinite(f)
-    if bool(bad.any()):
-        c = int(bad.any(-1).nonzero()[0, 0])
-        raise ValueError(f"{name}: expected non-zero finite focal lengths, got fx={float(f[c, 0])}, fy={float(f[c, 1])} for camera {c}")
+    f = K.detach()[:, (0, 1), (0, 1)].to("cpu", torch.float64).numpy()
+    bad = (f == 0) | ~np.isfinite(f)
+    if bad.any():
+        c = int(np.nonzero(bad.any(-1))[0][0])
+        raise ValueError(f"{name}: expected non-zero finite focal lengths, got fx={f[c, 0]}, fy={f[c, 1]} for camera {c}")
 
 
 def check_pose(T: torch.Tensor, name: str, count: int | None = None) -> None:

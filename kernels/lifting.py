@@ -26,20 +26,24 @@ class LiftResult(NamedTuple):
 @wp.kernel
 def _lift_kernel(
     depth: wp.array3d(dtype=wp.float32),
+    rgb: wp.array3d(dtype=wp.vec3),
     Ks: wp.array(dtype=wp.mat33),
     cam_to_world: wp.array(dtype=wp.mat44),
     max_depth: float,
+    has_rgb: int,
     points: wp.array2d(dtype=wp.vec3),
-    valid: wp.array2d(dtype=wp.uint8),
+    colors: wp.array2d(dtype=wp.vec3),
+    valid: wp.array2d(dtype=wp.bool),
 ):
     c, j, i = wp.tid()
     width = depth.shape[2]
     n = j * width + i
     z = depth[c, j, i]
-    # NaN fails every comparison, so `not (z > 0 and z <= max)` also rejects NaN and +inf (max_depth is finite or inf).
     if not (z > 0.0 and z <= max_depth and z < 1.0e30):
         points[c, n] = wp.vec3(0.0)
-        valid[c, n] = wp.uint8(0)
+        if has_rgb != 0:
+            colors[c, n] = wp.vec3(0.0)
+        valid[c, n] = False
         return
     K = Ks[c]
     pc = unproject_pixel(i, j, z, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
@@ -49,7 +53,9 @@ def _lift_kernel(
         T[1, 0] * pc[0] + T[1, 1] * pc[1] + T[1, 2] * pc[2] + T[1, 3],
         T[2, 0] * pc[0] + T[2, 1] * pc[1] + T[2, 2] * pc[2] + T[2, 3],
     )
-    valid[c, n] = wp.uint8(1)
+    if has_rgb != 0:
+        colors[c, n] = rgb[c, j, i]
+    valid[c, n] = True
 
 
 def lift_points(
@@ -83,23 +89,27 @@ def lift_points(
 
     dev = depth.device
     f32 = torch.float32
+    ct = _bridge.to_ctype
+    # Locals keep converted inputs alive until the launch is queued (descriptors hold no reference).
     depth_f = depth.to(f32).contiguous()
+    rgb_f = rgb.to(dev, f32).contiguous() if rgb is not None else None
+    K_f = K.to(dev, f32).contiguous()
+    c2w_f = cam_to_world.to(dev, f32).contiguous()
     points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
-    valid = torch.empty((C, H * W), dtype=torch.uint8, device=dev)
+    valid = torch.empty((C, H * W), dtype=torch.bool, device=dev)
+    colors = torch.empty((C, H * W, 3), dtype=f32, device=dev) if rgb is not None else None
     _bridge.launch(
         _lift_kernel,
         (C, H, W),
         inputs=[
-            _bridge.to_wp(depth_f),
-            _bridge.to_wp(K.to(dev, f32), dtype=wp.mat33),
-            _bridge.to_wp(cam_to_world.to(dev, f32), dtype=wp.mat44),
+            ct(depth_f),
+            ct(rgb_f, wp.vec3) if rgb_f is not None else None,
+            ct(K_f, wp.mat33),
+            ct(c2w_f, wp.mat44),
             float(max_depth) if max_depth is not None else float("inf"),
+            int(rgb is not None),
         ],
-        outputs=[_bridge.to_wp(points, dtype=wp.vec3), _bridge.to_wp(valid)],
+        outputs=[ct(points, wp.vec3), ct(colors, wp.vec3) if colors is not None else None, ct(valid)],
         like=depth,
     )
-    valid_b = valid.bool()
-    colors = None
-    if rgb is not None:
-        colors = rgb.to(dev, f32).reshape(C, H * W, 3) * valid_b[..., None]
-    return LiftResult(points, colors, valid_b)
+    return LiftResult(points, colors, valid)

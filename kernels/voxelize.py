@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import warp as wp
 
@@ -25,7 +27,7 @@ def voxel_coord(p: float, lo: float, hi: float, res: int) -> int:
 def _scatter_kernel(
     points: wp.array2d(dtype=wp.vec3),
     colors: wp.array2d(dtype=wp.vec3),
-    valid: wp.array2d(dtype=wp.uint8),
+    valid: wp.array2d(dtype=wp.bool),
     counts: wp.array(dtype=wp.int32),
     bounds: wp.array2d(dtype=wp.float32),
     res: int,
@@ -34,7 +36,7 @@ def _scatter_kernel(
 ):
     b, n = wp.tid()
     owner[b, n] = -1
-    if n >= counts[b] or valid[b, n] == wp.uint8(0):
+    if n >= counts[b] or not valid[b, n]:
         return
     p = points[b, n]
     ix = voxel_coord(p[0], bounds[b, 0], bounds[b, 3], res)
@@ -67,32 +69,56 @@ def _mean_kernel(owner: wp.array2d(dtype=wp.int32), grid: wp.array3d(dtype=wp.fl
     grid[b, 9, v] = 1.0
 
 
-_index_cache: dict = {}
+@wp.kernel
+def _init_kernel(res: int, grid: wp.array3d(dtype=wp.float32)):
+    """Every voxel: zero sums and occupancy, and PerAct's index channels (voxel index / D)."""
+    b, v = wp.tid()
+    ix = v // (res * res)
+    iy = (v // res) % res
+    iz = v % res
+    inv = 1.0 / float(res)
+    for ch in range(6):
+        grid[b, ch, v] = 0.0
+    grid[b, 6, v] = float(ix) * inv
+    grid[b, 7, v] = float(iy) * inv
+    grid[b, 8, v] = float(iz) * inv
+    grid[b, 9, v] = 0.0
 
 
-def _index_grid(res: int, device) -> torch.Tensor:
-    """[3, D^3] voxel index / D, cached per (D, device): it is the same for every sample."""
-    key = (res, str(device))
-    if key not in _index_cache:
-        ar = torch.arange(res, dtype=torch.float32, device=device) / res
-        _index_cache[key] = torch.stack(torch.meshgrid(ar, ar, ar, indexing="ij")).reshape(3, -1)
-    return _index_cache[key]
+# Per-call constants cached by value: validated bounds on their device, default counts and validity masks.
+_const_cache: dict = {}
+
+
+def _cached(key, make):
+    t = _const_cache.get(key)
+    if t is None:
+        if len(_const_cache) > 256:
+            _const_cache.clear()
+        t = _const_cache[key] = make()
+    return t
 
 
 def check_bounds(bounds, batch: int, device) -> torch.Tensor:
-    """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis."""
+    """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis.
+
+    Host values (a list or CPU tensor) are validated on the host and their device copy is cached: no transfer or
+    sync per call. Device tensors are validated with one read-back."""
     on_device = isinstance(bounds, torch.Tensor) and bounds.device.type != "cpu"
-    # Validate on the host (bounds given as a list or CPU tensor cost no device sync), then move.
-    b = torch.as_tensor(bounds, dtype=torch.float32) if not on_device else bounds.to(torch.float32)
+    b = torch.as_tensor(bounds.detach().cpu() if on_device else bounds, dtype=torch.float32)
     if b.ndim == 1 and b.shape[0] == 6:
         b = b[None].expand(batch, 6)
     if b.ndim != 2 or b.shape[-1] != 6 or b.shape[0] != batch:
         raise ValueError(f"bounds: expected [6] or [{batch}, 6] (xmin, ymin, zmin, xmax, ymax, zmax), got {list(b.shape)}")
-    if not bool(torch.isfinite(b).all()):
-        raise ValueError(f"bounds: expected finite values, got {b.tolist()}")
-    if not bool((b[:, :3] < b[:, 3:]).all()):
-        raise ValueError(f"bounds: expected min < max on every axis, got {b.tolist()}")
-    return b.to(device).contiguous()
+    vals = b.tolist()
+    flat = [x for row in vals for x in row]
+    if not all(math.isfinite(x) for x in flat):
+        raise ValueError(f"bounds: expected finite values, got {vals}")
+    if not all(r[k] < r[k + 3] for r in vals for k in range(3)):
+        raise ValueError(f"bounds: expected min < max on every axis, got {vals}")
+    if on_device:
+        return bounds.detach().to(torch.float32).expand(batch, 6).contiguous()
+    dev = torch.device(device)
+    return _cached(("bounds", tuple(flat), batch, dev), lambda: b.to(dev).contiguous())
 
 
 def voxelize(
@@ -131,47 +157,45 @@ def voxelize(
     dev = points.device
     b = check_bounds(bounds, B, dev)
     if counts is None:
-        counts_t = torch.full((B,), N, dtype=torch.int32, device=dev)
+        counts_t = _cached(("counts", B, N, dev), lambda: torch.full((B,), N, dtype=torch.int32, device=dev))
     else:
-        counts_t = torch.as_tensor(counts, device=dev)
+        counts_t = torch.as_tensor(counts)
         if counts_t.shape != (B,) or counts_t.is_floating_point():
             raise ValueError(f"counts: expected {B} integer point counts, got shape {list(counts_t.shape)} dtype {counts_t.dtype}")
-        if bool((counts_t < 0).any()) or bool((counts_t > N).any()):
-            raise ValueError(f"counts: expected values in [0, {N}], got {counts_t.tolist()}")
-        counts_t = counts_t.to(torch.int32)
+        host = counts_t.tolist()  # one read-back for device counts: the range check is worth it
+        if any(c < 0 or c > N for c in host):
+            raise ValueError(f"counts: expected values in [0, {N}], got {host}")
+        counts_t = counts_t.to(dev, torch.int32).contiguous()
     if valid is None:
-        valid_t = torch.ones((B, N), dtype=torch.uint8, device=dev)
+        valid_t = _cached(("valid", B, N, dev), lambda: torch.ones((B, N), dtype=torch.bool, device=dev))
     else:
         if tuple(valid.shape) != (B, N):
             raise ValueError(f"valid: expected shape [{B}, {N}], got {list(valid.shape)}")
-        valid_t = valid.to(dev, torch.uint8)
+        valid_t = valid.to(dev, torch.bool).contiguous()
 
     D = resolution
     shape = (B, NUM_CHANNELS, D, D, D)
     if out is None:
-        grid = torch.zeros((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
+        grid = torch.empty((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
     else:
         if tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous():
             raise ValueError(f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}")
         grid = out.view(B, NUM_CHANNELS, D * D * D)
-        grid.zero_()
-    grid[:, 6:9] = _index_grid(D, dev)
+    ct = _bridge.to_ctype
+    g = ct(grid)
+    _bridge.launch(_init_kernel, (B, D * D * D), inputs=[D], outputs=[g], like=points)
     if N > 0:
-        g = _bridge.to_wp(grid)
-        owner = _bridge.to_wp(torch.empty((B, N), dtype=torch.int32, device=dev))
+        # Locals keep converted inputs alive until the launches are queued (descriptors hold no reference).
+        pts = points.to(torch.float32).contiguous()
+        cols = colors.to(torch.float32).contiguous()
+        owner = torch.empty((B, N), dtype=torch.int32, device=dev)
+        ow = ct(owner)
         _bridge.launch(
             _scatter_kernel,
             (B, N),
-            inputs=[
-                _bridge.to_wp(points.to(torch.float32), dtype=wp.vec3),
-                _bridge.to_wp(colors.to(torch.float32), dtype=wp.vec3),
-                _bridge.to_wp(valid_t.contiguous()),
-                _bridge.to_wp(counts_t.contiguous()),
-                _bridge.to_wp(b),
-                D,
-            ],
-            outputs=[g, owner],
+            inputs=[ct(pts, wp.vec3), ct(cols, wp.vec3), ct(valid_t), ct(counts_t), ct(b), D],
+            outputs=[g, ow],
             like=points,
         )
-        _bridge.launch(_mean_kernel, (B, N), inputs=[owner], outputs=[g], like=points)
+        _bridge.launch(_mean_kernel, (B, N), inputs=[ow], outputs=[g], like=points)
     return grid.view(shape)

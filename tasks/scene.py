@@ -116,14 +116,15 @@ class Sim:
 
         self.scene = scene
         self.robot = robot
-        self.model = scene.builder.finalize(device="cpu" if not wp.is_cuda_available() else None)
+        # One world runs faster on CPU MuJoCo than on a GPU (0.27 s against ~5 s wall per simulated second measured);
+        # the GPU pays off only with many batched worlds, which these single-episode tasks do not use.
+        self.model = scene.builder.finalize(device="cpu")
         self.state = self.model.state()
         self._next = self.model.state()
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
-        cpu = not self.model.device.is_cuda
         self.solver = SolverMuJoCo(
-            self.model, use_mujoco_cpu=cpu, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20,
+            self.model, use_mujoco_cpu=True, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20,
         )
         self._q_start = self.model.joint_q_start.numpy()
         self._qd_start = self.model.joint_qd_start.numpy()
