@@ -85,6 +85,12 @@ def _init_kernel(res: int, grid: wp.array3d(dtype=wp.float32)):
     grid[b, 9, v] = 0.0
 
 
+def _index_grid(res: int) -> torch.Tensor:
+    """[3, D^3] voxel index / D (what _init_kernel writes on the GPU)."""
+    ar = torch.arange(res, dtype=torch.float32) / res
+    return torch.stack(torch.meshgrid(ar, ar, ar, indexing="ij")).reshape(3, -1)
+
+
 # Per-call constants cached by value: validated bounds on their device, default counts and validity masks.
 _const_cache: dict = {}
 
@@ -183,7 +189,11 @@ def voxelize(
         grid = out.view(B, NUM_CHANNELS, D * D * D)
     ct = _bridge.to_ctype
     g = ct(grid)
-    _bridge.launch(_init_kernel, (B, D * D * D), inputs=[D], outputs=[g], like=points)
+    if dev.type == "cpu":  # memset + a copy of the cached index grid beat a serial CPU kernel over D^3 voxels
+        grid.zero_()
+        grid[:, 6:9] = _cached(("index", D, dev), lambda: _index_grid(D))
+    else:  # one launch instead of two on the GPU
+        _bridge.launch(_init_kernel, (B, D * D * D), inputs=[D], outputs=[g], like=points)
     if N > 0:
         # Locals keep converted inputs alive until the launches are queued (descriptors hold no reference).
         pts = points.to(torch.float32).contiguous()

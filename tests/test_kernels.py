@@ -236,3 +236,20 @@ def test_voxelize_into_reused_buffer():
     torch.testing.assert_close(same, fresh, rtol=0, atol=0)
     with pytest.raises(ValueError, match="out: expected"):
         voxelize(p, c, BOUNDS, 8, out=torch.zeros(2, 10, 8, 8, 7))
+
+
+@pytest.mark.parametrize("D", [1, 3, 7])
+def test_grid_init_kernel_matches_index_grid(D):
+    """The GPU path's grid-init kernel (run here on Warp's CPU device): zeros plus PerAct's voxel-index channels."""
+    import warp as wp
+
+    from mgwarp.kernels import voxelize as vx
+
+    grid = torch.full((2, NUM_CHANNELS, D**3), 7.0)
+    wp.launch(vx._init_kernel, dim=(2, D**3), inputs=[D], outputs=[wp.from_torch(grid)], device="cpu")
+    ar = np.arange(D) / D
+    ix, iy, iz = np.meshgrid(ar, ar, ar, indexing="ij")
+    want = np.zeros((NUM_CHANNELS, D**3))
+    want[6], want[7], want[8] = ix.ravel(), iy.ravel(), iz.ravel()
+    for b in range(2):
+        np.testing.assert_allclose(grid[b].numpy(), want, rtol=0, atol=1e-7)
