@@ -69,3 +69,14 @@ def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError):
         write_episode(tmp_path / "x.h5", make_episode())
     assert not list(tmp_path.iterdir())
+
+
+def test_atomic_writes_get_umask_permissions(tmp_path):
+    import os
+
+    from mgwarp import io
+
+    p = tmp_path / "x.txt"
+    io.atomic_write_text(p, "hi")
+    assert p.read_text() == "hi"
+    assert (os.stat(p).st_mode & 0o777) == (0o666 & ~io._UMASK)
