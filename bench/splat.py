@@ -205,10 +205,9 @@ def stage_breakdown(data, grads, run, reps, warm):
     geo = kr.make_geometry(C, means.shape[0], C, SIZE, SIZE, 0.1, 4.0)
     fp = kr.feature_width(3)
     plan = kr.Plan(geo, torch.float32, means.device, sh.shape[1], 1, fp, capture=False)
-    plan.load(means, quats, scales, opac, sh, torch.nn.functional.pad(feats, (0, fp - 3)),
-              torch.zeros(C, 3, device=means.device), viewmats, Ks)
+    plan.load(means, quats, scales, opac, sh, feats, None, viewmats, Ks)
     total = plan.forward()
-    plan.backward(grads[0], torch.nn.functional.pad(grads[1], (0, fp - 3)), grads[2], grads[3])
+    plan.backward(*grads)
 
     def stage(fn):
         def go():

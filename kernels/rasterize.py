@@ -707,9 +707,17 @@ class Plan:
 
     # ------------------------------------------------------------------ forward / backward with torch tensors
     def load(self, means, quats, scales, opac, sh, feats, bg, viewmats, Ks):
+        """Copy one render's inputs in. feats [B*N, F] with F <= FP fills the first F channels (the padding stays
+        zero); bg None means black."""
         for dst, src in ((self.means, means), (self.quats, quats), (self.scales, scales), (self.opac, opac),
-                         (self.sh, sh), (self.feats, feats), (self.bg, bg), (self.viewmats, viewmats), (self.Ks, Ks)):
+                         (self.sh, sh), (self.viewmats, viewmats), (self.Ks, Ks)):
             dst.copy_(src.detach().reshape(dst.shape))
+        if feats.shape[1]:
+            self.feats[:, : feats.shape[1]].copy_(feats.detach())
+        if bg is None:
+            self.bg.zero_()
+        else:
+            self.bg.copy_(bg.detach())
 
     def forward(self) -> int:
         """Run the forward; returns the intersection count. One host sync (the count and the intrinsics check)."""
@@ -726,8 +734,11 @@ class Plan:
             self._alloc_sort(int(total * 1.5) + 1024)  # new buffers: graphs are recaptured
 
     def backward(self, g_rgb, g_feat, g_depth, g_alpha):
-        for dst, src in ((self.g_rgb, g_rgb), (self.g_feat, g_feat), (self.g_depth, g_depth), (self.g_alpha, g_alpha)):
+        """Upstream gradients in (g_feat [V, H, W, F], F <= FP); parameter gradients land in d_means ... d_sh."""
+        for dst, src in ((self.g_rgb, g_rgb), (self.g_depth, g_depth), (self.g_alpha, g_alpha)):
             dst.copy_(src.reshape(dst.shape))
+        if g_feat.shape[-1]:
+            self.g_feat[..., : g_feat.shape[-1]].copy_(g_feat)
         self.run("bwd")
 
 
@@ -788,7 +799,7 @@ def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks) ->
     """The projection stage alone (for tests and tools): parameters flattened over scenes, sh [B*N, K, 3]."""
     plan = Plan(geo, means.dtype, means.device, sh.shape[1], sh_degree, 4, capacity=1, capture=False)
     BN = means.shape[0]
-    plan.load(means, quats, scales, torch.zeros(BN), sh, torch.zeros(BN, 4), torch.zeros(geo.V, 3), viewmats, Ks)
+    plan.load(means, quats, scales, torch.zeros(BN), sh, torch.zeros(BN, 0), None, viewmats, Ks)
     with _stream_scope(wp.stream_from_torch(torch.cuda.current_stream(plan.device)) if plan.wdev.is_cuda else None):
         plan.stage_project()
     return Projected(plan.xy, plan.conic, plan.rgbz, plan.radius, plan.rect, plan.count)

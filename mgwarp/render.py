@@ -26,28 +26,32 @@ class RenderResult(NamedTuple):
 class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, scales, opac, sh, feats, bg, viewmats, Ks, geo, sh_degree):
-        lease = kr.lease(geo, means.dtype, means.device, sh.shape[1], sh_degree, feats.shape[1])
+        F = feats.shape[1]
+        lease = kr.lease(geo, means.dtype, means.device, sh.shape[1], sh_degree, kr.feature_width(F))
         plan = lease.plan
         plan.load(means, quats, scales, opac, sh, feats, bg, viewmats, Ks)
         plan.forward()
         if any(ctx.needs_input_grad):
             ctx.lease = lease  # the plan's buffers stay this forward's until the context is freed
-        return plan.rgb.clone(), plan.feat.clone(), plan.depth.clone(), plan.alpha.clone()
+        ctx.F = F
+        return plan.rgb.clone(), plan.feat[..., :F].clone(), plan.depth.clone(), plan.alpha.clone()
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_rgb, g_feat, g_depth, g_alpha):
         plan = ctx.lease.plan
         plan.backward(g_rgb, g_feat, g_depth, g_alpha)
-        d_bg = (plan.T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None
+        d_bg = (plan.T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None  # bg None: False
         return (plan.d_means.clone(), plan.d_quats.clone(), plan.d_scales.clone(), plan.d_opac.clone(),
-                plan.d_sh.clone(), plan.d_feat.clone(), d_bg, None, None, None, None)
+                plan.d_sh.clone(), plan.d_feat[:, : ctx.F].clone(), d_bg, None, None, None, None)
 
 
 def _empty_render(B, C, N, H, W, F, bg, params):
     """N = 0 or C = 0: background only; the empty parameters still get (empty) gradients."""
-    dt, dev = bg.dtype, bg.device
-    zero = sum(p.sum() for p in params) * 0  # keeps the graph connected to every input
+    dt, dev = params[0].dtype, params[0].device
+    zero = sum(p.sum() for p in params if p is not None) * 0  # keeps the graph connected to every input
+    if bg is None:
+        bg = torch.zeros(B * C, 3, dtype=params[0].dtype, device=params[0].device)
     rgb = bg.reshape(B * C, 1, 1, 3).expand(B * C, H, W, 3) + zero
     return (rgb, torch.zeros(B * C, H, W, F, dtype=dt, device=dev) + zero,
             torch.zeros(B * C, H, W, 1, dtype=dt, device=dev), torch.zeros(B * C, H, W, 1, dtype=dt, device=dev))
@@ -174,31 +178,26 @@ def rasterize(
     dev = means.device
     dt = torch.float64 if means.dtype == torch.float64 else torch.float32
     V = B * C
-    FP = kr.feature_width(F)
 
     def flat(t, tail):
         return t.to(dev, dt).reshape([B * N] + list(tail)).contiguous()
 
-    if features is None:
-        feats = torch.zeros(B * N, FP, dtype=dt, device=dev)
-    else:
-        feats = flat(features, (F,))
-        if FP != F:
-            feats = torch.nn.functional.pad(feats, (0, FP - F))
-    bg = torch.zeros(V, 3, dtype=dt, device=dev) if background is None else background.to(dev, dt).reshape(V, 3)
+    # Features go into the plan's padded buffer as they are; F = 0 (None) leaves it zero.
+    feats = torch.zeros(B * N, 0, dtype=dt, device=dev) if features is None else flat(features, (F,))
+    bg = None if background is None else background.to(dev, dt).reshape(V, 3)
     geo = kr.make_geometry(V, N, C, int(width), int(height), near, far)
     H, W = int(height), int(width)
     params = (flat(means, (3,)), flat(quats, (4,)), flat(scales, (3,)), flat(opacities, ()),
               flat(shc, tuple(shc.shape[-2:])), feats, bg)
     if V == 0 or N == 0:
-        rgb, feat, depth, alpha = _empty_render(B, C, N, H, W, FP, bg, params)
+        rgb, feat, depth, alpha = _empty_render(B, C, N, H, W, F, bg, params)
     else:
         rgb, feat, depth, alpha = _Rasterize.apply(*params, viewmats.detach().to(dev, dt).reshape(V, 4, 4),
                                                    Ks.detach().to(dev, dt).reshape(V, 3, 3), geo, deg)
     shape = ([B, C] if batched else [C]) + [H, W]
     return RenderResult(
         rgb.reshape(shape + [3]),
-        feat[..., :F].reshape(shape + [F]),
+        feat.reshape(shape + [F]),
         depth.reshape(shape + [1]),
         alpha.reshape(shape + [1]),
     )
