@@ -8,7 +8,9 @@ not touched again, one with a checkpoint resumes training from it, the rest star
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,6 +82,19 @@ def summary_path(run_dir: Path) -> Path:
     return run_dir / "eval" / "last" / "summary.json"
 
 
+def prepare_demos(job: VariantJob) -> None:
+    """The sweep's train and test demos, made once before any variant runs (every variant shares them: only loss weights and
+    train.seed differ), so parallel variants never generate the same episode files at once. The same calls as ``mg train``
+    and ``mg eval`` make (including eval's check that a stored test split has the base seed eval.seed)."""
+    from mgwarp.tasks.demos import ensure_demos
+
+    from .evaluate import stored_test_episodes
+
+    exp = load_experiment(job.config, job.overrides)
+    ensure_demos(exp, "train")
+    stored_test_episodes(exp, exp.tasks, exp.eval.episodes)
+
+
 def run_variant(job: VariantJob) -> dict:
     """Train (or resume, or skip) one variant, then evaluate it; returns its evaluation summary."""
     from ..runs import create_run_dir_at
@@ -105,60 +120,176 @@ def run_variant(job: VariantJob) -> dict:
     return summary
 
 
-def _run_variant_plain(d: dict) -> dict:
+def _run_variant_plain(d: dict, threads: int | None = None) -> dict:
+    """A variant in a worker process (pool or Ray task) that owns ``threads`` cores: torch's intra-op pool is sized to them."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, threads))
     return run_variant(VariantJob(**d))
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[int], workers: int = 1, backend: str = "local",
               address: str | None = None, progress=None) -> tuple[list[dict], Path]:
-    """Run every (variant, seed) and write Table 2 (markdown, CSV, JSON, bar plot) into the sweep directory."""
+    """Run every (variant, seed) and write Table 2 (markdown, CSV, JSON, bar plot) into the sweep directory.
+
+    ``backend="local"`` runs the variants in this process (``workers=1``) or a pool of ``workers`` processes; ``"ray"`` runs
+    each as a Ray task (:func:`_run_ray`) on a local Ray instance or the cluster at ``address``. Both run
+    :func:`run_variant`, so the run directories, their resumption and the tables are the same.
+    """
     if workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
     if backend not in ("local", "ray"):
         raise ValueError(f"--backend: expected local or ray, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"--address: only with --backend ray, got --backend {backend}")
     root, jobs = plan(config, overrides, losses, seeds)
     root.mkdir(parents=True, exist_ok=True)
-    results: dict[str, list[dict]] = {}
+    results: dict[str, list[tuple[int, dict]]] = {}
     done = 0
 
     def collect(job: VariantJob, summary: dict):
         nonlocal done
-        results.setdefault(job.variant, []).append(summary)
+        results.setdefault(job.variant, []).append((job.seed, summary))
         done += 1
         if progress:
             progress(done, len(jobs), job)
 
-    if backend == "ray":
-        for job, summary in _run_ray(jobs, workers, address):
-            collect(job, summary)
-    elif workers == 1:
-        for job in jobs:
-            collect(job, run_variant(job))
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for job, summary in zip(jobs, pool.imap(_run_variant_plain, [j.__dict__ for j in jobs])):
-                collect(job, summary)
-    rows = tables.table2(results, losses)
+    todo = []
+    for job in jobs:  # finished variants are read here, whatever the backend: nothing is started for them
+        finished = summary_path(Path(job.run_dir))
+        if finished.is_file():
+            collect(job, json.loads(finished.read_text()))
+        else:
+            todo.append(job)
+    if todo and backend == "ray":
+        _run_ray(todo, workers, address, collect)
+    elif todo:
+        prepare_demos(todo[0])
+        if workers == 1:
+            for job in todo:
+                collect(job, run_variant(job))
+        else:
+            n = min(workers, len(todo))
+            args = [(j.__dict__, max(1, _cpus() // n)) for j in todo]
+            with mp.get_context("spawn").Pool(n) as pool:
+                for job, summary in zip(todo, pool.imap(_star, args)):
+                    collect(job, summary)
+    by_seed = {v: [s for _, s in sorted(runs, key=lambda r: r[0])] for v, runs in results.items()}  # order-free table
+    rows = tables.table2(by_seed, losses)
     write_tables(root, rows, losses, seeds)
     return rows, root
 
 
-def _run_ray(jobs: list[VariantJob], workers: int, address: str | None):
+def _star(args: tuple) -> dict:
+    return _run_variant_plain(*args)
+
+
+# ------------------------------------------------------------------------------------------------------------ Ray
+
+
+def _ray_prepare(d: dict, cwd: str) -> None:
+    with _in_dir(cwd):
+        prepare_demos(VariantJob(**d))
+
+
+def _ray_variant(d: dict, cwd: str) -> dict:
+    """One variant as a Ray task: the driver's working directory (relative config, data.root and run_root mean what they mean
+    for the local backend), torch threads = the task's CPUs, and an interruption returned (Ray would turn a
+    KeyboardInterrupt raised in a task into a cancellation) so the driver reports it as the local backend does."""
+    import ray
+
+    threads = int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1))
+    with _in_dir(cwd):
+        try:
+            return {"summary": _run_variant_plain(d, threads)}
+        except KeyboardInterrupt as e:
+            return {"interrupted": str(e) or f"variant {d['variant']} seed {d['seed']} interrupted"}
+
+
+class _in_dir:
+    def __init__(self, path: str):
+        self.path = path
+
+    def __enter__(self):
+        if not os.path.isdir(self.path):
+            raise FileNotFoundError(f"--backend ray: the sweep's working directory {self.path} does not exist on Ray node "
+                                    f"{os.uname().nodename}; the nodes need the driver's files at the same paths (a shared filesystem)")
+        self.old = os.getcwd()
+        os.chdir(self.path)
+
+    def __exit__(self, *exc):
+        os.chdir(self.old)
+
+
+def ray_resources(device: str, workers: int, cluster: dict, node_cpus: list[float]) -> dict:
+    """Ray resources of one variant task: ``workers`` tasks share the cluster's CPUs (at most one node's worth each, at least
+    one) and, when the experiment trains on CUDA (``cuda``, or ``auto`` on a cluster with GPUs), its GPUs (one each, or a
+    share of one when there are more workers than GPUs)."""
+    cpus = max(1, min(int(cluster.get("CPU", 1)) // workers, int(max(node_cpus, default=1))))
+    gpus = float(cluster.get("GPU", 0))
+    if device.startswith("cuda:"):
+        raise ValueError(f"device: {device!r} pins a GPU; with --backend ray use device=cuda or auto (Ray gives each task its GPU)")
+    if device == "cuda" and gpus <= 0:
+        raise ValueError("device: 'cuda' asked for, but the Ray cluster has no GPU resources (use device=cpu or auto)")
+    want = device == "cuda" or (device == "auto" and gpus > 0)
+    res = {"num_cpus": cpus}
+    if want:
+        res["num_gpus"] = 1 if gpus >= workers else math.floor(gpus / workers * 1e4) / 1e4 or 1e-4
+    return res
+
+
+def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect) -> None:
+    """Run ``jobs`` as Ray tasks, at most ``workers`` at a time, calling ``collect(job, summary)`` as each finishes.
+
+    Without ``address`` (and no RAY_ADDRESS), a local Ray instance is started for the sweep and shut down after it;
+    ``address="auto"`` or ``"ray://host:10001"`` uses a running cluster, whose nodes must have mgwarp installed and see the
+    sweep's files (config, data.root, run_root) at the driver's paths. The demos are made first by one task.
+    """
     try:
         import ray
     except ImportError:
-        raise ValueError("--backend ray: the ray package is not installed (pip install 'ray[default]')") from None
-    ray.init(address=address, ignore_reinit_error=True)
-    remote = ray.remote(num_cpus=1)(_run_variant_plain)
-    pending = {}
-    queue = list(jobs)
-    while queue or pending:
-        while queue and len(pending) < workers:
-            j = queue.pop(0)
-            pending[remote.remote(j.__dict__)] = j
-        ready, _ = ray.wait(list(pending), num_returns=1)
-        for ref in ready:
-            yield pending.pop(ref), ray.get(ref)
+        raise ValueError("--backend ray: the ray package is not installed (pip install -e '.[ray]', or pip install 'ray>=2.40')") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address)
+    pending: dict = {}
+    try:
+        exp = load_experiment(jobs[0].config, jobs[0].overrides)
+        res = ray_resources(exp.device, workers, ray.cluster_resources(), [n["Resources"].get("CPU", 0) for n in ray.nodes() if n.get("Alive")])
+        cwd = os.getcwd()
+        ray.get(ray.remote(_ray_prepare).options(num_cpus=1, name="ablate:demos").remote(jobs[0].__dict__, cwd))
+        task = ray.remote(_ray_variant)
+        queue = list(jobs)
+        while queue or pending:
+            while queue and len(pending) < workers:
+                j = queue.pop(0)
+                pending[task.options(**res, name=f"ablate:{j.variant}-s{j.seed}").remote(j.__dict__, cwd)] = j
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                job = pending.pop(ref)
+                out = ray.get(ref)
+                if "interrupted" in out:
+                    raise KeyboardInterrupt(out["interrupted"])
+                collect(job, out["summary"])
+    except BaseException:
+        # Ctrl-C or a failed variant: the running variants are asked to stop (the trainer checkpoints at its next step, as on
+        # SIGINT) and given a little time to do so; a rerun resumes them
+        for ref in pending:
+            ray.cancel(ref)
+        if pending:
+            ray.wait(list(pending), num_returns=len(pending), timeout=30)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def write_tables(root: Path, rows: list[dict], losses: list[str], seeds: list[int]) -> None:
