@@ -19,17 +19,20 @@ run() {  # name, timeout, command...
   tail -n 25 "$out/$name.log"
 }
 repo=$(pwd)
+# Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
+# local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
+read -r -a extra <<< "${BENCH_OVERRIDES:-}"
 stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat] [tests] [train] [bf16] [eval] [demos]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
-    tests) run tests_cuda 300 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
+    tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
     train) run train_step 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             "tasks=[open_drawer,slide_block]" data.supervision_views=4 --json "$out/train_step.json" ;;
+             "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 --json "$out/train_bf16.json" ;;
-    eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 ;;
+             --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_bf16.json" ;;
+    eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
     # The train split (10 tasks x 20 demos, 21 cameras) on this machine's CPU cores: physics is CPU MuJoCo per worker.
     demos) run demos 420 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \
