@@ -61,7 +61,7 @@ def ablate(
     seeds: str = typer.Option("0", "--seeds", help="Comma-separated training seeds (train.seed); mean ± std over them."),
     workers: int = typer.Option(1, "--workers", help="Variants trained at once."),
     backend: str = typer.Option("local", "--backend", help="local (processes) or ray (Ray tasks)."),
-    address: str = typer.Option(None, "--address", help="Ray cluster address (default: start a local one)."),
+    address: str = typer.Option(None, "--address", help="Ray cluster address, e.g. auto (default: start a local Ray instance)."),
 ) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -75,7 +75,7 @@ def ablate(
         rows, root = ab.run_sweep(config, overrides or [], loss_list, seed_list, workers, backend, address,
                                   progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"))
     except KeyboardInterrupt as e:
-        console.print(f"mg ablate: {e or 'interrupted'}; run the same command again to resume")
+        console.print(f"mg ablate: {str(e) or 'interrupted'}; run the same command again to resume")
         raise typer.Exit(130) from None
     table = Table(title=f"Table 2 — {root}")
     cols = ["variant", *loss_list, *tables.CATEGORIES, "Average"]

@@ -29,6 +29,21 @@ def test_variant_overrides_and_bad_options():
         ab.parse_seeds("0,x")
     with pytest.raises(ValueError, match="loss.sem"):
         ab.plan("quick", ["loss.sem=0"], ["geo", "sem"], [0])
+    with pytest.raises(ValueError, match="--address"):
+        ab.run_sweep("quick", [], ["geo"], [0], address="auto")
+
+
+def test_ray_task_resources():
+    """Ray tasks share the cluster's CPUs (torch threads = the task's CPUs) and, for CUDA, its GPUs; no ray needed."""
+    assert ab.ray_resources("cpu", 2, {"CPU": 16.0, "GPU": 8.0}, [16.0]) == {"num_cpus": 8}
+    assert ab.ray_resources("auto", 3, {"CPU": 2.0}, [2.0]) == {"num_cpus": 1}
+    assert ab.ray_resources("auto", 2, {"CPU": 64.0, "GPU": 8.0}, [32.0, 32.0]) == {"num_cpus": 32, "num_gpus": 1}
+    assert ab.ray_resources("cuda", 4, {"CPU": 16.0, "GPU": 1.0}, [16.0]) == {"num_cpus": 4, "num_gpus": 0.25}
+    with pytest.raises(ValueError, match="no GPU"):
+        ab.ray_resources("cuda", 1, {"CPU": 4.0}, [4.0])
+    assert ab.ray_resources("cuda:0", 1, {"CPU": 4.0, "GPU": 2.0}, [4.0]) == {"num_cpus": 4, "num_gpus": 1}
+    with pytest.raises(ValueError, match="pins a GPU"):
+        ab.ray_resources("cuda:1", 1, {"CPU": 4.0, "GPU": 2.0}, [4.0])
 
 
 def test_sweep_interrupted_then_resumed(tmp_path, monkeypatch):
@@ -66,3 +81,47 @@ def test_sweep_interrupted_then_resumed(tmp_path, monkeypatch):
     rows = json.loads((root / "table2.json").read_text())
     assert [x["variant"] for x in rows] == ["none", "geo"] and rows[1]["geo"] is True and len(rows[1]["Average"]) == 2
     assert "Table 2" in r.output
+
+
+def _csv_rows(path, drop=("it_per_s", "wall_s")):
+    import csv
+
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def test_ray_backend_matches_local(tmp_path):
+    """--backend ray runs the local backend's code in Ray tasks: same run directories, metrics, episodes and table for the same
+    seeds; a rerun retrains nothing. Skipped where ray is not installed (pip install -e '.[ray]')."""
+    import math
+
+    pytest.importorskip("ray")
+    from mgwarp.cli.app import app
+
+    write_fixture_demos(tmp_path / "data", ["open_drawer"], episodes=1, image_size=16, views=2)
+    base = TINY + [f"data.root={tmp_path / 'data'}"]
+    _, local = ab.run_sweep("quick", base + [f"run_root={tmp_path / 'local'}"], ["geo"], [0])  # also makes the test demos
+    ov = base + [f"run_root={tmp_path / 'ray'}"]
+    args = ["ablate", *ov, "--config", "quick", "--losses", "geo", "--seeds", "0", "--backend", "ray", "--workers", "2"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output + (r.stderr or "")
+    root = tmp_path / "ray" / "quick" / "ablate-geo"
+    assert "Table 2" in r.output and (root / "table2.md").is_file() and (root / "table2.csv").is_file()
+    assert (root / "table2.png").read_bytes()[:4] == b"\x89PNG"
+    assert json.loads((root / "table2.json").read_text()) == json.loads((local / "table2.json").read_text())
+    for v in ("none", "geo"):
+        run, ref = root / f"{v}-s0", local / f"{v}-s0"
+        assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.safetensors").is_file()
+        rows = _csv_rows(run / "metrics.csv")
+        assert rows and all(math.isfinite(float(x)) for row in rows for x in row.values() if x)
+        assert rows == _csv_rows(ref / "metrics.csv")
+        got, want = (json.loads(ab.summary_path(d).read_text()) for d in (run, ref))
+        assert got["checkpoint_step"] == 2
+        assert all(got[k] == want[k] for k in ("tasks", "categories", "average"))
+        episodes = [[{k: e[k] for k in e if k != "seconds"} for e in map(json.loads, p.read_text().splitlines())]
+                    for p in (run / "eval" / "last" / "episodes.jsonl", ref / "eval" / "last" / "episodes.jsonl")]
+        assert episodes[0] and episodes[0] == episodes[1]  # same actions, success and failure reasons
+    stamp = ab.summary_path(root / "geo-s0").stat().st_mtime_ns
+    r = CliRunner().invoke(app, args)  # finished: read back, nothing retrained (and no Ray instance needed)
+    assert r.exit_code == 0, r.output + (r.stderr or "")
+    assert ab.summary_path(root / "geo-s0").stat().st_mtime_ns == stamp

@@ -95,6 +95,14 @@ def prepare_demos(job: VariantJob) -> None:
     stored_test_episodes(exp, exp.tasks, exp.eval.episodes)
 
 
+def demos_missing(exp: Experiment) -> bool:
+    """Whether :func:`prepare_demos` has anything to make (only looks for the files)."""
+    from mgwarp.tasks.demos import missing_episodes
+
+    root, d = Path(exp.data.root), exp.data
+    return bool(missing_episodes(root, "train", exp.tasks, d.train_episodes) + missing_episodes(root, "test", exp.tasks, exp.eval.episodes))
+
+
 def run_variant(job: VariantJob) -> dict:
     """Train (or resume, or skip) one variant, then evaluate it; returns its evaluation summary."""
     from ..runs import create_run_dir_at
@@ -235,6 +243,7 @@ def ray_resources(device: str, workers: int, cluster: dict, node_cpus: list[floa
     share of one when there are more workers than GPUs)."""
     cpus = max(1, min(int(cluster.get("CPU", 1)) // workers, int(max(node_cpus, default=1))))
     gpus = float(cluster.get("GPU", 0))
+    device = "cuda" if device == "cuda:0" else device  # a task sees only its GPUs: its first is cuda:0
     if device.startswith("cuda:"):
         raise ValueError(f"device: {device!r} pins a GPU; with --backend ray use device=cuda or auto (Ray gives each task its GPU)")
     if device == "cuda" and gpus <= 0:
@@ -263,9 +272,11 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect)
     pending: dict = {}
     try:
         exp = load_experiment(jobs[0].config, jobs[0].overrides)
-        res = ray_resources(exp.device, workers, ray.cluster_resources(), [n["Resources"].get("CPU", 0) for n in ray.nodes() if n.get("Alive")])
+        node_cpus = [n["Resources"].get("CPU", 0) for n in ray.nodes() if n.get("Alive")]
+        res = ray_resources(exp.device, workers, ray.cluster_resources(), node_cpus)
         cwd = os.getcwd()
-        ray.get(ray.remote(_ray_prepare).options(num_cpus=1, name="ablate:demos").remote(jobs[0].__dict__, cwd))
+        if demos_missing(exp):  # as seen from the driver (a node that sees otherwise makes them in run_variant/evaluate)
+            ray.get(ray.remote(_ray_prepare).options(num_cpus=1, name="ablate:demos").remote(jobs[0].__dict__, cwd))
         task = ray.remote(_ray_variant)
         queue = list(jobs)
         while queue or pending:
