@@ -7,6 +7,8 @@ import os
 import torch
 import warp as wp
 
+from warp._src.types import array_t as _array_t  # the launch descriptor wp.from_torch(return_ctype=True) builds
+
 _initialized = False
 
 # Quiet by default, for every Warp user in the process (kernels, Newton tasks, workers): warnings only, no init banner
@@ -55,12 +57,44 @@ def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
     return wp.from_torch(t, dtype=dtype, requires_grad=False)
 
 
+class CachedLaunch:
+    """One kernel's launch recorded once per device and re-issued with new arguments.
+
+    ``wp.launch`` type-checks and packs every argument on every call (~50 us of Python for a kernel with ten arguments
+    on a GPU host); here arguments are array descriptors (:func:`to_ctype`) and plain scalars assigned into the recorded
+    launch, in the kernel's parameter order."""
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self._cmds: dict = {}
+
+    def __call__(self, dim, args: list, like: torch.Tensor) -> None:
+        dev = device_of(like)
+        cmd = self._cmds.get(dev.alias)
+        if cmd is None:
+            cmd = self._cmds[dev.alias] = wp.launch(self.kernel, dim=dim, inputs=args, device=dev, record_cmd=True)
+        else:
+            cmd.set_dim(dim)
+            for i, a in enumerate(args):
+                cmd.set_param_at_index_from_ctype(i, a)
+        cmd.launch(stream=stream_of(like))
+
+
 def to_ctype(t: torch.Tensor, dtype=None):
-    """Like :func:`to_wp` but a bare array descriptor for one launch: several times cheaper to build than a wp.array.
-    It holds no reference: ``t`` must be contiguous and stay referenced by the caller until the launch is queued."""
+    """A bare Warp array descriptor of a contiguous tensor for one launch, built directly (``wp.from_torch(...,
+    return_ctype=True)`` costs several times more). ``dtype``: a Warp vector/matrix type consuming the trailing
+    dimensions, or None for the tensor's scalar type. It holds no reference: ``t`` must stay referenced by the caller
+    until the launch is queued."""
     if not t.is_contiguous():
         raise ValueError("to_ctype: expected a contiguous tensor (a temporary copy would be freed before the launch)")
-    return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False, return_ctype=True)
+    inner = len(dtype._shape_) if dtype is not None and hasattr(dtype, "_shape_") else 0
+    nd = t.ndim - inner
+    if inner and tuple(t.shape[nd:]) != tuple(dtype._shape_):
+        raise ValueError(f"to_ctype: expected trailing dimensions {tuple(dtype._shape_)}, got shape {tuple(t.shape)}")
+    esz = t.element_size()
+    if nd == 0:
+        return _array_t(t.data_ptr(), 0, 1, (1,), (esz,))
+    return _array_t(t.data_ptr(), 0, nd, tuple(t.shape[:nd]), tuple(st * esz for st in t.stride()[:nd]))
 
 
 def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int | None = None) -> torch.Tensor:

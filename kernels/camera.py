@@ -106,7 +106,7 @@ def check_intrinsics(K: torch.Tensor, name: str = "K") -> None:
     Checked on the host: a device K costs one tiny copy, cheaper than a chain of device ops and their sync."""
     if K.ndim != 3 or tuple(K.shape[1:]) != (3, 3):
         raise ValueError(f"{name}: expected shape [C, 3, 3], got {list(K.shape)}")
-    f = K.detach()[:, (0, 1), (0, 1)].to("cpu", torch.float64).numpy()
+    f = K.detach().to("cpu", torch.float64).numpy()[:, (0, 1), (0, 1)]
     bad = (f == 0) | ~np.isfinite(f)
     if bad.any():
         c = int(np.nonzero(bad.any(-1))[0][0])

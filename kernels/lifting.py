@@ -58,6 +58,9 @@ def _lift_kernel(
     valid[c, n] = True
 
 
+_lift_launch = _bridge.CachedLaunch(_lift_kernel)
+
+
 def lift_points(
     depth: torch.Tensor,
     K: torch.Tensor,
@@ -98,18 +101,23 @@ def lift_points(
     points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
     valid = torch.empty((C, H * W), dtype=torch.bool, device=dev)
     colors = torch.empty((C, H * W, 3), dtype=f32, device=dev) if rgb is not None else None
-    _bridge.launch(
-        _lift_kernel,
+    colors_arg = colors
+    if rgb_f is None:  # never touched (has_rgb = 0), but the launch wants array descriptors
+        rgb_f = torch.empty((0, 0, 0, 3), dtype=f32, device=dev)
+        colors_arg = torch.empty((0, 0, 3), dtype=f32, device=dev)
+    _lift_launch(
         (C, H, W),
-        inputs=[
+        [
             ct(depth_f),
-            ct(rgb_f, wp.vec3) if rgb_f is not None else None,
+            ct(rgb_f, wp.vec3),
             ct(K_f, wp.mat33),
             ct(c2w_f, wp.mat44),
             float(max_depth) if max_depth is not None else float("inf"),
             int(rgb is not None),
+            ct(points, wp.vec3),
+            ct(colors_arg, wp.vec3),
+            ct(valid),
         ],
-        outputs=[ct(points, wp.vec3), ct(colors, wp.vec3) if colors is not None else None, ct(valid)],
         like=depth,
     )
     return LiftResult(points, colors, valid)

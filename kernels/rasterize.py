@@ -691,8 +691,10 @@ class Plan:
             try:
                 # CUDA graphs cannot be captured on the legacy default stream: record on a side stream (recording
                 # executes nothing), replay on the current one.
-                with wp.ScopedCapture(device=self.wdev, stream=self._cap_stream) as cap:
-                    with _stream_scope(self._cap_stream):
+                # The capture stream is made current before the capture begins: switching streams inside it would
+                # record a dependency on uncaptured work, which CUDA rejects.
+                with _stream_scope(self._cap_stream, sync=False):
+                    with wp.ScopedCapture(device=self.wdev, stream=self._cap_stream) as cap:
                         self._ops(which)
                 graph = self.graphs[which] = cap.graph
             except Exception as e:  # an unsupported capture: stay eager for this plan
@@ -745,8 +747,8 @@ class Plan:
 class _stream_scope:
     """wp.ScopedStream for a CUDA stream, nothing on CPU."""
 
-    def __init__(self, stream):
-        self.s = wp.ScopedStream(stream) if stream is not None else None
+    def __init__(self, stream, sync: bool = True):
+        self.s = wp.ScopedStream(stream, sync_enter=sync) if stream is not None else None
 
     def __enter__(self):
         if self.s is not None:

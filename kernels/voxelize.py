@@ -104,6 +104,11 @@ def _cached(key, make):
     return t
 
 
+_init_launch = _bridge.CachedLaunch(_init_kernel)
+_scatter_launch = _bridge.CachedLaunch(_scatter_kernel)
+_mean_launch = _bridge.CachedLaunch(_mean_kernel)
+
+
 def check_bounds(bounds, batch: int, device) -> torch.Tensor:
     """Bounds (xmin, ymin, zmin, xmax, ymax, zmax) as [6] or [B,6] -> float32 [B,6]; min < max on every axis.
 
@@ -193,19 +198,14 @@ def voxelize(
         grid.zero_()
         grid[:, 6:9] = _cached(("index", D, dev), lambda: _index_grid(D))
     else:  # one launch instead of two on the GPU
-        _bridge.launch(_init_kernel, (B, D * D * D), inputs=[D], outputs=[g], like=points)
+        _init_launch((B, D * D * D), [D, g], like=points)
     if N > 0:
         # Locals keep converted inputs alive until the launches are queued (descriptors hold no reference).
         pts = points.to(torch.float32).contiguous()
         cols = colors.to(torch.float32).contiguous()
         owner = torch.empty((B, N), dtype=torch.int32, device=dev)
         ow = ct(owner)
-        _bridge.launch(
-            _scatter_kernel,
-            (B, N),
-            inputs=[ct(pts, wp.vec3), ct(cols, wp.vec3), ct(valid_t), ct(counts_t), ct(b), D],
-            outputs=[g, ow],
-            like=points,
-        )
-        _bridge.launch(_mean_kernel, (B, N), inputs=[ow], outputs=[g], like=points)
+        _scatter_launch((B, N), [ct(pts, wp.vec3), ct(cols, wp.vec3), ct(valid_t), ct(counts_t), ct(b), D, g, ow],
+                        like=points)
+        _mean_launch((B, N), [ow, g], like=points)
     return grid.view(shape)
