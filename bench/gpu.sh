@@ -28,13 +28,13 @@ for s in $stages; do
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
-    train) run train_step 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+    train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_bf16.json" ;;
     eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
     # The train split (10 tasks x 20 demos, 21 cameras) on this machine's CPU cores: physics is CPU MuJoCo per worker.
-    demos) run demos 420 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
+    demos) run demos 200 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s ))" ;;
     *) echo "unknown stage $s"; exit 2 ;;
