@@ -559,6 +559,7 @@ class Plan:
         self.F = F = wp_float(dtype)
         self.capture = capture
         self.busy = False
+        self._feat_cols = self._gfeat_cols = 0  # feature channels the last render wrote (the rest are zero)
         V, N, H, W = geo.V, geo.N, geo.height, geo.width
         BN, VN, VT = (V // geo.views_per_scene) * N, V * N, V * geo.tiles_per_view
         self.VT = VT
@@ -714,8 +715,12 @@ class Plan:
         for dst, src in ((self.means, means), (self.quats, quats), (self.scales, scales), (self.opac, opac),
                          (self.sh, sh), (self.viewmats, viewmats), (self.Ks, Ks)):
             dst.copy_(src.detach().reshape(dst.shape))
-        if feats.shape[1]:
-            self.feats[:, : feats.shape[1]].copy_(feats.detach())
+        F = feats.shape[1]
+        if F:
+            self.feats[:, :F].copy_(feats.detach())
+        if self._feat_cols > F:  # a render with fewer channels: clear what an earlier one left in the padding
+            self.feats[:, F : self._feat_cols].zero_()
+        self._feat_cols = F
         if bg is None:
             self.bg.zero_()
         else:
@@ -739,8 +744,12 @@ class Plan:
         """Upstream gradients in (g_feat [V, H, W, F], F <= FP); parameter gradients land in d_means ... d_sh."""
         for dst, src in ((self.g_rgb, g_rgb), (self.g_depth, g_depth), (self.g_alpha, g_alpha)):
             dst.copy_(src.reshape(dst.shape))
-        if g_feat.shape[-1]:
-            self.g_feat[..., : g_feat.shape[-1]].copy_(g_feat)
+        F = g_feat.shape[-1]
+        if F:
+            self.g_feat[..., :F].copy_(g_feat)
+        if self._gfeat_cols > F:  # stale upstream feature gradients would leak into d(alpha)
+            self.g_feat[..., F : self._gfeat_cols].zero_()
+        self._gfeat_cols = F
         self.run("bwd")
 
 

@@ -129,7 +129,8 @@ def check_bounds(bounds, batch: int, device) -> torch.Tensor:
     if on_device:
         return bounds.detach().to(torch.float32).expand(batch, 6).contiguous()
     dev = torch.device(device)
-    return _cached(("bounds", tuple(flat), batch, dev), lambda: b.to(dev).contiguous())
+    # clone: on CPU .to() would return the caller's own tensor, which they may change in place later
+    return _cached(("bounds", tuple(flat), batch, dev), lambda: b.to(dev).contiguous().clone())
 
 
 def voxelize(

@@ -406,3 +406,26 @@ def test_renders_held_for_backward_keep_their_own_buffers(device):
             assert torch.equal(x.detach(), y)
         for p, gw in zip(leaves, grads_w):
             assert torch.equal(p.grad, gw)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_fewer_feature_channels_after_more_on_one_plan(device):
+    """A featureless render after one with features (same padded width, so the same pooled plan) must not see the
+    earlier render's features or upstream feature gradients."""
+    vm, K = cameras(1)
+    a, b = gaussians(30, seed=60, F=3), gaussians(30, seed=61, F=0)
+    g = torch.Generator().manual_seed(5)
+    ups3 = [torch.randn(1, H, W, k, generator=g) for k in (3, 3, 1, 1)]
+    ups0 = [ups3[0], torch.zeros(1, H, W, 0), ups3[2], ups3[3]]
+    kr.clear_plans()
+    _render_and_grads(a, vm, K, ups3, device)
+    leaves = [t.float().to(device).requires_grad_(True) for t in b[:5]]
+    out = rasterize(*leaves[:4], sh=leaves[4], viewmats=vm.float().to(device), Ks=K.float().to(device), width=W, height=H)
+    torch.autograd.backward(list(out), [u.to(device) for u in ups0])
+    ref = rasterize_ref(*b[:4], sh=b[4], viewmats=vm, Ks=K, width=W, height=H)
+    ref_leaves = [t.clone().requires_grad_(True) for t in b[:5]]
+    ref = rasterize_ref(*ref_leaves[:4], sh=ref_leaves[4], viewmats=vm, Ks=K, width=W, height=H)
+    torch.autograd.backward([ref[0], ref[2], ref[3]], [ups0[0], ups0[2], ups0[3]])
+    assert rel_err(out.rgb, ref[0]) <= 1e-5
+    for p, q in zip(leaves, ref_leaves):
+        assert rel_err(p.grad, q.grad) <= 1e-3
