@@ -27,6 +27,7 @@ for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
+    splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
     train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;

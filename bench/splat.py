@@ -233,6 +233,7 @@ def main(argv=None):
     ap.add_argument("--ref-reps", type=int, default=1, help="timed repetitions of the dense reference (CPU)")
     ap.add_argument("--no-ref", action="store_true", help="skip the dense reference")
     ap.add_argument("--views", default="1,4")
+    ap.add_argument("--skip", default="", help="comma-separated baselines to leave out on GPU: gsplat,gswarp")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gpu = device.type == "cuda"
@@ -250,8 +251,10 @@ def main(argv=None):
         impls = [("ours (mgwarp)", lambda: ours_fns(data, grads), reps, warm)]
         if not gpu and not args.no_ref:
             impls.append(("dense torch ref", lambda: ref_fns(data, grads), args.ref_reps, 1))
-        if gpu:
+        skip = set(filter(None, args.skip.split(",")))
+        if gpu and "gsplat" not in skip:
             impls.append(("gsplat 1.5.3", lambda: gsplat_fns(data, grads), reps, warm))
+        if gpu and "gswarp" not in skip:
             impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v) for v in range(C)], reps, warm))
         res = {}
         for label, make, r, w in impls:
