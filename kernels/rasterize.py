@@ -1,14 +1,19 @@
 """Tile-based differentiable Gaussian splatting in Warp: projection (EWA + SH), tile binning, front-to-back blending.
 
-Stages, all torch tensors in and out (the public, autograd-aware entry point is :func:`mgwarp.render.rasterize`):
+A :class:`Plan` holds every buffer of one geometry (views, Gaussians, image size, dtype, device) and runs the stages on
+them; the public, autograd-aware entry point is :func:`mgwarp.render.rasterize`, which leases pooled plans.
 
-1. :func:`project` - one thread per (view, Gaussian): camera transform, near/far cull, EWA 2D covariance, conic,
-   3-sigma box radius, touched-tile rectangle, SH colour. Straight-line code, so its backward is Warp's generated
-   adjoint (:func:`project_backward`, an ``adjoint=True`` launch of the same kernel).
-2. :func:`bin_and_sort` - exclusive scan of the per-Gaussian tile counts, one (view*tiles + tile, depth) 64-bit key per
-   intersection, ONE stable radix sort over all views and scenes, per-tile ranges of the sorted list.
-3. :func:`blend_forward` / :func:`blend_backward` - one thread per pixel walking its tile's list front to back (and back
+1. ``stage_project`` - one thread per (view, Gaussian): camera transform, near/far cull, EWA 2D covariance, conic,
+   3-sigma box radius, touched-tile rectangle, SH colour. Straight-line code, so its backward
+   (``stage_project_backward``) is Warp's generated adjoint, an ``adjoint=True`` launch of the same kernel.
+2. ``stage_bin`` - exclusive scan of the per-Gaussian tile counts, one (view*tiles + tile, depth) 64-bit key per
+   intersection into a fixed-capacity buffer padded with sentinel keys, ONE stable radix sort over all views and
+   scenes, per-tile ranges of the sorted list.
+3. ``stage_blend`` / ``stage_blend_backward`` - one thread per pixel walking its tile's list front to back (and back
    to front for the hand-written backward, which recovers T by division and accumulates with atomics).
+
+The forward (1-3) and the backward each run eagerly once per plan, then as one captured graph (CUDA graph, or Warp's
+CPU operation stream). The intersection count is read back at the end of the forward; an overflow grows the capacity.
 
 Views are flattened: view ``v`` of a batch of B scenes with C views each belongs to scene ``v // C``; Gaussian ``n`` of
 that scene is row ``(v // C) * N + n`` of the parameter arrays and row ``v * N + n`` of the per-view arrays.
