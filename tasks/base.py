@@ -157,16 +157,20 @@ class TaskEnv:
             self.robot.set_pose_target(self.sim, pose)
             self._frame()
         self.robot.set_pose_target(self.sim, action.pose)
-        for k in range(SETTLE_FRAMES[1]):
-            self._frame()
-            if k + 1 >= SETTLE_FRAMES[0] and np.all(np.abs(self.frames[-1].joint_velocities) < 0.05):
-                break
         if action.open != self.open:
+            # As in RLBench, the gripper acts on arrival while the arm settles: the arrival and the gripper change are
+            # one keyframe for PerAct's heuristic (settling first, then acting, made it count three).
             self.open = action.open
             self.robot.set_gripper_target(self.sim, action.open)
             for k in range(GRIPPER_FRAMES[1]):
                 self._frame()
-                if k + 1 >= GRIPPER_FRAMES[0] and np.all(np.abs(self.frames[-1].joint_velocities[-2:]) < 0.02):
+                v = np.abs(self.frames[-1].joint_velocities)
+                if k + 1 >= GRIPPER_FRAMES[0] and np.all(v < 0.05):  # fingers closed (within 0.1 mm) or open
+                    break
+        else:
+            for k in range(SETTLE_FRAMES[1]):
+                self._frame()
+                if k + 1 >= SETTLE_FRAMES[0] and np.all(np.abs(self.frames[-1].joint_velocities) < 0.05):
                     break
         return StepResult(True, "", self.frame_count - n0)
 
