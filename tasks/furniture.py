@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 from . import palette
-from .geometry import quat_mul, yaw_quat
+from .geometry import quat_mul, yaw_matrix, yaw_quat
 from .scene import TABLE_TOP
 
 DRAWER_NAMES = ("bottom", "middle", "top")
@@ -33,8 +33,7 @@ def add_cabinet(scene, centre_xy, yaw: float, color=palette.CABINET, drawer_colo
 
     b = scene.builder
     q = yaw_quat(yaw)
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    R = yaw_matrix(yaw)
     origin = np.array([centre_xy[0], centre_xy[1], TABLE_TOP])
     H = 3 * DRAWER_H + 4 * PLATE
     carcass = scene.add_link("cabinet", origin, q)

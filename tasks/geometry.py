@@ -90,6 +90,18 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return quat_from_axis_angle((0.0, 0.0, 1.0), yaw)
 
 
+def yaw_matrix(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yawed_frame(origin, yaw: float):
+    """A fixture's frame on the table: (origin [3], R [3,3], to_world(local xyz) -> world xyz)."""
+    o = np.asarray(origin, np.float64)
+    R = yaw_matrix(yaw)
+    return o, R, lambda p: o + R @ np.asarray(p, np.float64)
+
+
 # The gripper frame (RLBench's tip frame): z is the approach direction (palm -> fingertips), y the finger opening axis.
 # "Pointing down" is a half turn about x: z -> -z, y -> -y.
 Q_DOWN = np.array([1.0, 0.0, 0.0, 0.0])

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .base import Task
-from .geometry import down_quat, yaw_quat
+from .geometry import down_quat, yaw_quat, yawed_frame
 from .motion import held_bodies, pose_action
 from .parts import add_compound, carry_yaw, grasp_yaw, quat_yaw
 from .scene import TABLE_TOP
@@ -51,9 +51,7 @@ class MeatOffGrill(Task):
         c = np.array([rng.uniform(0.18, 0.3), rng.uniform(-0.15, 0.15)])
         yaw = rng.uniform(-0.3, 0.3)
         q = yaw_quat(yaw)
-        R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
-        o = np.array([c[0], c[1], TABLE_TOP])
-        w = lambda p: o + R @ np.asarray(p, np.float64)
+        o, R, w = yawed_frame((c[0], c[1], TABLE_TOP), yaw)
         scene.add_static_box("grill_body", w((0, 0, GRILL_HALF[2])), q, GRILL_HALF, GRILL_COLOR)
         scene.add_static_box("grill_grate", w((0, 0, 2 * GRILL_HALF[2] + GRATE_HALF)), q, (GRILL_HALF[0] - 0.005, GRILL_HALF[1] - 0.005, GRATE_HALF),
                              (0.2, 0.2, 0.21))

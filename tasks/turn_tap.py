@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from .base import Task
-from .geometry import down_quat, yaw_quat
+from .geometry import down_quat, yaw_quat, yawed_frame
 from .motion import pose_action
 from .scene import TABLE_TOP
 
@@ -46,9 +46,7 @@ class TurnTap(Task):
         c = np.array([rng.uniform(0.1, 0.25), rng.uniform(-0.15, 0.15)])
         yaw = rng.uniform(-0.4, 0.4)
         q = yaw_quat(yaw)
-        R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
-        o = np.array([c[0], c[1], TABLE_TOP])
-        w = lambda p: o + R @ np.asarray(p, np.float64)
+        o, R, w = yawed_frame((c[0], c[1], TABLE_TOP), yaw)
         scene.add_static_box("tap_base", w((0, 0, BASE_HALF[2])), q, BASE_HALF, DARK)
         z_post = 2 * BASE_HALF[2] + POST_HALF[2]
         bar_z = 2 * BASE_HALF[2] + 2 * POST_HALF[2] + POST_GAP + BAR_HALF[2]
