@@ -211,7 +211,7 @@ def stage_breakdown(data, grads, run, reps, warm):
 
     def stage(fn):
         def go():
-            with kr._stream_scope(kr.wp.stream_from_torch(torch.cuda.current_stream()) if means.is_cuda else None):
+            with kr._stream_scope(plan.current_stream()):
                 fn()
         return go
 

@@ -43,11 +43,6 @@ def stream_of(t: torch.Tensor):
     return wp.stream_from_torch(torch.cuda.current_stream(t.device))
 
 
-def launch(kernel, dim, inputs, outputs, like: torch.Tensor) -> None:
-    """wp.launch on the device and current torch stream of ``like``."""
-    wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device_of(like), stream=stream_of(like))
-
-
 def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
     """Zero-copy Warp view of a contiguous torch tensor (detached: gradients are bridged by hand)."""
     init()

@@ -24,6 +24,7 @@ by closures compiled as their own Warp modules; they are cached here.
 
 # No `from __future__ import annotations`: closure kernels need their annotations evaluated eagerly.
 
+import contextlib
 import warnings
 from typing import NamedTuple
 
@@ -688,17 +689,19 @@ class Plan:
             self.stage_blend_backward()
             self.stage_project_backward()
 
+    def current_stream(self):
+        """Warp's view of torch's current stream on this plan's device (None on CPU)."""
+        return wp.stream_from_torch(torch.cuda.current_stream(self.device)) if self.wdev.is_cuda else None
+
     def run(self, which: str):
         """Run the forward ("fwd") or backward ("bwd") program on torch's current stream: eagerly the first time,
         then as a captured graph (when capture is on and the capture succeeds)."""
-        stream = wp.stream_from_torch(torch.cuda.current_stream(self.device)) if self.wdev.is_cuda else None
+        stream = self.current_stream()
         graph = self.graphs.get(which)
         if graph is None and self.capture and CAPTURE and which in self.warm:
             try:
-                # CUDA graphs cannot be captured on the legacy default stream: record on a side stream (recording
-                # executes nothing), replay on the current one.
-                # The capture stream is made current before the capture begins: switching streams inside it would
-                # record a dependency on uncaptured work, which CUDA rejects.
+                # CUDA cannot capture on the legacy default stream: record on a side stream (recording executes
+                # nothing) made current before the capture begins (a switch inside it is rejected), replay on ours.
                 with _stream_scope(self._cap_stream, sync=False):
                     with wp.ScopedCapture(device=self.wdev, stream=self._cap_stream) as cap:
                         self._ops(which)
@@ -758,21 +761,9 @@ class Plan:
         self.run("bwd")
 
 
-class _stream_scope:
+def _stream_scope(stream, sync: bool = True):
     """wp.ScopedStream for a CUDA stream, nothing on CPU."""
-
-    def __init__(self, stream, sync: bool = True):
-        self.s = wp.ScopedStream(stream, sync_enter=sync) if stream is not None else None
-
-    def __enter__(self):
-        if self.s is not None:
-            self.s.__enter__()
-        return self
-
-    def __exit__(self, *a):
-        if self.s is not None:
-            self.s.__exit__(*a)
-        return False
+    return wp.ScopedStream(stream, sync_enter=sync) if stream is not None else contextlib.nullcontext()
 
 
 class Lease:
@@ -816,6 +807,6 @@ def project(geo: Geometry, means, quats, scales, sh, sh_degree, viewmats, Ks) ->
     plan = Plan(geo, means.dtype, means.device, sh.shape[1], sh_degree, 4, capacity=1, capture=False)
     BN = means.shape[0]
     plan.load(means, quats, scales, torch.zeros(BN), sh, torch.zeros(BN, 0), None, viewmats, Ks)
-    with _stream_scope(wp.stream_from_torch(torch.cuda.current_stream(plan.device)) if plan.wdev.is_cuda else None):
+    with _stream_scope(plan.current_stream()):
         plan.stage_project()
     return Projected(plan.xy, plan.conic, plan.rgbz, plan.radius, plan.rect, plan.count)
