@@ -14,6 +14,7 @@ import time
 import torch
 
 from mgwarp.kernels import invert_rigid, lift_points
+from mgwarp.kernels.lifting import upload
 from mgwarp.kernels._torch_ref import lift_points_ref, voxelize_ref
 from mgwarp.kernels.voxelize import voxelize
 from mgwarp.synthetic import render_view
@@ -53,7 +54,8 @@ def main():
     B = a.batch
     depth = torch.from_numpy(v.depth)[None].repeat(B, 1, 1).to(dev)
     rgb = torch.from_numpy(v.rgb)[None].repeat(B, 1, 1, 1).to(dev)
-    K = torch.tensor(v.K, dtype=torch.float32)[None].repeat(B, 1, 1).to(dev)
+    # K stays on the host, as the dataset yields it; both pipelines upload it without a stream sync
+    K = torch.tensor(v.K, dtype=torch.float32)[None].repeat(B, 1, 1)
     c2w = torch.tensor(invert_rigid(v.viewmat), dtype=torch.float32)[None].repeat(B, 1, 1).to(dev)
 
     def ours():
@@ -67,7 +69,7 @@ def main():
         return voxelize(r.points, r.colors, BOUNDS, a.voxels, valid=r.valid, out=grid)
 
     def ref():
-        p, c, ok = lift_points_ref(depth, K, c2w, rgb)
+        p, c, ok = lift_points_ref(depth, upload(K, depth.device), c2w, rgb)
         return voxelize_ref(p, c, BOUNDS, a.voxels, valid=ok)
 
     # Lifting in float32 by two formulas can move a point across a voxel face by one ulp, so compare the grids on the

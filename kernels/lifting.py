@@ -61,6 +61,15 @@ def _lift_kernel(
 _lift_launch = _bridge.CachedLaunch(_lift_kernel)
 
 
+def upload(t: torch.Tensor, dev: torch.device) -> torch.Tensor:
+    """A small host tensor as contiguous float32 on ``dev`` without a sync: a blocking host-to-device copy waits for the
+    whole stream, which stalls the GPU queue every call. The pinned staging copy is kept alive by torch until the copy ran."""
+    t = t.detach().to(torch.float32)
+    if dev.type != "cuda" or t.device.type != "cpu":
+        return t.to(dev).contiguous()
+    return t.contiguous().pin_memory().to(dev, non_blocking=True)
+
+
 def lift_points(
     depth: torch.Tensor,
     K: torch.Tensor,
@@ -72,6 +81,9 @@ def lift_points(
 
     A pixel is invalid when its depth is <= 0, NaN, inf or beyond ``max_depth``. ``rgb`` [C,H,W,3] is carried
     along per point (any float range; ManiGaussian uses [-1, 1]). Conventions: ``mgwarp.kernels.camera``.
+
+    ``K`` may live on the host (as a dataset yields it) with the images on a GPU: it is then checked on the host and
+    uploaded without a stream sync. A device ``K`` costs one read-back (a sync) for its check.
     """
     _bridge.check_float_tensor(depth, "depth", ndim=3)
     C, H, W = depth.shape
@@ -96,7 +108,7 @@ def lift_points(
     # Locals keep converted inputs alive until the launch is queued (descriptors hold no reference).
     depth_f = depth.to(f32).contiguous()
     rgb_f = rgb.to(dev, f32).contiguous() if rgb is not None else None
-    K_f = K.to(dev, f32).contiguous()
+    K_f = upload(K, dev)
     c2w_f = cam_to_world.to(dev, f32).contiguous()
     points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
     valid = torch.empty((C, H * W), dtype=torch.bool, device=dev)

@@ -253,3 +253,21 @@ def test_grid_init_kernel_matches_index_grid(D):
     want[6], want[7], want[8] = ix.ravel(), iy.ravel(), iz.ravel()
     for b in range(2):
         np.testing.assert_allclose(grid[b].numpy(), want, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_lift_host_K_matches_device_K(device):
+    """Images on the device with K on the host (the no-sync path) lift exactly as with K beside them; a bad host K is
+    still rejected by name."""
+    from mgwarp.synthetic import render_view
+
+    v = render_view(16)
+    depth = torch.from_numpy(v.depth)[None].to(device)
+    c2w = torch.tensor(camera.invert_rigid(v.viewmat)).float()[None].to(device)
+    K = torch.tensor(v.K).float()[None]
+    a = lift_points(depth, K, c2w)
+    b = lift_points(depth, K.to(device), c2w)
+    torch.testing.assert_close(a.points, b.points, rtol=0, atol=0)
+    assert a.points.device == depth.device
+    with pytest.raises(ValueError, match="K: expected non-zero"):
+        lift_points(depth, torch.zeros(1, 3, 3), c2w)

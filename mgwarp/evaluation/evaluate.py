@@ -111,7 +111,7 @@ class Policy:
         d = torch.as_tensor(depth, dtype=torch.float32, device=dev)
         c = torch.as_tensor(rgb, dtype=torch.float32, device=dev) / 127.5 - 1.0  # as in training
         c2w = torch.as_tensor(np.stack([invert_rigid(v) for v in viewmat]), dtype=torch.float32, device=dev)
-        lifted = lift_points(d, torch.as_tensor(K, dtype=torch.float32, device=dev), c2w, rgb=c)
+        lifted = lift_points(d, torch.as_tensor(np.asarray(K), dtype=torch.float32), c2w, rgb=c)  # host K: no sync
         # every camera's points into one cloud (front first, as training concatenates them)
         pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
         vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)

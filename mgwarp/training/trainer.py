@@ -109,11 +109,11 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         depth = batch["front_depth"].to(dev, torch.float32)
         rgb = batch["front_rgb"].to(dev, torch.float32) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
         c2w = invert_rigid(batch["front_viewmat"].to(dev, torch.float32))
-        lifted = lift_points(depth, batch["front_K"].to(dev, torch.float32), c2w, rgb=rgb)
+        lifted = lift_points(depth, batch["front_K"], c2w, rgb=rgb)  # host K: checked there, no sync
         extra = []  # the other input cameras: into the voxel grid only
         for cam in camera_order(exp.data.input_cameras)[1:]:
             extra.append(lift_points(
-                batch[f"{cam}_depth"].to(dev, torch.float32), batch[f"{cam}_K"].to(dev, torch.float32),
+                batch[f"{cam}_depth"].to(dev, torch.float32), batch[f"{cam}_K"],
                 invert_rigid(batch[f"{cam}_viewmat"].to(dev, torch.float32)), rgb=batch[f"{cam}_rgb"].to(dev, torch.float32) / 127.5 - 1.0,
             ))
         aug = exp.train.augment
