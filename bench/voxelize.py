@@ -14,7 +14,7 @@ import time
 import torch
 
 from mgwarp.kernels import invert_rigid, lift_points
-from mgwarp.kernels.lifting import upload
+from mgwarp.kernels import upload
 from mgwarp.kernels._torch_ref import lift_points_ref, voxelize_ref
 from mgwarp.kernels.voxelize import voxelize
 from mgwarp.synthetic import render_view

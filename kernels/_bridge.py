@@ -92,6 +92,20 @@ def to_ctype(t: torch.Tensor, dtype=None):
     return _array_t(t.data_ptr(), 0, nd, tuple(t.shape[:nd]), tuple(st * esz for st in t.stride()[:nd]))
 
 
+def upload(x, dev, dtype=torch.float32) -> torch.Tensor:
+    """A small host array/tensor as a contiguous tensor on ``dev`` (``dtype`` None keeps its own) without a sync.
+
+    A blocking host-to-device copy waits for the whole CUDA stream, so a few per step keep the GPU queue empty; this
+    copies through pinned memory, non-blocking (torch keeps the pinned buffer alive until the copy has run)."""
+    t = torch.as_tensor(x).detach()
+    if dtype is not None:
+        t = t.to(dtype)
+    dev = torch.device(dev)
+    if dev.type != "cuda" or t.device.type != "cpu":
+        return t.to(dev).contiguous()
+    return t.contiguous().pin_memory().to(dev, non_blocking=True)
+
+
 def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int | None = None) -> torch.Tensor:
     """Raise ValueError naming ``name`` unless t is a floating torch tensor of the expected shape."""
     if not isinstance(t, torch.Tensor):

@@ -61,14 +61,6 @@ def _lift_kernel(
 _lift_launch = _bridge.CachedLaunch(_lift_kernel)
 
 
-def upload(t: torch.Tensor, dev: torch.device) -> torch.Tensor:
-    """A small host tensor as contiguous float32 on ``dev`` without a sync: a blocking host-to-device copy waits for the
-    whole stream, which stalls the GPU queue every call. The pinned staging copy is kept alive by torch until the copy ran."""
-    t = t.detach().to(torch.float32)
-    if dev.type != "cuda" or t.device.type != "cpu":
-        return t.to(dev).contiguous()
-    return t.contiguous().pin_memory().to(dev, non_blocking=True)
-
 
 def lift_points(
     depth: torch.Tensor,
@@ -108,7 +100,7 @@ def lift_points(
     # Locals keep converted inputs alive until the launch is queued (descriptors hold no reference).
     depth_f = depth.to(f32).contiguous()
     rgb_f = rgb.to(dev, f32).contiguous() if rgb is not None else None
-    K_f = upload(K, dev)
+    K_f = _bridge.upload(K, dev)
     c2w_f = cam_to_world.to(dev, f32).contiguous()
     points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
     valid = torch.empty((C, H * W), dtype=torch.bool, device=dev)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from mgwarp.config import AugmentConfig
+from mgwarp.kernels import upload
 
 from .actions import check_bounds, in_bounds, matrix_to_quat_xyzw, quat_xyzw_to_matrix, yaw_matrix
 
@@ -53,7 +54,7 @@ def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentC
 
 def transform_points(points: torch.Tensor, T) -> torch.Tensor:
     """Points [..., 3] -> R p + t."""
-    Tt = torch.as_tensor(np.asarray(T), dtype=points.dtype, device=points.device)
+    Tt = upload(np.asarray(T), points.device, points.dtype)  # no stream sync per sample
     return points @ Tt[:3, :3].T + Tt[:3, 3]
 
 

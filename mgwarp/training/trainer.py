@@ -48,6 +48,7 @@ import torch
 from mgwarp.config import Experiment
 from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
 from mgwarp.kernels.camera import invert_rigid
+from mgwarp.kernels import upload
 from mgwarp.kernels.lifting import lift_points
 from mgwarp.kernels.voxelize import voxelize
 from mgwarp.models.agent import Branches, ManiGaussianAgent
@@ -106,15 +107,15 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
     with timer("prepare"):
         B = len(batch["instruction"])
         dev = torch.device(device)
-        depth = batch["front_depth"].to(dev, torch.float32)
-        rgb = batch["front_rgb"].to(dev, torch.float32) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
-        c2w = invert_rigid(batch["front_viewmat"].to(dev, torch.float32))
+        depth = upload(batch["front_depth"], dev)
+        rgb = upload(batch["front_rgb"], dev) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
+        c2w = invert_rigid(upload(batch["front_viewmat"], dev))
         lifted = lift_points(depth, batch["front_K"], c2w, rgb=rgb)  # host K: checked there, no sync
         extra = []  # the other input cameras: into the voxel grid only
         for cam in camera_order(exp.data.input_cameras)[1:]:
             extra.append(lift_points(
-                batch[f"{cam}_depth"].to(dev, torch.float32), batch[f"{cam}_K"],
-                invert_rigid(batch[f"{cam}_viewmat"].to(dev, torch.float32)), rgb=batch[f"{cam}_rgb"].to(dev, torch.float32) / 127.5 - 1.0,
+                upload(batch[f"{cam}_depth"], dev), batch[f"{cam}_K"],
+                invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev) / 127.5 - 1.0,
             ))
         aug = exp.train.augment
         rng = np.random.default_rng([exp.train.seed, step, 1])
@@ -140,26 +141,26 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         else:
             voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
-        labels = {k: torch.as_tensor(np.stack([e[k] for e in enc])).to(dev) for k in ("trans", "rot", "grip", "collide")}
+        labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "rot", "grip", "collide")}
         act = np.stack(actions)
-        f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32).to(dev)  # noqa: E731
+        f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
         inputs = {
             "voxels": voxels,
-            "proprio": batch["proprio"].to(dev, torch.float32),
-            "lang": frozen.language.encode(batch["instruction"]).to(dev),
+            "proprio": upload(batch["proprio"], dev),
+            "lang": upload(frozen.language.encode(batch["instruction"]), dev, None),
             "points": points,
             "valid": lifted.valid,
             "cur_viewmat": f32(np.stack(cur_vm))[:, None],
-            "cur_K": batch["cur_K"].to(dev, torch.float32)[:, None],
+            "cur_K": upload(batch["cur_K"], dev)[:, None],
             "next_viewmat": f32(np.stack(next_vm))[:, None],
-            "next_K": batch["next_K"].to(dev, torch.float32)[:, None],
+            "next_K": upload(batch["next_K"], dev)[:, None],
             "action": f32(np.concatenate([act[:, :7], act[:, 7:8]], 1)),
         }
         targets = {
-            "cur_rgb": batch["cur_rgb"].to(dev, torch.float32) / 255.0,
-            "next_rgb": batch["next_rgb"].to(dev, torch.float32) / 255.0,
-            "has_cur": batch["has_cur"].to(dev),
-            "has_next": batch["has_next"].to(dev),
+            "cur_rgb": upload(batch["cur_rgb"], dev) / 255.0,
+            "next_rgb": upload(batch["next_rgb"], dev) / 255.0,
+            "has_cur": upload(batch["has_cur"], dev, None),
+            "has_next": upload(batch["has_next"], dev, None),
         }
         if weights.get("sem", 0) > 0:
             keys = [tuple(int(x) for x in k) for k in batch["cur_key"]]
