@@ -36,6 +36,10 @@ def generate_demos(
     seed: int = typer.Option(None, "--seed", help="Base seed (default data.seed for train, eval.seed for test); episode k of a task uses a seed derived from it and the split."),
     workers: int = typer.Option(None, "--workers", help="Worker processes."),
     cameras: str = typer.Option(None, "--cameras", help="Extra input cameras (left_shoulder,right_shoulder,wrist)."),
+    batch_worlds: int = typer.Option(0, "--batch-worlds", help="0: CPU MuJoCo, one episode per worker process. K > 0: run the "
+                                     "episodes' physics K at a time as the worlds of one mujoco_warp model (needs CUDA unless "
+                                     "--batch-device cpu)."),
+    batch_device: str = typer.Option("cuda", "--batch-device", help="Warp device of --batch-worlds: cuda, cuda:N or cpu (slow; for testing)."),
 ) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -68,14 +72,22 @@ def generate_demos(
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
+    if batch_worlds < 0:
+        raise ValueError(f"--batch-worlds: expected 0 (CPU processes) or a positive number of worlds, got {batch_worlds}")
+    if batch_worlds:
+        from mgwarp.tasks.batch import check_device
+
+        check_device(batch_device, "--batch-device")
     todo = missing_episodes(root, split, task_names, max(n, 0))
     print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
-          f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, {nw} worker(s)")
+          f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, "
+          + (f"{batch_worlds} batched worlds on {batch_device}" if batch_worlds else f"{nw} worker(s)"))
     cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
     with Progress(*cols) as bar:
         tid = bar.add_task("episodes", total=todo)
         reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
-                           progress=lambda done, total: bar.update(tid, completed=done))
+                           progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
+                           batch_device=batch_device)
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")

@@ -91,6 +91,7 @@ class TaskEnv:
     bounds: tuple = SCENE_BOUNDS
     handles: dict = field(default_factory=dict)
     frames: list = field(default_factory=list)
+    sim_factory: object = None  # (scene, robot) -> Sim-like; None: the scene's own CPU Sim (tasks.batch gives batched worlds)
 
     def reset(self, variation: int, seed: int) -> None:
         variation = self.task.check_variation(variation)
@@ -105,7 +106,7 @@ class TaskEnv:
         self.robot = self.robot_factory()
         self.robot.build(self.scene, HOME_POSE)
         self.task.build(self, self.scene, variation, self.rng)
-        self.sim = self.scene.finalize(self.robot)
+        self.sim = self.scene.finalize(self.robot) if self.sim_factory is None else self.sim_factory(self.scene, self.robot)
         self.open = True
         self.ignore = False
         self.planning_failure = ""

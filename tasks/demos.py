@@ -60,22 +60,40 @@ def record_episode(task_name: str, variation: int, seed: int, split: str, image_
                    cameras=("front",), sample_every: int = 10, timing: Timing | None = None):
     """Run the expert once; returns (Episode, None) or (None, failure reason)."""
     timing = timing if timing is not None else Timing()
+    _check_cameras(cameras)
+    t0 = time.perf_counter()
+    env, why = run_expert_episode(task_name, variation, seed)
+    timing.physics += time.perf_counter() - t0
+    if env is None:
+        return None, why
+    return episode_from_env(env, split, image_size, views, cameras, sample_every, timing), None
+
+
+def _check_cameras(cameras) -> None:
     for c in cameras:
         if c != "front" and c not in EXTRA_CAMERAS:
             raise ValueError(f"cameras: expected names from front, {', '.join(EXTRA_CAMERAS)}, got {c!r}")
-    task = get_task(task_name)
-    t0 = time.perf_counter()
-    env = TaskEnv(task)
+
+
+def run_expert_episode(task_name: str, variation: int, seed: int, sim_factory=None):
+    """The physics of one demo: reset, run the expert, check success. (TaskEnv, None) or (None, failure reason).
+
+    ``sim_factory`` is TaskEnv's (None: the CPU Sim; a BatchSim factory: a world of a batch)."""
+    env = TaskEnv(get_task(task_name), sim_factory=sim_factory)
     env.reset(variation, seed)
     if env.success():
         return None, "success already true at reset"
     res = env.run_expert()
-    ok = res.ok and env.success()
-    timing.physics += time.perf_counter() - t0
     if not res.ok:
         return None, f"planning failure: {res.reason}"
-    if not ok:
+    if not env.success():
         return None, "expert finished but the success check is false"
+    return env, None
+
+
+def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, cameras, sample_every: int, timing: Timing) -> Episode:
+    """Keyframes, actions and the rendered images of a finished expert run (rendered from the recorded body poses)."""
+    task_name, variation, seed = env.task.name, env.variation, env.seed
     frames = env.frames
     T = len(frames)
     open_ = np.array([f.gripper_open for f in frames], np.float32)
@@ -118,7 +136,7 @@ def record_episode(task_name: str, variation: int, seed: int, split: str, image_
         view_frames=view_frames if views > 0 else np.zeros(0, np.int64), view_rgb=vr, view_depth=vd,
         view_K=sK.astype(np.float32) if views > 0 else None, view_viewmat=sv.astype(np.float32) if views > 0 else None,
     )
-    return ep, None
+    return ep
 
 
 def episode_path(root: Path, split: str, task: str, index: int) -> Path:
@@ -142,15 +160,79 @@ def generate_one(job: dict) -> dict:
         ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
                                  job["sample_every"], timing)
         if ep is None:
-            failures.append(f"{job['task']} episode {job['index']} seed {seed} (variation {variation}): {why}")
+            failures.append(_failure(job, variation, seed, why))
             continue
-        t = time.perf_counter()
-        write_episode(path, ep)
-        timing.writing += time.perf_counter() - t
-        return {"ok": True, "path": str(path), "variation": variation, "seed": seed, "failures": failures, "frames": ep.num_frames,
-                "keyframes": int(len(ep.keyframes)), "instruction": ep.instruction,
-                "timing": [timing.physics, timing.rendering, timing.writing]}
-    return {"ok": False, "path": str(path), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
+        return _write_report(job, ep, variation, seed, failures, timing)
+    return _failed_report(job, failures, timing)
+
+
+def _failure(job: dict, variation: int, seed: int, why: str) -> str:
+    return f"{job['task']} episode {job['index']} seed {seed} (variation {variation}): {why}"
+
+
+def _write_report(job: dict, ep: Episode, variation: int, seed: int, failures: list, timing: Timing) -> dict:
+    t = time.perf_counter()
+    write_episode(Path(job["path"]), ep)
+    timing.writing += time.perf_counter() - t
+    return {"ok": True, "path": str(job["path"]), "variation": variation, "seed": seed, "failures": failures, "frames": ep.num_frames,
+            "keyframes": int(len(ep.keyframes)), "instruction": ep.instruction,
+            "timing": [timing.physics, timing.rendering, timing.writing]}
+
+
+def _failed_report(job: dict, failures: list, timing: Timing) -> dict:
+    return {"ok": False, "path": str(job["path"]), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
+
+
+def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None) -> list[dict]:
+    """Build ``jobs`` (generate_one's) with their physics batched: waves of up to ``worlds`` episodes run as the worlds of
+    :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered and written one by one.
+    A failed attempt is retried with the next attempt's seed in a later wave (same variation), as generate_one does.
+
+    Physics time is the wave's wall time shared equally among its episodes. ``stats`` (optional) receives the batch's
+    totals: waves, frames stepped, build and step seconds.
+    """
+    from collections import deque
+
+    from .batch import BatchSim
+
+    if not isinstance(worlds, (int, np.integer)) or worlds < 1:
+        raise ValueError(f"--batch-worlds: expected a positive number of worlds, got {worlds!r}")
+    from .batch import check_device
+
+    batch = BatchSim(check_device(device, "--batch-device"))
+    for job in jobs:
+        _check_cameras(job["cameras"])
+    # Task-major job order keeps each wave to few structures (one model per structure, each stepped every frame).
+    queue = deque((job, 0, [], Timing()) for job in jobs)
+    reports = []
+    waves = 0
+    while queue:
+        wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
+        plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"]) for job, attempt, _, _ in wave]
+        fns = [lambda make_sim, t=job["task"], v=v, s=s: run_expert_episode(t, v, s, make_sim)
+               for (job, _, _, _), (v, s) in zip(wave, plans)]
+        t0 = time.perf_counter()
+        results = batch.run(fns)
+        share = (time.perf_counter() - t0) / len(wave)
+        waves += 1
+        for (job, attempt, failures, timing), (v, s), (env, why) in zip(wave, plans, results):
+            timing.physics += share
+            before = len(reports)
+            if env is None:
+                failures.append(_failure(job, v, s, why))
+                if attempt + 1 < MAX_ATTEMPTS:
+                    queue.append((job, attempt + 1, failures, timing))
+                else:
+                    reports.append(_failed_report(job, failures, timing))
+            else:
+                ep = episode_from_env(env, job["split"], job["image_size"], job["views"], tuple(job["cameras"]), job["sample_every"], timing)
+                reports.append(_write_report(job, ep, v, s, failures, timing))
+            if progress and len(reports) > before:
+                progress(len(reports), len(jobs))
+        del results  # the episodes' models and recordings
+    if stats is not None:
+        stats.update(waves=waves, frames=batch.timing["frames"], build=batch.timing["build"], step=batch.timing["step"])
+    return reports
 
 
 def write_index(root: Path, split: str, base_seed: int | None = None) -> Path:
@@ -173,11 +255,13 @@ def write_index(root: Path, split: str, base_seed: int | None = None) -> Path:
 
 def generate(
     tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
-    cameras: list[str], sample_every: int, progress=None,
+    cameras: list[str], sample_every: int, progress=None, batch_worlds: int = 0, batch_device: str = "cuda",
 ) -> list[dict]:
     """Build the missing episodes 0..episodes-1 of each task under ``root/split`` (complete files are kept), then rewrite the
     split's index. The one implementation behind ``mg generate-demos`` and the stages that produce missing demos.
 
+    ``batch_worlds`` 0: one CPU MuJoCo episode per worker process; K > 0: episodes' physics in batches of K worlds on
+    ``batch_device`` (mujoco_warp; see :func:`generate_batched`), ``workers`` unused.
     ``progress(done, total)`` is called as episodes finish. Returns one plain-data report per built episode.
     """
     if split not in ("train", "test"):
@@ -188,6 +272,12 @@ def generate(
         raise ValueError(f"--seed: expected a non-negative integer, got {base_seed}")
     if workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
+    if not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0:
+        raise ValueError(f"--batch-worlds: expected 0 (CPU processes) or a positive number of worlds, got {batch_worlds!r}")
+    if batch_worlds:
+        from .batch import check_device
+
+        check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
     jobs = []
     for t in tasks:
         get_task(t)  # unknown names fail before any work
@@ -200,7 +290,9 @@ def generate(
     if stored is not None and stored != base_seed and any(episode_path(root, split, t, 0).is_file() for t in tasks):
         raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
     reports = []
-    if workers == 1 or len(jobs) <= 1:
+    if batch_worlds and jobs:
+        reports = generate_batched(jobs, batch_worlds, batch_device, progress)
+    elif workers == 1 or len(jobs) <= 1:
         for job in jobs:
             reports.append(generate_one(job))
             if progress:
