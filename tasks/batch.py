@@ -244,7 +244,11 @@ class BatchSim:
         # The CPU Sim's solver settings, so the batched physics is the same model up to the engine.
         self.solver_options = dict(nconmax=int(nconmax), njmax=int(njmax), cone=cone, impratio=impratio,
                                    iterations=iterations, ls_iterations=ls_iterations)
-        self._cond = threading.Condition()
+        # One lock, two conditions: episodes wake the coordinator only when the last of them arrives, and the coordinator
+        # wakes them once per frame (one shared condition would wake every waiting episode at every arrival).
+        self._lock = threading.Lock()
+        self._to_coordinator = threading.Condition(self._lock)
+        self._to_episodes = threading.Condition(self._lock)
         self.groups: list[_Group] = []
         self.timing = {"build": 0.0, "step": 0.0, "frames": 0}
 
@@ -256,27 +260,33 @@ class BatchSim:
         return make_sim
 
     def _attach(self, slot: int, scene, robot) -> WorldView:
-        with self._cond:
+        with self._lock:
             if self._views[slot] is not None:
                 raise RuntimeError(f"episode {slot}: the batch's sim factory was called twice (one reset per episode and batch)")
             view = WorldView(self, slot, scene, robot)
             self._views[slot] = view
-            self._cond.notify_all()
+            self._unattached -= 1
+            self._running += 1
+            self._to_coordinator.notify()
             while not self._built and self._error is None:
-                self._cond.wait()
-            if self._error is not None:
-                raise RuntimeError(f"batch aborted: {self._error!r}")
+                self._to_episodes.wait()
+            self._raise_if_aborted()
         return view
 
     def _frame_barrier(self, view: WorldView) -> None:
-        with self._cond:
-            gen = view._generation
-            view._waiting = True
-            self._cond.notify_all()
-            while view._generation == gen and self._error is None:
-                self._cond.wait()
-            if self._error is not None:
-                raise RuntimeError(f"batch aborted: {self._error!r}")
+        with self._lock:
+            self._raise_if_aborted()
+            gen = self._generation
+            self._waiting += 1
+            if self._waiting == self._running:
+                self._to_coordinator.notify()
+            while self._generation == gen and self._error is None:
+                self._to_episodes.wait()
+            self._raise_if_aborted()
+
+    def _raise_if_aborted(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"batch aborted: {self._error!r}")
 
     def _worker(self, slot: int, fn: Callable) -> None:
         try:
@@ -284,19 +294,27 @@ class BatchSim:
         except BaseException as e:  # noqa: BLE001 - handed to the coordinator, re-raised from run()
             self._errors[slot] = e
         finally:
-            with self._cond:
-                self._done[slot] = True
-                self._cond.notify_all()
+            with self._lock:
+                view = self._views[slot]
+                if view is None:
+                    self._unattached -= 1
+                    self._views[slot] = False  # ended without a world (a later factory call is refused)
+                else:
+                    self._running -= 1
+                    group = getattr(view, "group", None)
+                    if group is not None:
+                        group.running -= 1
+                self._to_coordinator.notify()
 
     # ------------------------------------------------------------------------------------------ coordinator
     def run(self, fns: list[Callable]) -> list:
         n = len(fns)
         if n == 0:
             return []
-        self._views: list[WorldView | None] = [None] * n
-        self._done = [False] * n
+        self._views: list = [None] * n
         self._results = [None] * n
         self._errors: list[BaseException | None] = [None] * n
+        self._unattached, self._running, self._waiting, self._generation = n, 0, 0, 0
         self._built = False
         self._error = None
         self.groups = []
@@ -304,19 +322,19 @@ class BatchSim:
         for t in threads:
             t.start()
         try:
-            with self._cond:
-                while not all(self._views[i] is not None or self._done[i] for i in range(n)):
-                    self._cond.wait()
+            with self._lock:
+                while self._unattached > 0:
+                    self._to_coordinator.wait()
                 t0 = time.perf_counter()
-                self._build([v for v in self._views if v is not None])
+                self._build([v for v in self._views if v])
                 self.timing["build"] += time.perf_counter() - t0
                 self._built = True
-                self._cond.notify_all()
+                self._to_episodes.notify_all()
                 self._coordinate()
         except BaseException as e:
-            with self._cond:
+            with self._lock:
                 self._error = e
-                self._cond.notify_all()
+                self._to_episodes.notify_all()
             for t in threads:
                 t.join()
             raise
@@ -332,25 +350,23 @@ class BatchSim:
         for v in views:  # slot order: the world layout does not depend on which thread attached first
             by_sig.setdefault(structure_signature(v.scene.builder), []).append(v)
         for vs in by_sig.values():
-            self.groups.append(_Group(vs, self.device, self.solver_options))
+            g = _Group(vs, self.device, self.solver_options)
+            g.running = len(vs)  # its episodes wait in _attach until the build is done, so none has ended yet
+            self.groups.append(g)
 
     def _coordinate(self) -> None:
-        """(Holding the condition.) Step whenever every running episode waits for a frame, until all have ended."""
+        """(Holding the lock.) Step whenever every running episode waits for a frame, until all have ended."""
         while True:
-            running = [v for v in self._views if v is not None and not self._done[v.slot]]
-            if not running and all(self._done):
+            while self._running > 0 and self._waiting < self._running:
+                self._to_coordinator.wait()
+            if self._running == 0:
                 return
-            if running and all(v._waiting for v in running):
-                t0 = time.perf_counter()
-                live = {id(v.group) for v in running}
-                for g in self.groups:
-                    if id(g) in live:  # a model whose episodes have all ended is not stepped any more
-                        g.step()
-                self.timing["step"] += time.perf_counter() - t0
-                self.timing["frames"] += 1
-                for v in running:
-                    v._waiting = False
-                    v._generation += 1
-                self._cond.notify_all()
-            else:
-                self._cond.wait()
+            t0 = time.perf_counter()
+            for g in self.groups:
+                if g.running > 0:  # a model whose episodes have all ended is not stepped any more
+                    g.step()
+            self.timing["step"] += time.perf_counter() - t0
+            self.timing["frames"] += 1
+            self._waiting = 0
+            self._generation += 1
+            self._to_episodes.notify_all()

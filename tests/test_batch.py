@@ -1,0 +1,132 @@
+"""Batched worlds (tasks.batch): episodes as worlds of one mujoco_warp model, here on Warp's CPU device.
+
+The CPU tests use slide_block episodes short enough for 2 cores; the CUDA test runs a mixed batch through generate().
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mgwarp.tasks import TaskEnv, get_task
+from mgwarp.tasks.base import HOME_POSE, episode_rng
+from mgwarp.tasks.batch import BatchSim, structure_signature
+from mgwarp.tasks.demos import derive_seed, generate, plan_episode, run_expert_episode
+from mgwarp.tasks.scene import Scene
+
+TASK = "slide_block"
+# Episode indices (base seed 0) of three short experts: in [A, B] B ends first, in [C, A] A ends first.
+A, B, C = 7, 1, 11
+
+
+def _episode(index):
+    v, s = plan_episode(TASK, 0, index, 0)
+    return lambda make_sim: run_expert_episode(TASK, v, s, make_sim)
+
+
+def _trace(env):
+    return (np.stack([f.body_q for f in env.frames]), np.stack([f.joint_positions for f in env.frames]),
+            np.array([f.gripper_open for f in env.frames]))
+
+
+@pytest.fixture(scope="module")
+def runs():
+    batch = BatchSim("cpu")
+    first = batch.run([_episode(A), _episode(B)])
+    second = batch.run([_episode(C), _episode(A)])
+    return first, second, batch
+
+
+def test_batched_experts_succeed(runs):
+    first, second, batch = runs
+    for env, why in first + second:
+        assert env is not None, why
+        assert env.success()
+        assert env.sim.model.device.is_cpu and env.sim.time == pytest.approx(env.sim.frames_stepped * 0.05)
+    assert len(batch.groups) == 1 and batch.groups[0].model.world_count == 2
+
+
+def test_world_independent_of_partner_index_and_early_finish(runs):
+    (a1, _), (b, _) = runs[0]
+    (c, _), (a2, _) = runs[1]
+    # The barrier ran on after one episode ended, in both directions.
+    assert len(b.frames) < len(a1.frames) < len(c.frames)
+    for x, y in zip(_trace(a1), _trace(a2)):
+        assert x.shape == y.shape and np.array_equal(x, y)
+
+
+def test_structure_signature_groups_scenes():
+    def sig(task, index):
+        v, s = plan_episode(task, 0, index, 0)
+        env = TaskEnv(get_task(task))
+        env.variation, env.seed, env.rng, env.handles = v, s, episode_rng(task, v, s), {}
+        scene = Scene()
+        robot = env.robot_factory()
+        robot.build(scene, HOME_POSE)
+        env.task.build(env, scene, v, env.rng)
+        return structure_signature(scene.builder)
+
+    assert len({sig(TASK, k) for k in range(6)}) == 1  # variations differ in poses and colours only
+    assert sig(TASK, 0) != sig("open_drawer", 0)
+
+
+def test_mixed_structures_and_a_failing_episode():
+    """Two structures step as two models; an episode raising mid-run leaves the barrier and run() re-raises it."""
+
+    def drawer(make_sim):
+        env = TaskEnv(get_task("open_drawer"), sim_factory=make_sim)
+        env.reset(0, 3)
+        for _ in range(3):
+            env.sim.step_frame()
+        return env
+
+    def failing(make_sim):
+        env = TaskEnv(get_task(TASK), sim_factory=make_sim)
+        env.reset(0, 5)
+        raise RuntimeError("expert broke")
+
+    batch = BatchSim("cpu")
+    with pytest.raises(RuntimeError, match="expert broke"):
+        batch.run([drawer, failing])
+    assert len(batch.groups) == 2
+    assert batch.timing["frames"] == 5 + 3  # the settle frames, then the drawer alone
+
+
+def test_generate_batched_retries_and_resumes(tmp_path, monkeypatch):
+    import mgwarp.tasks.demos as demos
+
+    real = demos.run_expert_episode
+    first_seed = derive_seed(0, TASK, 0, 0)
+
+    def flaky(task, variation, seed, sim_factory=None):
+        if seed == first_seed:  # attempt 0 fails without touching the batch; the retry runs in the next wave
+            return None, "forced failure"
+        return real(task, variation, seed, sim_factory)
+
+    monkeypatch.setattr(demos, "run_expert_episode", flaky)
+    reports = generate([TASK], 1, "train", tmp_path, 0, 1, 16, 0, ["front"], 10, batch_worlds=2, batch_device="cpu")
+    assert len(reports) == 1 and reports[0]["ok"], reports
+    assert reports[0]["seed"] == derive_seed(0, TASK, 0, 1) and "forced failure" in reports[0]["failures"][0]
+    index = json.loads((tmp_path / "train" / "index.json").read_text())
+    assert [e["seed"] for e in index["episodes"]] == [reports[0]["seed"]]
+    assert generate([TASK], 1, "train", tmp_path, 0, 1, 16, 0, ["front"], 10, batch_worlds=2, batch_device="cpu") == []
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="device"):
+        BatchSim("tpu")
+    with pytest.raises(ValueError, match="--batch-worlds"):
+        generate([TASK], 1, "train", "/nonexistent", 0, 1, 16, 0, ["front"], 10, batch_worlds=-1)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            BatchSim("cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA test: batched worlds on the GPU")
+def test_cuda_mixed_batch_generates(tmp_path):
+    tasks = ["open_drawer", "slide_block", "push_buttons", "meat_off_grill"]
+    reports = generate(tasks, 4, "train", tmp_path, 0, 1, 32, 2, ["front"], 10, batch_worlds=16, batch_device="cuda")
+    assert len(reports) == 16 and all(r["ok"] for r in reports), [r["failures"] for r in reports]
