@@ -38,10 +38,6 @@ NCONMAX = 768
 NJMAX = 512
 
 
-def cuda_available() -> bool:
-    return wp.is_cuda_available()
-
-
 def check_device(device: str, name: str = "device") -> str:
     """The Warp device name for batched physics; a one-line ValueError (naming the argument ``name``) when it cannot run there."""
     device = str(device)
@@ -66,7 +62,7 @@ def structure_signature(builder) -> str:
 
     def put(name, values):
         h.update(name.encode())
-        h.update(np.asarray(values, np.float64 if name.endswith("_f") else np.int64).tobytes())
+        h.update(np.asarray(values, np.int64).tobytes())
 
     put("bodies", [b.body_count])
     put("shape_body", b.shape_body)
@@ -109,8 +105,6 @@ class WorldView(Sim):
         self.time = 0.0
         self.model = self.state = self.target = None
         self.frames_stepped = 0
-        self._waiting = False
-        self._generation = 0
 
     def _bind_local(self, device) -> None:
         """Build the single-world model and bind the robot to it (the coordinator runs this, in slot order)."""
@@ -161,7 +155,7 @@ def _or_flags(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
 class _Group:
     """The worlds of one structure: one Newton model, one mujoco_warp solver, double-buffered state."""
 
-    def __init__(self, views: list[WorldView], device, solver_options: dict):
+    def __init__(self, views: list[WorldView], device, solver_options: dict, cuda_graph: bool):
         import newton
         from newton.solvers import SolverMuJoCo
 
@@ -201,6 +195,9 @@ class _Group:
         newton.eval_fk(m, self.state.joint_q, self.state.joint_qd, self.state)
         self.nconmax, self.njmax = solver_options["nconmax"], solver_options["njmax"]
         self._overflow = wp.zeros(self.solver.mjw_data.overflow.shape[0], dtype=wp.int32, device=m.device)
+        self.cuda_graph = bool(cuda_graph and m.device.is_cuda)
+        self._graph = None
+        self.running = len(views)
         self.refresh()
 
     def refresh(self) -> None:
@@ -208,17 +205,32 @@ class _Group:
         self.host = {"joint_q": s.joint_q.numpy().copy(), "joint_qd": s.joint_qd.numpy().copy(),
                      "body_q": s.body_q.numpy().copy(), "body_qd": s.body_qd.numpy().copy()}
 
-    def step(self) -> None:
-        self.control.joint_target_q.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
+    def _substeps(self) -> None:
         h = FRAME_DT / SUBSTEPS
-        data = self.solver.mjw_data
+        overflow = self.solver.mjw_data.overflow
         self._overflow.zero_()
-        for _ in range(SUBSTEPS):
+        for _ in range(SUBSTEPS):  # an even count: the frame ends in the buffer it started from (a graph can replay it)
             self.state.clear_forces()
             self.solver.step(self.state, self._next, self.control, None, h)
             self.state, self._next = self._next, self.state
             # Newton clears the flags before each substep: OR them up on the device (no host sync per substep).
-            wp.launch(_or_flags, dim=data.overflow.shape[0], inputs=[data.overflow], outputs=[self._overflow], device=self.model.device)
+            wp.launch(_or_flags, dim=overflow.shape[0], inputs=[overflow], outputs=[self._overflow], device=self.model.device)
+
+    def launch(self) -> None:
+        """Queue one frame: the episodes' targets, then SUBSTEPS solver steps (on CUDA one graph launch, captured once)."""
+        self.control.joint_target_q.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
+        if not self.cuda_graph:
+            self._substeps()
+            return
+        if self._graph is None:
+            # As Newton's examples do: capture before the first step (recording runs nothing), then replay every frame.
+            with wp.ScopedCapture(device=self.model.device) as capture:
+                self._substeps()
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
+
+    def collect(self) -> None:
+        """Wait for the frame, check the capacity flags, copy the state to the host."""
         flags = self._overflow.numpy() & self._capacity_bits
         if flags.any():
             w = int(np.flatnonzero(flags)[0])
@@ -235,9 +247,11 @@ class BatchSim:
     exception an episode raised once all have ended.
     """
 
-    def __init__(self, device: str = "cuda", nconmax: int = NCONMAX, njmax: int = NJMAX, cone: str = "elliptic",
-                 impratio: float = 10.0, iterations: int = 50, ls_iterations: int = 20):
+    def __init__(self, device: str = "cuda", nconmax: int = NCONMAX, njmax: int = NJMAX, cuda_graph: bool = True,
+                 cone: str = "elliptic", impratio: float = 10.0, iterations: int = 50, ls_iterations: int = 20):
         self.device = check_device(device)
+        # On CUDA a frame's SUBSTEPS solver steps (hundreds of kernel launches each) replay as one captured graph.
+        self.cuda_graph = bool(cuda_graph)
         for name, val in (("nconmax", nconmax), ("njmax", njmax)):
             if not isinstance(val, (int, np.integer)) or val < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {val!r}")
@@ -350,9 +364,8 @@ class BatchSim:
         for v in views:  # slot order: the world layout does not depend on which thread attached first
             by_sig.setdefault(structure_signature(v.scene.builder), []).append(v)
         for vs in by_sig.values():
-            g = _Group(vs, self.device, self.solver_options)
-            g.running = len(vs)  # its episodes wait in _attach until the build is done, so none has ended yet
-            self.groups.append(g)
+            # Its episodes wait in _attach until the build is done, so all of them are still running.
+            self.groups.append(_Group(vs, self.device, self.solver_options, self.cuda_graph))
 
     def _coordinate(self) -> None:
         """(Holding the lock.) Step whenever every running episode waits for a frame, until all have ended."""
@@ -362,9 +375,11 @@ class BatchSim:
             if self._running == 0:
                 return
             t0 = time.perf_counter()
-            for g in self.groups:
-                if g.running > 0:  # a model whose episodes have all ended is not stepped any more
-                    g.step()
+            live = [g for g in self.groups if g.running > 0]  # a model whose episodes have all ended is not stepped any more
+            for g in live:  # queue every model's frame before waiting on any (CUDA runs them while Python queues the next)
+                g.launch()
+            for g in live:
+                g.collect()
             self.timing["step"] += time.perf_counter() - t0
             self.timing["frames"] += 1
             self._waiting = 0
