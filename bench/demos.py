@@ -1,7 +1,7 @@
 """Demo generation throughput: demos per minute per task, time split into physics / rendering / writing.
 
     python bench/demos.py [--episodes 3] [--image-size 128] [--views 20] [--tasks open_drawer,...]
-    python bench/demos.py --batch-worlds 64 --device cuda --episodes 20 [--compare [--compare-episodes 3]]
+    python bench/demos.py --batch-worlds 64 --device cuda --episodes 20 [--mixed] [--compare [--compare-episodes 3]]
 
 Runs each task's expert for a few episodes exactly as ``mg generate-demos`` does (front RGB-D every frame, supervision
 views at keyframes and every 10th frame), writes the HDF5 files to a temporary directory and prints a Markdown table.
@@ -10,7 +10,8 @@ Modes: the default is ``mg generate-demos``'s CPU path in one process (CPU MuJoC
 processes multiply it by the cores). ``--batch-worlds K`` runs each task's episodes as batched worlds (waves of up to K
 episodes, one mujoco_warp model per scene structure) on ``--device``, as ``mg generate-demos --batch-worlds K`` does;
 physics per demo is then the wave's wall time shared among its episodes. ``--compare`` also measures the CPU path in the
-same run (``--compare-episodes`` per task) and adds the speed ratio. A final row covers all tasks together.
+same run (``--compare-episodes`` per task) and adds the speed ratio. A final row covers all tasks together. ``--mixed``
+runs all tasks' episodes in one call (the full-train-set case); per-task rows then share its wall time by demo count.
 The first episode of each mode pays the Warp/MuJoCo kernel loads; it is run once untimed as warm-up.
 """
 
@@ -54,13 +55,25 @@ def cpu_mode(tasks: list[str], episodes: int, a, root: Path) -> dict:
 
 
 def batch_mode(tasks: list[str], episodes: int, a, root: Path) -> tuple[dict, dict]:
-    graph = not a.no_cuda_graph
-    generate_batched([_job(root, tasks[0], 999, a), _job(root, tasks[0], 998, a)], 2, a.device, cuda_graph=graph)  # warm-up
+    graph = not a.no_graph
+    generate_batched([_job(root, tasks[0], 999, a), _job(root, tasks[0], 998, a)], 2, a.device, graph=graph)  # warm-up
     rows, stats = {}, {}
+    if a.mixed:  # all tasks' jobs in one call, task-major, as mg generate-demos --batch-worlds runs them
+        s = {}
+        t0 = time.perf_counter()
+        reports = generate_batched([_job(root, t, k, a) for t in tasks for k in range(episodes)], a.batch_worlds, a.device,
+                                   stats=s, graph=graph)
+        wall = time.perf_counter() - t0
+        for t in tasks:
+            mine = [r for r in reports if Path(r["path"]).parent.name == t]
+            _check(t, mine)
+            rows[t] = _row(mine, wall * len(mine) / len(reports))  # wall time shared by demo count: rates are only the mean
+        stats["all"] = s
+        return rows, stats
     for t in tasks:
         s = {}
         t0 = time.perf_counter()
-        reports = generate_batched([_job(root, t, k, a) for k in range(episodes)], a.batch_worlds, a.device, stats=s, cuda_graph=graph)
+        reports = generate_batched([_job(root, t, k, a) for k in range(episodes)], a.batch_worlds, a.device, stats=s, graph=graph)
         _check(t, reports)
         rows[t] = _row(reports, time.perf_counter() - t0)
         stats[t] = s
@@ -82,8 +95,10 @@ def main() -> None:
     ap.add_argument("--tasks", default="all")
     ap.add_argument("--batch-worlds", type=int, default=0, help="0: the CPU path; K: batched worlds, waves of up to K episodes")
     ap.add_argument("--device", default="cuda", help="Warp device of --batch-worlds (cuda, cuda:N, cpu)")
-    ap.add_argument("--no-cuda-graph", action="store_true", help="with --batch-worlds on CUDA: launch each substep's kernels "
-                    "instead of replaying a captured graph per frame")
+    ap.add_argument("--no-graph", action="store_true", help="with --batch-worlds: launch each substep's kernels from Python "
+                    "instead of replaying a captured graph per frame (CUDA graph; recorded launches on the CPU)")
+    ap.add_argument("--mixed", action="store_true", help="with --batch-worlds: one run over all tasks (waves may mix tasks), "
+                    "as mg generate-demos does; only the 'all' row's rate is measured")
     ap.add_argument("--compare", action="store_true", help="with --batch-worlds: also time the CPU path and print the ratio")
     ap.add_argument("--compare-episodes", type=int, default=3, help="episodes per task of the --compare CPU run")
     a = ap.parse_args()
@@ -106,7 +121,8 @@ def main() -> None:
         else:
             rows, stats = batch_mode(tasks, a.episodes, a, root / "batched")
             base = cpu_mode(tasks, a.compare_episodes, a, root / "cpu") if a.compare else {}
-            mode = f"{a.batch_worlds} worlds {a.device}" + (", no CUDA graph" if a.no_cuda_graph and a.device != "cpu" else "")
+            mode = (f"{a.batch_worlds} worlds {a.device}" + (", no graph replay" if a.no_graph else "")
+                    + (", all tasks in one run" if a.mixed else ""))
     print(f"{a.image_size}px, {a.views} supervision views, {a.episodes} episode(s) per task, mode: {mode}"
           + (f"; CPU path: {a.compare_episodes} episode(s) per task, one process" if base else ""))
     head = "| task | demos/min | s/demo | physics s | rendering s | writing s | frames/demo |"
@@ -116,13 +132,17 @@ def main() -> None:
     print("|" + "---|" * (head.count("|") - 1))
     for t in tasks + ["all"]:
         r = rows[t] if t != "all" else _total(rows)
-        line = f"| {t} | {r['rate']:.1f} | {r['s']:.2f} | {r['ph']:.2f} | {r['re']:.2f} | {r['wr']:.2f} | {r['frames']:.0f} |"
+        shared = a.batch_worlds and a.mixed and t != "all"  # one run for all tasks: no per-task wall time
+        rate = "-" if shared else f"{r['rate']:.1f}"
+        per = "-" if shared else f"{r['s']:.2f}"
+        line = f"| {t} | {rate} | {per} | {r['ph']:.2f} | {r['re']:.2f} | {r['wr']:.2f} | {r['frames']:.0f} |"
         if stats:
-            s = stats[t] if t != "all" else {k: sum(x[k] for x in stats.values()) for k in ("waves", "frames", "step")}
-            line += f" {s['waves']} | {1000 * s['step'] / max(s['frames'], 1):.1f} |"
+            s = stats.get(t) if t != "all" or "all" in stats else {k: sum(x[k] for x in stats.values()) for k in ("waves", "frames", "step")}
+            line += f" {s['waves']} | {1000 * s['step'] / max(s['frames'], 1):.1f} |" if s else " | |"
         if base:
             b = base[t] if t != "all" else _total(base)
-            line += f" {b['rate']:.1f} | {r['rate'] / b['rate']:.2f}x |"
+            ratio = "-" if shared else f"{r['rate'] / b['rate']:.2f}x"
+            line += f" {b['rate']:.1f} | {ratio} |"
         print(line)
 
 

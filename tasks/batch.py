@@ -155,7 +155,7 @@ def _or_flags(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
 class _Group:
     """The worlds of one structure: one Newton model, one mujoco_warp solver, double-buffered state."""
 
-    def __init__(self, views: list[WorldView], device, solver_options: dict, cuda_graph: bool):
+    def __init__(self, views: list[WorldView], device, solver_options: dict, graph: bool):
         import newton
         from newton.solvers import SolverMuJoCo
 
@@ -195,7 +195,7 @@ class _Group:
         newton.eval_fk(m, self.state.joint_q, self.state.joint_qd, self.state)
         self.nconmax, self.njmax = solver_options["nconmax"], solver_options["njmax"]
         self._overflow = wp.zeros(self.solver.mjw_data.overflow.shape[0], dtype=wp.int32, device=m.device)
-        self.cuda_graph = bool(cuda_graph and m.device.is_cuda)
+        self.graph = graph
         self._graph = None
         self.running = len(views)
         self.refresh()
@@ -217,13 +217,14 @@ class _Group:
             wp.launch(_or_flags, dim=overflow.shape[0], inputs=[overflow], outputs=[self._overflow], device=self.model.device)
 
     def launch(self) -> None:
-        """Queue one frame: the episodes' targets, then SUBSTEPS solver steps (on CUDA one graph launch, captured once)."""
+        """Queue one frame: the episodes' targets, then SUBSTEPS solver steps (with ``graph`` one launch, captured once)."""
         self.control.joint_target_q.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
-        if not self.cuda_graph:
+        if not self.graph:
             self._substeps()
             return
         if self._graph is None:
             # As Newton's examples do: capture before the first step (recording runs nothing), then replay every frame.
+            # The substep count is even, so each replay starts and ends in the same state buffer.
             with wp.ScopedCapture(device=self.model.device) as capture:
                 self._substeps()
             self._graph = capture.graph
@@ -247,11 +248,13 @@ class BatchSim:
     exception an episode raised once all have ended.
     """
 
-    def __init__(self, device: str = "cuda", nconmax: int = NCONMAX, njmax: int = NJMAX, cuda_graph: bool = True,
+    def __init__(self, device: str = "cuda", nconmax: int = NCONMAX, njmax: int = NJMAX, graph: bool = True,
                  cone: str = "elliptic", impratio: float = 10.0, iterations: int = 50, ls_iterations: int = 20):
         self.device = check_device(device)
-        # On CUDA a frame's SUBSTEPS solver steps (hundreds of kernel launches each) replay as one captured graph.
-        self.cuda_graph = bool(cuda_graph)
+        # graph: capture each model's frame (SUBSTEPS solver steps, hundreds of kernel launches each) once and replay it:
+        # a CUDA graph on CUDA, Warp's recorded launches on the CPU (17x faster there than launching from Python, with
+        # bit-identical results: tests/test_batch.py checks it).
+        self.graph = bool(graph)
         for name, val in (("nconmax", nconmax), ("njmax", njmax)):
             if not isinstance(val, (int, np.integer)) or val < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {val!r}")
@@ -365,7 +368,7 @@ class BatchSim:
             by_sig.setdefault(structure_signature(v.scene.builder), []).append(v)
         for vs in by_sig.values():
             # Its episodes wait in _attach until the build is done, so all of them are still running.
-            self.groups.append(_Group(vs, self.device, self.solver_options, self.cuda_graph))
+            self.groups.append(_Group(vs, self.device, self.solver_options, self.graph))
 
     def _coordinate(self) -> None:
         """(Holding the lock.) Step whenever every running episode waits for a frame, until all have ended."""

@@ -184,13 +184,13 @@ def _failed_report(job: dict, failures: list, timing: Timing) -> dict:
 
 
 def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None,
-                     cuda_graph: bool = True) -> list[dict]:
+                     graph: bool = True) -> list[dict]:
     """Build ``jobs`` (generate_one's) with their physics batched: waves of up to ``worlds`` episodes run as the worlds of
     :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered and written one by one.
     A failed attempt is retried with the next attempt's seed in a later wave (same variation), as generate_one does.
 
     Physics time is the wave's wall time shared equally among its episodes. ``stats`` (optional) receives the batch's
-    totals: waves, frames stepped, build and step seconds. ``cuda_graph``: replay each frame's substeps as a CUDA graph.
+    totals: waves, frames stepped, build and step seconds. ``graph``: BatchSim's (frames replay as captured graphs).
     """
     from collections import deque
 
@@ -200,7 +200,7 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
         raise ValueError(f"--batch-worlds: expected a positive number of worlds, got {worlds!r}")
     from .batch import check_device
 
-    batch = BatchSim(check_device(device, "--batch-device"), cuda_graph=cuda_graph)
+    batch = BatchSim(check_device(device, "--batch-device"), graph=graph)
     for job in jobs:
         _check_cameras(job["cameras"])
     # Task-major job order keeps each wave to few structures (one model per structure, each stepped every frame).

@@ -1,6 +1,7 @@
 """Batched worlds (tasks.batch): episodes as worlds of one mujoco_warp model, here on Warp's CPU device.
 
-The CPU tests use slide_block episodes short enough for 2 cores; the CUDA test runs a mixed batch through generate().
+The CPU tests replay each frame as a recorded graph (BatchSim's default; one test checks it against plain launches) and
+use short slide_block episodes; the CUDA test runs a mixed batch through generate().
 """
 
 from __future__ import annotations
@@ -71,6 +72,39 @@ def test_structure_signature_groups_scenes():
 
     assert len({sig(TASK, k) for k in range(6)}) == 1  # variations differ in poses and colours only
     assert sig(TASK, 0) != sig("open_drawer", 0)
+
+
+def test_mixed_tasks_in_one_batch():
+    """Scenes of different structure (other tasks; meat_off_grill's two item orders) run as separate models, stepped together."""
+    eps = [("open_drawer", 0), ("turn_tap", 0), ("meat_off_grill", 0), ("meat_off_grill", 2), ("meat_off_grill", 4)]
+
+    def fn(task, index):
+        v, s = plan_episode(task, 0, index, 0)
+        return lambda make_sim: run_expert_episode(task, v, s, make_sim)
+
+    batch = BatchSim("cpu")
+    results = batch.run([fn(t, k) for t, k in eps])
+    for (t, k), (env, why) in zip(eps, results):
+        assert env is not None, f"{t} {k}: {why}"
+    assert sorted(g.model.world_count for g in batch.groups) == [1, 1, 1, 2]
+
+
+def test_graph_replay_matches_plain_launches():
+    """A frame replayed from the captured graph is bit for bit the frame launched kernel by kernel."""
+
+    def nudge(make_sim):
+        env = TaskEnv(get_task(TASK), sim_factory=make_sim)
+        env.reset(1, 9)
+        pose = env.tip_pose()
+        for k in range(6):  # move down and sideways, so contacts and the solver are exercised beyond the settle frames
+            env.robot.set_pose_target(env.sim, pose + np.array([0.004 * k, 0.002 * k, -0.01 * k, 0, 0, 0, 0]))
+            env._frame()
+        return _trace(env)
+
+    plain = BatchSim("cpu", graph=False).run([nudge])[0]
+    replay = BatchSim("cpu", graph=True).run([nudge])[0]
+    for x, y in zip(plain, replay):
+        assert np.array_equal(x, y)
 
 
 def test_mixed_structures_and_a_failing_episode():
