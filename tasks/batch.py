@@ -22,6 +22,7 @@ separate models, each with its own solver, all stepped in the same frame.
 from __future__ import annotations
 
 import hashlib
+import sys
 import threading
 import time
 from typing import Callable
@@ -225,8 +226,19 @@ class _Group:
         if self._graph is None:
             # As Newton's examples do: capture before the first step (recording runs nothing), then replay every frame.
             # The substep count is even, so each replay starts and ends in the same state buffer.
-            with wp.ScopedCapture(device=self.model.device) as capture:
+            buffers = (self.state, self._next)
+            try:
+                with wp.ScopedCapture(device=self.model.device) as capture:
+                    self._substeps()
+            except Exception as e:  # noqa: BLE001 - e.g. a driver without conditional graph nodes: launch plainly instead
+                self.state, self._next = buffers
+                self.graph = False
+                print(f"BatchSim: graph capture failed on {self.model.device} ({type(e).__name__}: {e}); launching the "
+                      "substeps' kernels one by one instead", file=sys.stderr)
                 self._substeps()
+                return
+            if self.state is not buffers[0]:
+                raise RuntimeError(f"SUBSTEPS={SUBSTEPS}: a replayed frame must end in its first state buffer (an even count)")
             self._graph = capture.graph
         wp.capture_launch(self._graph)
 
