@@ -37,9 +37,9 @@ def generate_demos(
     workers: int = typer.Option(None, "--workers", help="Worker processes."),
     cameras: str = typer.Option(None, "--cameras", help="Extra input cameras (left_shoulder,right_shoulder,wrist)."),
     batch_worlds: int = typer.Option(0, "--batch-worlds", help="0: CPU MuJoCo, one episode per worker process. K > 0: run the "
-                                     "episodes' physics K at a time as the worlds of one mujoco_warp model (needs CUDA unless "
+                                     "episodes' physics K at a time as the worlds of mujoco_warp models (one per scene structure; needs CUDA unless "
                                      "--batch-device cpu)."),
-    batch_device: str = typer.Option("cuda", "--batch-device", help="Warp device of --batch-worlds: cuda, cuda:N or cpu (slow; for testing)."),
+    batch_device: str = typer.Option("cuda", "--batch-device", help="Warp device of --batch-worlds: cuda, cuda:N or cpu (mujoco_warp on the CPU: about the CPU path's speed; for testing)."),
 ) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

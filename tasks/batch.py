@@ -45,7 +45,7 @@ def check_device(device: str, name: str = "device") -> str:
     if device.startswith("cuda"):
         if not wp.is_cuda_available():
             raise ValueError(f"{name}: batched worlds asked for {device!r}, but Warp sees no CUDA device here; "
-                             f"use {name} cpu (mujoco_warp on the CPU, slow) or CPU processes (no batched worlds)")
+                             f"use {name} cpu (mujoco_warp on the CPU) or CPU processes (no batched worlds)")
         if device != "cuda" and device not in [str(d) for d in wp.get_cuda_devices()]:
             raise ValueError(f"{name}: expected one of cuda, {', '.join(str(d) for d in wp.get_cuda_devices())} or cpu, got {device!r}")
         return device
