@@ -29,13 +29,15 @@ repo=$(pwd)
 # Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
 # local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
 read -r -a extra <<< "${BENCH_OVERRIDES:-}"
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat] [tests] [train] [bf16] [eval] [demos]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [bf16] [eval] [demos] [demos-batched] [demos-bench]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
     splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
+    # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages
+    batch-tests) run tests_batch 240 python -m pytest -q "$repo/tests/test_batch.py" -p no:cacheprovider ;;
     train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
@@ -45,6 +47,11 @@ for s in $stages; do
     demos) run demos 200 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s ))" ;;
+    # The train split as batched worlds on the GPU (physics and rendering there); resumable, so a cut-off run can go on.
+    demos-batched) run demos_batched 330 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 \
+             --split train --out /tmp/mgwarp-demos-gpu --batch-worlds \${BATCH_WORLDS:-200}; echo episodes=\$(find /tmp/mgwarp-demos-gpu \
+             -name '*.h5' | wc -l) wall_s=\$(( \$(date +%s) - s ))" ;;
+    demos-bench) run demos_bench 300 python "$repo/bench/demos.py" --batch-worlds 40 --device cuda --episodes 4 --mixed ;;
     *) echo "unknown stage $s"; exit 2 ;;
   esac
 done
