@@ -26,6 +26,9 @@ def evaluate(
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
     video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),
     device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
+    batch_worlds: int = typer.Option(None, "--batch-worlds", help="0: episodes one by one on CPU MuJoCo (--workers processes "
+                                     "when the policy is on the CPU). K > 0: waves of K episodes whose physics steps as K "
+                                     "batched mujoco_warp worlds on the policy's device (default: eval.batch_worlds)."),
 ) -> None:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -40,7 +43,8 @@ def evaluate(
     with Progress(TextColumn("[bold]eval[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
         tid = bar.add_task("eval", total=None)
         summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
-                                    progress=lambda done, total: bar.update(tid, completed=done, total=total))
+                                    progress=lambda done, total: bar.update(tid, completed=done, total=total),
+                                    batch_worlds=batch_worlds)
     table = Table(title=f"success (%) — {run_dir} @ step {summary['checkpoint_step']}")
     table.add_column("task")
     table.add_column("success %", justify="right")

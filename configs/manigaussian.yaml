@@ -14,6 +14,7 @@ data:
   sample_every: 10
   seed: 0
   workers: 1
+  batch_worlds: 0             # demos made by train/eval: 0 CPU processes; K > 0 batches of K mujoco_warp worlds on `device`
 model:
   voxel_size: 100
   encoder_channels: [8, 16, 32, 64]
@@ -68,6 +69,7 @@ eval:
   seed: 0
   workers: 1
   video: false
+  batch_worlds: 0             # 0: episodes one by one on CPU MuJoCo; K > 0: waves of K mujoco_warp worlds on the policy's device
 render:
   near: 0.1
   far: 4.0

@@ -51,6 +51,7 @@ class DataConfig:
     sample_every: int = 10  # start a training sample at every 10th frame (official demo augmentation)
     seed: int = 0
     workers: int = 1  # processes for demo generation
+    batch_worlds: int = 0  # missing demos made by train/eval: 0 CPU processes; K > 0 waves of K mujoco_warp worlds on `device`
 
 
 @dataclass
@@ -124,6 +125,7 @@ class EvalConfig:
     seed: int = 0
     workers: int = 1
     video: bool = False
+    batch_worlds: int = 0  # 0: episodes one by one (CPU MuJoCo); K > 0: waves of K mujoco_warp worlds on the policy's device
 
 
 @dataclass
@@ -304,6 +306,9 @@ def validate(exp: Experiment) -> None:
     ]:
         if v < 1:
             raise ConfigError(f"{key}: expected an integer >= 1, got {v}")
+    for key, v in [("data.batch_worlds", exp.data.batch_worlds), ("eval.batch_worlds", exp.eval.batch_worlds)]:
+        if v < 0:
+            raise ConfigError(f"{key}: expected 0 (no batched worlds) or a positive number of worlds, got {v}")
     if exp.eval.max_steps < 2:  # it also scales the proprioception's time channel, which needs two ends
         raise ConfigError(f"eval.max_steps: expected an integer >= 2, got {exp.eval.max_steps}")
     if exp.model.voxel_size % exp.model.patch_size:

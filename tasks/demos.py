@@ -327,7 +327,9 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
     """Produce the experiment's missing demos of ``split`` with the same code as ``mg generate-demos --config EXP``
     (base seed ``data.seed`` for train, ``eval.seed`` for test).
 
-    Stages that need demos call this, so one experiment file runs end to end on a fresh checkout.
+    Stages that need demos call this, so one experiment file runs end to end on a fresh checkout. ``data.batch_worlds``
+    0: CPU processes (``data.workers``); K > 0: batches of K mujoco_warp worlds on the experiment's ``device`` (auto: CUDA
+    when Warp sees it, else Warp's CPU device), as ``mg generate-demos --batch-worlds K --batch-device DEVICE``.
     """
     d = exp.data
     tasks = tasks or exp.tasks
@@ -336,10 +338,26 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
     todo = missing_episodes(root, split, tasks, n)
     if not todo:
         return
-    log(f"{todo} {split} demo(s) missing under {root / split}: generating them (as `mg generate-demos --split {split}` would)")
+    device = "cpu"
+    if d.batch_worlds:
+        from .batch import check_device
+
+        device = exp.device
+        if device == "auto":
+            import warp as wp
+
+            device = "cuda" if wp.is_cuda_available() else "cpu"
+        try:
+            check_device(device, "device")
+        except ValueError as e:
+            raise ValueError(f"data.batch_worlds={d.batch_worlds} builds the missing demos as batched worlds on the "
+                             f"experiment's device (or set data.batch_worlds=0: CPU processes); {e}") from None
+    how = f" --batch-worlds {d.batch_worlds} --batch-device {device}" if d.batch_worlds else ""
+    log(f"{todo} {split} demo(s) missing under {root / split}: generating them (as `mg generate-demos --split {split}{how}` would)")
     cams = ["front"] + [c for c in d.input_cameras if c != "front"]
     seed = d.seed if split == "train" else exp.eval.seed
-    reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every)
+    reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
+                       batch_worlds=d.batch_worlds, batch_device=device)
     bad = [r["path"] for r in reports if not r["ok"]]
     if bad:
         raise RuntimeError(f"demo generation failed after retries for: {', '.join(bad)}")

@@ -3,12 +3,20 @@
 An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged) or
 after ``max_steps`` keyframe steps. Everything is deterministic: episodes reset from their stored (variation, seed), the
 policy runs in eval mode, CPU physics is bit-for-bit repeatable, and worker processes only split the episode list.
+
+With ``batch_worlds`` K > 0 the episodes run in waves of K threads whose physics steps together as the worlds of
+:class:`~mgwarp.tasks.batch.BatchSim` (mujoco_warp) on the policy's device; each thread runs the same per-episode loop,
+renders and policy calls taken one at a time under a lock. An episode's outcome depends only on its own inputs (the batch
+steps each world independently), so results do not depend on K or on thread scheduling; they are mujoco_warp's physics,
+not CPU MuJoCo's, so they need not match the unbatched path's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,10 +145,16 @@ def checkpoint_path(run_dir: Path, ckpt: str) -> Path:
 # ------------------------------------------------------------------------------------------------ one episode
 
 
-def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None, timing: dict | None = None) -> dict:
+def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None, timing: dict | None = None,
+                sim_factory=None, lock=None) -> dict:
     """Evaluate one episode; returns its JSON record. ``timing`` (optional) accumulates seconds per stage: reset, observe
-    (render of every input camera; the wrist camera from the current tip pose), policy, physics (motion layer + simulation)."""
+    (render of every input camera; the wrist camera from the current tip pose), policy, physics (motion layer + simulation;
+    batched, it includes the wait for the other worlds' episodes), wait (for ``lock``).
+
+    ``sim_factory``: TaskEnv's (None: the CPU Sim; a BatchSim factory: a world of a batch). ``lock`` (batched episodes
+    share one) is held around every render and policy call: Warp and the policy are used by one episode thread at a time."""
     timing = timing if timing is not None else {}
+    lock = lock if lock is not None else contextlib.nullcontext()
 
     def tick(stage: str, since: float) -> float:
         now = time.perf_counter()
@@ -156,25 +170,39 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     exp = policy.exp
     size = exp.data.image_size
     t0 = time.perf_counter()
-    env = TaskEnv(get_task(spec.task), record=False)
+    env = TaskEnv(get_task(spec.task), record=False, sim_factory=sim_factory)
     env.reset(spec.variation, spec.seed)
-    renderer = Renderer(env.sim.model, size)
+    with lock:
+        renderer = Renderer(env.sim.model, size)
+        # A batched world's own model never steps (its physics runs in the batch's model): render a state holding the
+        # world's latest body poses instead. The CPU Sim's state is the simulated one.
+        shown = env.sim.model.state() if sim_factory is not None else None
+
+    def scene_state():
+        if shown is None:
+            return env.sim.state
+        shown.body_q.assign(env.sim.body_q())
+        return shown
+
     V, K = front_camera(size)
     fixed = {c: extra_camera(c, size) for c in policy.cameras[1:] if c != "wrist"}  # the moving wrist camera: each step
     t = tick("reset", t0)
     record = {**spec.__dict__, "category": CATEGORY_OF.get(spec.task, ""), "instruction": env.instruction}
     success, reason, steps, actions, frames = False, "max steps reached", 0, [], []
     for step in range(max_steps):
-        rgb, depth = renderer.render(env.sim.state, V, K)
-        obs = [(rgb[0], depth[0], K, V)]
-        for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
-            Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
-            rc, dc = renderer.render(env.sim.state, Vc, Kc)
-            obs.append((rc[0], dc[0], Kc, Vc))
-        t = tick("observe", t)
-        proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
-        action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
-        t = tick("policy", t)
+        with lock:
+            t = tick("wait", t)
+            state = scene_state()
+            rgb, depth = renderer.render(state, V, K)
+            obs = [(rgb[0], depth[0], K, V)]
+            for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
+                Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
+                rc, dc = renderer.render(state, Vc, Kc)
+                obs.append((rc[0], dc[0], Kc, Vc))
+            t = tick("observe", t)
+            proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
+            action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
+            t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:
             frames.append(_mark_target(rgb[0], action[:3], V, K))
@@ -197,7 +225,8 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             break
     record.update(success=bool(success), reason=reason, steps=steps, actions=actions, seconds=round(time.perf_counter() - t0, 3))
     if video_dir is not None and frames:
-        rgb, _ = renderer.render(env.sim.state, V, K)
+        with lock:
+            rgb, _ = renderer.render(scene_state(), V, K)
         frames.append(rgb[0])
         record["video"] = str(_write_gif(video_dir / f"{spec.task}_{spec.index:04d}.gif", frames))
     return record
@@ -240,6 +269,81 @@ def _worker(args) -> list[dict]:
     return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
 
 
+def batch_device(device: torch.device) -> str:
+    """The Warp device name of a torch device (batched worlds run where the policy runs)."""
+    if device.type == "cuda":
+        return f"cuda:{device.index if device.index is not None else torch.cuda.current_device()}"
+    if device.type == "cpu":
+        return "cpu"
+    raise ValueError(f"--batch-worlds: batched worlds run on cpu or cuda devices, got the policy's device {device}")
+
+
+def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds: int, video_dir: Path | None = None,
+                progress=None, timing: dict | None = None, graph: bool = True) -> list[dict]:
+    """:func:`run_episode` for every spec, in waves of up to ``worlds`` threads whose physics is batched (one BatchSim on
+    the policy's device). Returns the records in ``specs`` order. ``timing`` (optional) sums the episodes' stages.
+
+    A failure of the batch itself (a mujoco_warp buffer overflow in one world aborts every world of its wave) reruns that
+    wave's episodes one world at a time, so each outcome still depends on its own episode only: the episode that overflows
+    alone is a failure with that reason, the others get the records they get in any batch. Any other exception an episode
+    raises (outside the physics step, as in the unbatched path) is re-raised once its wave has ended.
+    """
+    from mgwarp.tasks.batch import BatchSim
+
+    if not isinstance(worlds, (int, np.integer)) or isinstance(worlds, bool) or worlds < 1:
+        raise ValueError(f"--batch-worlds: expected a positive number of worlds, got {worlds!r}")
+    batch = BatchSim(batch_device(policy.device), graph=graph)
+    lock = threading.Lock()  # renders and policy calls, one episode thread at a time (see run_episode)
+    timings: dict[int, dict] = {}
+
+    def run_wave(idx: list[int]):
+        """(records, the episodes' own exceptions, the batch's exception or None) of one batch of episodes ``idx``."""
+        records, errors = {}, {}
+
+        def episode(i: int):
+            def fn(make_sim):
+                timings[i] = {}
+                try:  # an episode's own exception is kept here, so an exception out of batch.run is the batch's
+                    records[i] = run_episode(policy, specs[i], max_steps, video_dir, timings[i], make_sim, lock)
+                except BaseException as e:  # noqa: BLE001 - re-raised by the caller once the wave has ended
+                    errors[i] = e
+
+            return fn
+
+        try:
+            batch.run([episode(i) for i in idx])
+        except Exception as e:  # noqa: BLE001 - returned: the caller isolates the episode that caused it
+            return records, errors, e
+        return records, errors, None
+
+    out: dict[int, dict] = {}
+    # Spec order is task-major: a wave holds few scene structures (one model each, all stepped every frame).
+    for start in range(0, len(specs), worlds):
+        wave = list(range(start, min(start + worlds, len(specs))))
+        records, errors, failed = run_wave(wave)
+        if failed is not None:
+            records, errors = {}, {}
+            for i in wave:  # one world at a time: only the episode that breaks the batch alone fails
+                one, errs, failed_alone = run_wave([i])
+                errors.update(errs)
+                if failed_alone is not None:
+                    if i not in one:  # it broke before its first step (building the model, reset): as unbatched, raise
+                        raise failed_alone
+                    errors.pop(i, None)  # failed in a step: its record holds run_episode's "physics error: ..." reason
+                records.update(one)
+        for i in wave:
+            if i in errors:
+                raise errors[i]
+        out.update(records)
+        if progress:
+            progress(len(out), len(specs))
+    if timing is not None:
+        for tm in timings.values():
+            for k, v in tm.items():
+                timing[k] = timing.get(k, 0.0) + v
+    return [out[i] for i in range(len(specs))]
+
+
 def evaluate(
     run_dir: str | Path,
     ckpt: str = "last",
@@ -251,24 +355,38 @@ def evaluate(
     device: str | None = None,
     seed: int | None = None,
     progress=None,
+    batch_worlds: int | None = None,
 ) -> tuple[dict, Path]:
     """Evaluate a run's checkpoint; writes ``<run>/eval/<ckpt>/`` (episodes.jsonl, summary.json, success.md/.csv) and
-    returns (summary, that directory). ``progress(done, total)`` is called after each episode."""
+    returns (summary, that directory). ``progress(done, total)`` is called after each episode (batched: each wave).
+
+    ``batch_worlds`` (default ``eval.batch_worlds``) 0: episodes one after another (CPU MuJoCo; ``workers`` processes when
+    the policy is on the CPU); K > 0: waves of K episodes as batched mujoco_warp worlds on the policy's device
+    (:func:`run_batched`; ``workers`` unused)."""
     run_dir = Path(run_dir)
     exp = load_experiment(run_dir / "config.yaml", [f"eval.seed={seed}"] if seed is not None else [])
     tasks = tasks or exp.tasks
     episodes = episodes if episodes is not None else exp.eval.episodes
     max_steps = max_steps if max_steps is not None else exp.eval.max_steps
     workers = workers if workers is not None else exp.eval.workers
+    batch_worlds = batch_worlds if batch_worlds is not None else exp.eval.batch_worlds
     video = exp.eval.video if video is None else video
     if episodes < 1 or max_steps < 1 or workers < 1:
         raise ValueError(f"--episodes/--max-steps/--workers: expected >= 1, got {episodes}/{max_steps}/{workers}")
+    if isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0:
+        raise ValueError(f"--batch-worlds: expected 0 (no batching) or a positive number of worlds, got {batch_worlds!r}")
     out_dir = run_dir / "eval" / ckpt
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
+    if batch_worlds:
+        from mgwarp.tasks.batch import check_device
+
+        check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     specs = stored_test_episodes(exp, tasks, episodes)
     records: list[dict] = []
-    if workers == 1 or policy.device.type == "cuda":
+    if batch_worlds:
+        records = run_batched(policy, specs, max_steps, batch_worlds, video_dir, progress)
+    elif workers == 1 or policy.device.type == "cuda":
         for s in specs:
             records.append(run_episode(policy, s, max_steps, video_dir))
             if progress:
