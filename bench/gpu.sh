@@ -43,6 +43,9 @@ for s in $stages; do
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_bf16.json" ;;
     eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
+    # batched-worlds eval against one-by-one, the stored expert's actions executed so every episode runs its full physics
+    eval-batched) run eval_batched 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 8 --batch-worlds 8 \
+             --compare --replay-expert "${extra[@]}" ;;
     # The train split (10 tasks x 20 demos, 21 cameras) on this machine's CPU cores: physics is CPU MuJoCo per worker.
     demos) run demos 200 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \

@@ -348,6 +348,15 @@ def _render_and_grads(inputs, vm, K, ups, device):
     return [o.detach() for o in out], [p.grad for p in leaves]
 
 
+def assert_same_grad(a, b, device):
+    """Bit-equal on the CPU (serial launches); on CUDA the backward's atomic adds land in a run-dependent order, so two
+    runs of the same kernels differ in the last bits of the float32 sums."""
+    if torch.device(device).type == "cpu":
+        assert torch.equal(a, b)
+    else:
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6 * float(b.abs().max().clamp(min=1.0)))
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_graph_replay_matches_eager_runs(device, monkeypatch):
     """Pooled plans replay captured graphs from their second call; results equal eager runs of fresh plans."""
@@ -363,8 +372,10 @@ def test_graph_replay_matches_eager_runs(device, monkeypatch):
     for s, (out_r, grads_r) in zip(scenes, replayed):
         kr.clear_plans()
         out_e, grads_e = _render_and_grads(s, vm, K, ups, device)
-        for a, b in zip(out_r + grads_r, out_e + grads_e):
+        for a, b in zip(out_r, out_e):
             assert torch.equal(a, b)
+        for a, b in zip(grads_r, grads_e):
+            assert_same_grad(a, b, device)
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -405,7 +416,7 @@ def test_renders_held_for_backward_keep_their_own_buffers(device):
         for x, y in zip(out, out_w):
             assert torch.equal(x.detach(), y)
         for p, gw in zip(leaves, grads_w):
-            assert torch.equal(p.grad, gw)
+            assert_same_grad(p.grad, gw, device)
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -175,7 +175,7 @@ def top_eigenvectors(cov: torch.Tensor, k: int, iters: int = 150) -> torch.Tenso
     C = cov.shape[0]
     m = min(C, k + 4)
     g = torch.Generator().manual_seed(0)  # own generator: the global RNG is untouched
-    Q = torch.linalg.qr(torch.randn(C, m, generator=g, dtype=cov.dtype))[0]
+    Q = torch.linalg.qr(torch.randn(C, m, generator=g, dtype=cov.dtype).to(cov.device))[0]  # CPU draw: same start on any device
     A = cov / cov.diagonal().sum().clamp(min=1e-30)
     for _ in range(iters):
         Q = torch.linalg.qr(A @ Q)[0]
