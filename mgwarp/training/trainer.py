@@ -342,7 +342,7 @@ class Trainer:
         loader = make_loader(self.dataset, sampler, t.workers)
         console = self.console or Console(stderr=True)
         interval: dict[str, list[float]] = {}
-        t_interval = time.perf_counter()
+        t_interval = t_start = time.perf_counter()
         it_s = float("nan")
         status = "finished"
         old = signal.signal(signal.SIGINT, self._on_sigint) if _main_thread() else None
@@ -370,7 +370,7 @@ class Trainer:
                         if info.enabled:  # every rank reaches the same log steps with the same terms
                             means = distributed.mean_across({k: float(v) for k, v in means.items()}, info, self.device)
                         if main:
-                            row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now:.3f}"}
+                            row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now - t_start:.3f}"}  # since this process began training
                             row.update({k: f"{v:.6g}" for k, v in means.items()})
                             logs.write(row)
                         shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
