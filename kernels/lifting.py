@@ -61,7 +61,6 @@ def _lift_kernel(
 _lift_launch = _bridge.CachedLaunch(_lift_kernel)
 
 
-
 def lift_points(
     depth: torch.Tensor,
     K: torch.Tensor,

@@ -108,14 +108,15 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         B = len(batch["instruction"])
         dev = torch.device(device)
         depth = upload(batch["front_depth"], dev)
-        rgb = upload(batch["front_rgb"], dev) / 127.5 - 1.0  # [-1, 1] as ManiGaussian
+        # images cross as uint8 and become float on the device (a quarter of the bytes)
+        rgb = upload(batch["front_rgb"], dev, None).float() / 127.5 - 1.0  # [-1, 1] as ManiGaussian
         c2w = invert_rigid(upload(batch["front_viewmat"], dev))
         lifted = lift_points(depth, batch["front_K"], c2w, rgb=rgb)  # host K: checked there, no sync
         extra = []  # the other input cameras: into the voxel grid only
         for cam in camera_order(exp.data.input_cameras)[1:]:
             extra.append(lift_points(
                 upload(batch[f"{cam}_depth"], dev), batch[f"{cam}_K"],
-                invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev) / 127.5 - 1.0,
+                invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev, None).float() / 127.5 - 1.0,
             ))
         aug = exp.train.augment
         rng = np.random.default_rng([exp.train.seed, step, 1])
@@ -157,8 +158,8 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
             "action": f32(np.concatenate([act[:, :7], act[:, 7:8]], 1)),
         }
         targets = {
-            "cur_rgb": upload(batch["cur_rgb"], dev) / 255.0,
-            "next_rgb": upload(batch["next_rgb"], dev) / 255.0,
+            "cur_rgb": upload(batch["cur_rgb"], dev, None).float() / 255.0,
+            "next_rgb": upload(batch["next_rgb"], dev, None).float() / 255.0,
             "has_cur": upload(batch["has_cur"], dev, None),
             "has_next": upload(batch["has_next"], dev, None),
         }
