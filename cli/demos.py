@@ -72,11 +72,9 @@ def generate_demos(
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
-    if batch_worlds < 0:
-        raise ValueError(f"--batch-worlds: expected 0 (CPU processes) or a positive number of worlds, got {batch_worlds}")
-    if batch_worlds:
-        from mgwarp.tasks.batch import check_device
+    from mgwarp.tasks.batch import check_device, check_worlds
 
+    if check_worlds(batch_worlds):  # before the summary line, as the other argument checks
         check_device(batch_device, "--batch-device")
     todo = missing_episodes(root, split, task_names, max(n, 0))
     print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "

@@ -54,6 +54,15 @@ def check_device(device: str, name: str = "device") -> str:
     raise ValueError(f"{name}: expected 'cuda', 'cuda:N' or 'cpu', got {device!r}")
 
 
+def check_worlds(worlds, allow_zero: bool = True, name: str = "--batch-worlds") -> int:
+    """The batch size as an int: K > 0 worlds per wave, or 0 (no batching) where ``allow_zero``; a ValueError naming ``name``."""
+    ok = isinstance(worlds, (int, np.integer)) and not isinstance(worlds, bool) and worlds >= (0 if allow_zero else 1)
+    if not ok:
+        want = "0 (no batched worlds) or a positive number of worlds" if allow_zero else "a positive number of worlds"
+        raise ValueError(f"{name}: expected {want}, got {worlds!r}")
+    return int(worlds)
+
+
 def structure_signature(builder) -> str:
     """Hash of what one MuJoCo model fixes for all its worlds: bodies, joints (types, axes counts, topology, which DOFs are
     limited or driven), geoms (body, type, collision flags and groups) and collision filters. Poses, sizes, masses,

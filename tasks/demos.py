@@ -194,12 +194,9 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
     """
     from collections import deque
 
-    from .batch import BatchSim
+    from .batch import BatchSim, check_device, check_worlds
 
-    if not isinstance(worlds, (int, np.integer)) or worlds < 1:
-        raise ValueError(f"--batch-worlds: expected a positive number of worlds, got {worlds!r}")
-    from .batch import check_device
-
+    check_worlds(worlds, allow_zero=False)
     batch = BatchSim(check_device(device, "--batch-device"), graph=graph)
     for job in jobs:
         _check_cameras(job["cameras"])
@@ -273,11 +270,9 @@ def generate(
         raise ValueError(f"--seed: expected a non-negative integer, got {base_seed}")
     if workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
-    if not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0:
-        raise ValueError(f"--batch-worlds: expected 0 (CPU processes) or a positive number of worlds, got {batch_worlds!r}")
-    if batch_worlds:
-        from .batch import check_device
+    from .batch import check_device, check_worlds
 
+    if check_worlds(batch_worlds):
         check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
     jobs = []
     for t in tasks:

@@ -288,10 +288,9 @@ def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds
     alone is a failure with that reason, the others get the records they get in any batch. Any other exception an episode
     raises (outside the physics step, as in the unbatched path) is re-raised once its wave has ended.
     """
-    from mgwarp.tasks.batch import BatchSim
+    from mgwarp.tasks.batch import BatchSim, check_worlds
 
-    if not isinstance(worlds, (int, np.integer)) or isinstance(worlds, bool) or worlds < 1:
-        raise ValueError(f"--batch-worlds: expected a positive number of worlds, got {worlds!r}")
+    check_worlds(worlds, allow_zero=False)
     batch = BatchSim(batch_device(policy.device), graph=graph)
     lock = threading.Lock()  # renders and policy calls, one episode thread at a time (see run_episode)
     timings: dict[int, dict] = {}
@@ -373,14 +372,13 @@ def evaluate(
     video = exp.eval.video if video is None else video
     if episodes < 1 or max_steps < 1 or workers < 1:
         raise ValueError(f"--episodes/--max-steps/--workers: expected >= 1, got {episodes}/{max_steps}/{workers}")
-    if isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0:
-        raise ValueError(f"--batch-worlds: expected 0 (no batching) or a positive number of worlds, got {batch_worlds!r}")
+    from mgwarp.tasks.batch import check_device, check_worlds
+
+    check_worlds(batch_worlds)
     out_dir = run_dir / "eval" / ckpt
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
-        from mgwarp.tasks.batch import check_device
-
         check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     specs = stored_test_episodes(exp, tasks, episodes)
     records: list[dict] = []
