@@ -29,7 +29,7 @@ repo=$(pwd)
 # Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
 # local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
 read -r -a extra <<< "${BENCH_OVERRIDES:-}"
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [bf16] [eval] [demos] [demos-batched] [demos-bench]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [eval] [eval-batched] [demos] [demos-batched] [demos-bench]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -40,6 +40,11 @@ for s in $stages; do
     batch-tests) run tests_batch 240 python -m pytest -q "$repo/tests/test_batch.py" -p no:cacheprovider ;;
     train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
+    # the same with a torch.profiler table of 3 steps (ops and stage ranges by CUDA time) in train_profile.profile.txt
+    train-profile) run train_profile 260 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+             --profile 3 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_profile.json" ;;
+    tf32) run train_tf32 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+             --precision tf32 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_tf32.json" ;;
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_bf16.json" ;;
     eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
@@ -51,9 +56,12 @@ for s in $stages; do
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s ))" ;;
     # The train split as batched worlds on the GPU (physics and rendering there); resumable, so a cut-off run can go on.
-    demos-batched) run demos_batched 330 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 \
-             --split train --out /tmp/mgwarp-demos-gpu --batch-worlds \${BATCH_WORLDS:-200}; echo episodes=\$(find /tmp/mgwarp-demos-gpu \
-             -name '*.h5' | wc -l) wall_s=\$(( \$(date +%s) - s ))" ;;
+    # The train split as batched worlds on the GPU (physics and rendering there); resumable, so a cut-off run can go on. The
+    # generator gets DEMOS_LIMIT seconds (default 300); the count and the first/last file times are printed either way.
+    demos-batched) run demos_batched $(( ${DEMOS_LIMIT:-300} + 30 )) bash -c "s=\$(date +%s); timeout ${DEMOS_LIMIT:-300} python -m \
+             mgwarp.cli generate-demos --tasks all --episodes 20 --split train --out /tmp/mgwarp-demos-gpu --batch-worlds \
+             \${BATCH_WORLDS:-200}; echo rc_generate=\$?; echo start=\$s episodes=\$(find /tmp/mgwarp-demos-gpu -name '*.h5' | wc -l) \
+             wall_s=\$(( \$(date +%s) - s )); find /tmp/mgwarp-demos-gpu -name '*.h5' -printf '%T@\\n' | sort -n | sed -n '1p;\$p'" ;;
     demos-bench) run demos_bench 300 python "$repo/bench/demos.py" --batch-worlds 40 --device cuda --episodes 4 --mixed ;;
     *) echo "unknown stage $s"; exit 2 ;;
   esac

@@ -1,7 +1,7 @@
 """Training-step throughput of the full ManiGaussian model (all branches on: L_act + L_geo + L_sem + L_dyna), split by stage.
 
     python bench/train_step.py [--config quick|manigaussian|FILE] [--device cpu|cuda] [--steps 10] [--warmup 3]
-                               [--data DIR] [--precision fp32|bf16] [key=value ...]
+                               [--data DIR] [--precision fp32|tf32|bf16] [--profile N] [key=value ...]
 
 Without ``--data`` it writes fixture episodes (mgwarp.data.fixture: ray-cast synthetic scenes in the real HDF5 format, at the config's
 image size and view count) to a temporary directory; with ``--data`` it reads demos made by ``mg generate-demos``. After ``--warmup``
@@ -9,7 +9,9 @@ steps (Warp kernel compilation, cuDNN autotuning, teacher cache fill) it times `
 mean milliseconds from CUDA-synchronised stage timers (data = waiting for the loader; prepare = lifting, SE(3) augmentation,
 voxelization, action labels, language and teacher lookups; encoder; decoder; regressor; render = current + future renders;
 deformation; backward; optimizer). The stage timers synchronise, so the stage sum is slightly slower than an untimed step: the it/s
-line comes from a second, untimed pass. Peak memory: CUDA max allocated on GPU; the process's peak RSS on CPU.
+line comes from a second, untimed pass. The window ends after the last timed step, before the trainer's final checkpoint (one
+extra step runs after it). Peak memory: CUDA max allocated on GPU; the process's peak RSS on CPU. ``--profile N``: a third pass
+profiles N steps with torch.profiler and prints the ops (and the stage ranges) by device time.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ def main() -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--precision", default=None)
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    ap.add_argument("--profile", type=int, default=0, help="profile this many steps after the timed passes")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mgwarp-bench-"))
@@ -59,31 +62,41 @@ def main() -> None:
         extra.append(f"data.root={a.data}")
 
     results = {}
-    for timed_pass in (True, False):
-        total = a.warmup + a.steps
-        exp = load_experiment(a.config, a.overrides + extra + [f"train.steps={total}"])
+    total = a.warmup + a.steps
+    for mode in ("timed", "untimed") + (("profile",) if a.profile > 0 else ()):
+        end = a.warmup + (a.profile if mode == "profile" else a.steps)
+        # one step past the window: the trainer's checkpoint at its last step falls outside the measurement
+        exp = load_experiment(a.config, a.overrides + extra + [f"train.steps={end + 1}"])
         tr = Trainer(exp, create_run_dir(exp, sys.argv))
-        tr.timer.enabled = timed_pass
+        tr.timer.enabled = mode == "timed"
         marks = {}
+        prof = None
 
         def hook(trainer, step):
+            nonlocal prof
             if step == a.warmup:
                 trainer.timer.reset()
                 if trainer.device.type == "cuda":
                     torch.cuda.synchronize()
                     torch.cuda.reset_peak_memory_stats()
+                if mode == "profile":
+                    acts = [torch.profiler.ProfilerActivity.CPU] + ([torch.profiler.ProfilerActivity.CUDA] if trainer.device.type == "cuda" else [])
+                    prof = torch.profiler.profile(activities=acts)
+                    prof.__enter__()
                 marks["t0"] = time.perf_counter()
-            if step == total:
+            if step == end:
                 if trainer.device.type == "cuda":
                     torch.cuda.synchronize()
                 marks["t1"] = time.perf_counter()
+                if prof is not None:
+                    prof.__exit__(None, None, None)
 
         tr.run(hook=hook)
-        it_s = a.steps / (marks["t1"] - marks["t0"])
-        if timed_pass:
+        it_s = (end - a.warmup) / (marks["t1"] - marks["t0"])
+        if mode == "timed":
             results["stages_ms"] = {k: 1e3 * tr.timer.totals.get(k, 0.0) / a.steps for k in STAGES}
             results["timed_it_per_s"] = it_s
-        else:
+        elif mode == "untimed":
             results["it_per_s"] = it_s
             if tr.device.type == "cuda":
                 results["peak_memory_gib"] = torch.cuda.max_memory_allocated() / 2**30
@@ -91,6 +104,12 @@ def main() -> None:
             else:
                 results["peak_memory_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
                 results["device"] = f"cpu ({torch.get_num_threads()} threads)"
+        else:
+            key = "self_cuda_time_total" if tr.device.type == "cuda" else "self_cpu_time_total"
+            table = prof.key_averages().table(sort_by=key, row_limit=45)
+            print(f"profile of {a.profile} steps (after {a.warmup} warm-up), by {key}:\n{table}")
+            if a.json:
+                Path(a.json).with_suffix(".profile.txt").write_text(table)
         m = exp.model
         results["config"] = {
             "name": a.config, "voxel_size": m.voxel_size, "batch_size": exp.train.batch_size, "image_size": exp.data.image_size,

@@ -114,7 +114,7 @@ class TrainConfig:
     log_every: int = 100
     preview_every: int = 1000
     workers: int = 2  # dataloader workers
-    precision: str = "fp32"  # fp32 | bf16 (autocast, CUDA only)
+    precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 
@@ -154,7 +154,7 @@ class Experiment:
 _CHOICES = {
     "optim.name": ["lamb", "adam"],
     "optim.schedule": ["cosine", "constant"],
-    "train.precision": ["fp32", "bf16"],
+    "train.precision": ["fp32", "tf32", "bf16"],
 }
 
 

@@ -164,6 +164,24 @@ def test_mobilenet_teacher_loads_every_key_and_pca():
         make_teacher("mobilenet_v2:/tmp/_mgwarp_bad_mnv2.pth")
 
 
+def test_top_eigenvectors_match_eigh():
+    """The teacher's PCA (squared-power subspace iteration on the CPU) against a full eigh, up to sign; float32 input returns
+    float32 on the input's device."""
+    from mgwarp.models.semantic import top_eigenvectors
+
+    g = torch.Generator().manual_seed(5)
+    for C, k in [(128, 3), (16, 3), (5, 3), (3, 3)]:
+        X = torch.randn(400, C, generator=g, dtype=torch.float64) * torch.linspace(3.0, 0.1, C, dtype=torch.float64)
+        cov = X.T @ X / 399
+        V = top_eigenvectors(cov, k)
+        U = torch.linalg.eigh(cov)[1][:, -k:].flip(-1)
+        torch.testing.assert_close((V * U).sum(0).abs(), torch.ones(k, dtype=torch.float64), rtol=0, atol=1e-9)
+    v32 = top_eigenvectors(cov.float(), 2)
+    assert v32.dtype == torch.float32 and v32.shape == (3, 2)
+    with pytest.raises(ValueError, match="power"):
+        top_eigenvectors(cov, 2, power=3)
+
+
 def test_pluggable_vision_teacher_from_local_files(tmp_path):
     transformers = pytest.importorskip("transformers")
     cfg = transformers.Dinov2Config(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32, patch_size=8, image_size=32)

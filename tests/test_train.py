@@ -97,6 +97,43 @@ def test_lr_schedule():
     del sch
 
 
+def test_lamb_matches_torch_optimizer():
+    """mgwarp's sync-free Lamb against torch_optimizer.Lamb (ManiGaussian's): same trajectory, including a zero parameter
+    (trust ratio 1), a parameter without a gradient (untouched), a weight norm over the clamp, and a state_dict round trip."""
+    torch_optimizer = pytest.importorskip("torch_optimizer")
+    from mgwarp.training.optim import Lamb
+
+    def problem():
+        g = torch.Generator().manual_seed(3)
+        ps = [torch.nn.Parameter(torch.randn(5, 4, generator=g)), torch.nn.Parameter(torch.zeros(4)),
+              torch.nn.Parameter(torch.randn(3, generator=g) * 40.0), torch.nn.Parameter(torch.randn(2, generator=g))]
+        return ps
+
+    def loss(ps, x):
+        return ((x @ ps[0] + ps[1]).tanh().sum(0) * ps[2][:1]).square().sum() + ps[2].square().sum() * 1e-3
+
+    ref, ours = problem(), problem()
+    o_ref = torch_optimizer.Lamb(ref, lr=1e-2, weight_decay=1e-2)
+    o_ours = Lamb(ours, lr=1e-2, weight_decay=1e-2)
+    g = torch.Generator().manual_seed(4)
+    for i in range(30):
+        x = torch.randn(6, 5, generator=g)
+        for ps, o in ((ref, o_ref), (ours, o_ours)):
+            o.zero_grad(set_to_none=True)
+            loss(ps, x).backward()  # ps[3] gets no gradient
+            o.step()
+        if i == 10:  # state round trip mid-run: the continuation is unchanged
+            sd = o_ours.state_dict()
+            o_ours = Lamb(ours, lr=1e-2, weight_decay=1e-2)
+            o_ours.load_state_dict(sd)
+    for a, b in zip(ref, ours):
+        torch.testing.assert_close(b, a, rtol=1e-6, atol=1e-7)
+    assert torch.equal(ours[3], problem()[3])  # no gradient: never moved
+    assert not torch.equal(ours[1], problem()[1])  # zero at the start: moved (trust ratio 1)
+    with pytest.raises(ValueError, match="lr"):
+        Lamb(ours, lr=0)
+
+
 def test_checkpoint_round_trip_and_keep(demos, tmp_path):
     from mgwarp.training.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
     from mgwarp.training.optim import make_optimizer, make_scheduler

@@ -169,22 +169,34 @@ def make_teacher(name: str) -> nn.Module:
     raise ValueError(f"model.semantic_teacher: expected 'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>', got {name!r}")
 
 
-def top_eigenvectors(cov: torch.Tensor, k: int, iters: int = 150) -> torch.Tensor:
+def top_eigenvectors(cov: torch.Tensor, k: int, sweeps: int = 20, power: int = 8) -> torch.Tensor:
     """Top-k eigenvectors [C, k] of a symmetric PSD matrix by subspace iteration from a fixed start (deterministic), then a
-    Rayleigh-Ritz step. (A full ``eigh`` of the C x C covariance is slow with this CPU LAPACK; k + 4 vectors converge fast.)"""
-    C = cov.shape[0]
+    Rayleigh-Ritz step. Each of the ``sweeps`` QR steps multiplies by A^power (built by squaring, renormalised), so 20 sweeps
+    do the work of 160 plain iterations. Runs on the CPU whatever ``cov``'s device: C x C is small (128 for MobileNet), a CUDA
+    QR per iteration costs more than the copy, and the result is then the same on every device. (A full ``eigh`` of C x C is
+    slow with this CPU LAPACK; k + 4 vectors converge fast.)"""
+    if power < 1 or power & (power - 1):
+        raise ValueError(f"power: expected a power of two, got {power}")
+    A = cov.detach().to("cpu", torch.float64)
+    C = A.shape[0]
     m = min(C, k + 4)
+    A = A / A.diagonal().sum().clamp(min=1e-30)
+    P = A
+    while power > 1:  # A^power, each square renormalised by its trace so nothing under- or overflows
+        P = P @ P
+        P = P / P.diagonal().sum().clamp(min=1e-300)
+        power //= 2
     g = torch.Generator().manual_seed(0)  # own generator: the global RNG is untouched
-    Q = torch.linalg.qr(torch.randn(C, m, generator=g, dtype=cov.dtype).to(cov.device))[0]  # CPU draw: same start on any device
-    A = cov / cov.diagonal().sum().clamp(min=1e-30)
-    for _ in range(iters):
-        Q = torch.linalg.qr(A @ Q)[0]
+    Q = torch.linalg.qr(torch.randn(C, m, generator=g, dtype=torch.float64))[0]
+    for _ in range(sweeps):
+        Q = torch.linalg.qr(P @ Q)[0]
     w, U = torch.linalg.eigh(Q.T @ A @ Q)
-    return (Q @ U)[:, -k:].flip(-1)
+    return (Q @ U)[:, -k:].flip(-1).to(cov.device, cov.dtype)
 
 
 def pca_reduce(features: torch.Tensor, k: int) -> torch.Tensor:
-    """Per-image PCA: [C, H, W] -> [k, H, W] (projections on the top-k principal components of the pixels' features)."""
+    """Per-image PCA: [C, H, W] -> [k, H, W] (projections on the top-k principal components of the pixels' features).
+    The covariance and the projection run on the features' device, the small eigenproblem on the CPU (top_eigenvectors)."""
     C, H, W = features.shape
     if k > C:
         raise ValueError(f"model.semantic_channels: expected at most the teacher's {C} channels, got {k}")

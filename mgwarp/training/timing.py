@@ -21,7 +21,8 @@ class StageTimer:
     @contextlib.contextmanager
     def __call__(self, stage: str):
         if not self.enabled:
-            yield
+            with torch.profiler.record_function(stage):  # a named range for bench/train_step.py --profile (cheap otherwise)
+                yield
             return
         if self.cuda:
             torch.cuda.synchronize()

@@ -217,8 +217,13 @@ class Trainer:
         for key, v in [("train.log_every", t.log_every), ("train.checkpoint_every", t.checkpoint_every), ("train.preview_every", t.preview_every)]:
             if v < 1:
                 raise ValueError(f"{key}: expected >= 1, got {v}")
-        if t.precision == "bf16" and self.device.type != "cuda":
-            raise ValueError(f"train.precision: bf16 autocast needs a CUDA device, got device {self.device}")
+        if t.precision in ("bf16", "tf32") and self.device.type != "cuda":
+            raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {self.device}")
+        if self.device.type == "cuda":
+            # fixed shapes every step: let cuDNN time its 3D-conv algorithms once (CUDA runs are not bitwise anyway: atomics)
+            torch.backends.cudnn.benchmark = True
+            # process-wide switch; "fp32" leaves matmuls in full fp32 (convolutions use cuDNN's TF32 default either way)
+            torch.backends.cuda.matmul.allow_tf32 = t.precision == "tf32"
         episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
         self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size, exp.data.input_cameras)
         self.frozen = FrozenEncoders(exp, self.device)
