@@ -21,6 +21,7 @@ separate models, each with its own solver, all stepped in the same frame.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import sys
 import threading
@@ -207,8 +208,15 @@ class _Group:
         self._overflow = wp.zeros(self.solver.mjw_data.overflow.shape[0], dtype=wp.int32, device=m.device)
         self.graph = graph
         self._graph = None
+        # Its own CUDA stream: the models' frames (hundreds of small kernels each, latency-bound at tens of worlds) run
+        # side by side on the GPU instead of one after another on the default stream.
+        self.stream = wp.Stream(m.device) if m.device.is_cuda else None
         self.running = len(views)
         self.refresh()
+
+    def _on_stream(self):
+        # sync_enter: the stream first waits for what the default stream has queued (the model's build, its first state)
+        return wp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
 
     def refresh(self) -> None:
         s = self.state
@@ -227,7 +235,12 @@ class _Group:
             wp.launch(_or_flags, dim=overflow.shape[0], inputs=[overflow], outputs=[self._overflow], device=self.model.device)
 
     def launch(self) -> None:
-        """Queue one frame: the episodes' targets, then SUBSTEPS solver steps (with ``graph`` one launch, captured once)."""
+        """Queue one frame on this model's stream: the episodes' targets, then SUBSTEPS solver steps (with ``graph`` one
+        launch, captured once)."""
+        with self._on_stream():
+            self._launch()
+
+    def _launch(self) -> None:
         self.control.joint_target_q.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
         if not self.graph:
             self._substeps()
@@ -253,6 +266,8 @@ class _Group:
 
     def collect(self) -> None:
         """Wait for the frame, check the capacity flags, copy the state to the host."""
+        if self.stream is not None:
+            wp.synchronize_stream(self.stream)  # .numpy() copies on the null stream, which need not wait for ours
         flags = self._overflow.numpy() & self._capacity_bits
         if flags.any():
             w = int(np.flatnonzero(flags)[0])
