@@ -164,6 +164,26 @@ def test_mobilenet_teacher_loads_every_key_and_pca():
         make_teacher("mobilenet_v2:/tmp/_mgwarp_bad_mnv2.pth")
 
 
+def test_spatial_softmax_matches_marginals():
+    """Expected voxel coordinates under each channel's softmax: the matmul form against per-axis marginals, odd shapes."""
+    from mgwarp.models.perceiver import spatial_softmax_3d
+
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(2, 3, 4, 5, 6, generator=g, dtype=torch.float64) * 3
+    p = torch.softmax(x.flatten(2), -1).view(x.shape)
+    ref = []
+    for axis in range(3):
+        n = x.shape[2 + axis]
+        marg = p.sum(dim=[2 + a for a in range(3) if a != axis])
+        ref.append((marg * torch.linspace(-1.0, 1.0, n, dtype=torch.float64)).sum(-1))
+    out = spatial_softmax_3d(x)
+    assert out.dtype == torch.float64 and out.shape == (2, 9)
+    torch.testing.assert_close(out, torch.cat(ref, -1).float().double(), rtol=1e-5, atol=1e-6)
+    peak = torch.full((1, 1, 3, 3, 3), -50.0)
+    peak[0, 0, 2, 0, 1] = 50.0  # all mass on one voxel: its coordinates exactly
+    torch.testing.assert_close(spatial_softmax_3d(peak), torch.tensor([[1.0, -1.0, 0.0]]))
+
+
 def test_top_eigenvectors_match_eigh():
     """The teacher's PCA (squared-power subspace iteration on the CPU) against a full eigh, up to sign; float32 input returns
     float32 on the input's device."""

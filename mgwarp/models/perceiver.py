@@ -59,17 +59,21 @@ class GEGLUFeedForward(nn.Module):
         return self.drop(self.fc2(a * F.gelu(g)))
 
 
+def _coordinate_grid(shape, device) -> torch.Tensor:
+    """[D*H*W, 3] (d, h, w) coordinates in [-1, 1] of a volume's voxels in flatten order."""
+    axes = [torch.linspace(-1.0, 1.0, n, device=device) for n in shape]
+    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
 def spatial_softmax_3d(x: torch.Tensor) -> torch.Tensor:
-    """[B, C, D, H, W] -> [B, 3C] expected (d, h, w) coordinates in [-1, 1] of each channel's softmax over space."""
+    """[B, C, D, H, W] -> [B, 3C] expected (d, h, w) coordinates in [-1, 1] of each channel's softmax over space
+    (all d's, then all h's, then all w's). One matmul of the softmax with the voxels' coordinates: a single pass over the
+    (large: 2 x 128 x 100^3 at full size) probabilities forward and backward, where summing marginals takes one per axis."""
     B, C = x.shape[:2]
-    p = torch.softmax(x.flatten(2).float(), -1).view(x.shape)
-    out = []
-    for axis in range(3):
-        n = x.shape[2 + axis]
-        coord = torch.linspace(-1.0, 1.0, n, device=x.device)
-        marg = p.sum(dim=[2 + a for a in range(3) if a != axis])  # [B, C, n]
-        out.append((marg * coord).sum(-1))
-    return torch.cat(out, -1).to(x.dtype)
+    with torch.autocast(x.device.type, enabled=False):  # fp32 under bf16 autocast too: a mean over 10^6 small weights
+        p = torch.softmax(x.flatten(2).float(), -1)  # [B, C, N]
+        e = p @ _coordinate_grid(x.shape[2:], x.device)  # [B, C, 3]
+    return e.transpose(1, 2).reshape(B, 3 * C).to(x.dtype)
 
 
 def pool_features(x: torch.Tensor) -> torch.Tensor:
