@@ -280,7 +280,7 @@ def _worker(demos: Path, tmp: Path) -> None:
         tr = Trainer(exp, run, resume=resume)
         terms = []
         step_fn = tr.train_step
-        tr.train_step = lambda b, s: (lambda t: (terms.append(t), t)[1])(step_fn(b, s))
+        tr.train_step = lambda b, s: (lambda t: (terms.append({k: float(v) for k, v in t.items()}), t)[1])(step_fn(b, s))
 
         def hook(trainer, step):
             if step % 3 == 0:  # each rank's own replica (rank 0 also writes the run's checkpoint)

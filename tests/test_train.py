@@ -190,6 +190,31 @@ def test_short_overfit_drives_action_and_geometry_losses_down(demos, tmp_path):
     assert geo[-5:].mean() < 0.6 * geo[:5].mean(), geo
 
 
+def test_non_finite_loss_stops_before_any_checkpoint(demos, tmp_path, monkeypatch):
+    """The loss is read at log steps (no sync per step): a NaN at step 2 (0-based) is raised at the next read, naming step 2,
+    and no checkpoint is written after it; logging every 4 steps, the run stops at step 4, before the checkpoint of step 4."""
+    from mgwarp.training import trainer as tr
+
+    real = tr.total_loss
+
+    def poisoned(out, labels, targets, weights):
+        total, terms = real(out, labels, targets, weights)
+        if calls.append(1) or len(calls) == 3:
+            total = total * float("nan")
+            terms["loss"] = total
+        return total, terms
+
+    calls: list = []
+    monkeypatch.setattr(tr, "total_loss", poisoned)
+    exp = exp_for(demos, tmp_path, "train.steps=8", "train.log_every=4", "train.checkpoint_every=4", "train.preview_every=1000")
+    run = create_run_dir(exp, ["test"])
+    with pytest.raises(FloatingPointError, match="step 2: the loss is nan"):
+        tr.Trainer(exp, run).run()
+    assert len(calls) == 4 and not list((run / "checkpoints").glob("*.safetensors"))
+    terms = tr.Trainer.read_terms([(0, {"loss": torch.tensor(1.5), "act": torch.tensor(2.0)}), (1, {"loss": torch.tensor(0.5)})])
+    assert terms == [{"loss": 1.5, "act": 2.0}, {"loss": 0.5}]
+
+
 def _final_state(tr):
     return {k: v.clone() for k, v in tr.model.state_dict().items()}
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import math
 import signal
 import time
 from pathlib import Path
@@ -266,8 +267,6 @@ class Trainer:
             total, terms = total_loss(out, labels, targets, weights)
         if self.dist.enabled:
             total, terms = self._global_render_means(total, terms, targets, weights)
-        if not torch.isfinite(total):
-            raise FloatingPointError(f"step {step}: the loss is {float(total)} ({ {k: float(v) for k, v in terms.items()} })")
         with timer("backward"):
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -275,7 +274,25 @@ class Trainer:
             self.optimizer.step()
             self.scheduler.step()
         self._last = (inputs, targets, out)
-        return {k: float(v.detach()) for k, v in terms.items()}
+        # Detached device scalars: reading them here would be a host sync per step and keep the GPU's queue empty while
+        # the next batch is prepared. run() reads them at its log steps (read_terms), where a non-finite loss is raised.
+        return {k: v.detach() for k, v in terms.items()}
+
+    @staticmethod
+    def read_terms(pending: list[tuple[int, dict]]) -> list[dict[str, float]]:
+        """[(step, train_step's terms)] -> the terms as floats (one device-to-host copy for all). Raises FloatingPointError
+        naming the first step whose loss is not finite (its update has been applied; no checkpoint is written after it)."""
+        if not pending:
+            return []
+        flat = torch.stack([v.float().reshape(()) for _, t in pending for v in t.values()]).cpu().tolist()
+        out, i = [], 0
+        for step, t in pending:
+            vals = dict(zip(t.keys(), flat[i : i + len(t)]))
+            i += len(t)
+            if not math.isfinite(vals["loss"]):
+                raise FloatingPointError(f"step {step}: the loss is {vals['loss']} ({vals})")
+            out.append(vals)
+        return out
 
     def _actions_before_slice(self, step: int) -> list:
         """DDP rank r > 0 with augmentation: the actions of global samples 0 .. r*b-1 (their transform draws come first)."""
@@ -360,14 +377,23 @@ class Trainer:
             with progress:
                 bar = progress.add_task("train", total=total, completed=start, rate="", terms="")
                 it = iter(loader)
+                pending: list[tuple[int, dict]] = []  # this interval's terms, still on the device
+
+                def drain() -> None:  # read the pending terms (a sync), raising on a non-finite loss
+                    for terms in self.read_terms(pending):
+                        for k, v in terms.items():
+                            interval.setdefault(k, []).append(v)
+                    pending.clear()
+
                 for step in range(start, total):
                     with self.timer("data"):
                         batch = next(it)
-                    terms = self.train_step(batch, step)
+                    pending.append((step, self.train_step(batch, step)))
                     done = step + 1
                     self.step = done
-                    for k, v in terms.items():
-                        interval.setdefault(k, []).append(v)
+                    saving = main and (done % t.checkpoint_every == 0 or done == total)
+                    if done % t.log_every == 0 or done == total or saving or self._stop:
+                        drain()  # before any checkpoint: none is written after a non-finite loss
                     if done % t.log_every == 0 or done == total:
                         now = time.perf_counter()
                         n = len(interval["loss"])
@@ -385,13 +411,14 @@ class Trainer:
                     progress.update(bar, completed=done)
                     if main and done % t.preview_every == 0:
                         self.preview(done)
-                    if main and (done % t.checkpoint_every == 0 or done == total):
+                    if saving:
                         save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                     if hook is not None:
                         hook(self, done)
                     if info.enabled:
                         self._stop = distributed.any_across(self._stop, info, self.device)  # all ranks stop at one step
                     if self._stop:
+                        drain()
                         if main and done % t.checkpoint_every and done != total:
                             save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                         status = "interrupted"
