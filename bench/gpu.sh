@@ -29,7 +29,7 @@ repo=$(pwd)
 # Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
 # local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
 read -r -a extra <<< "${BENCH_OVERRIDES:-}"
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [eval] [eval-batched] [demos] [demos-batched] [demos-bench]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -43,6 +43,10 @@ for s in $stages; do
     # the same with a torch.profiler table of 3 steps (ops and stage ranges by CUDA time) in train_profile.profile.txt
     train-profile) run train_profile 260 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              --profile 3 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_profile.json" ;;
+    # bf16 with train.compile=true (torch.compile of the encoder and policy; compiled in the warm-up steps)
+    bf16-compile) run train_bf16_compile 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+             --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 train.compile=true "${extra[@]}" \
+             --json "$out/train_bf16_compile.json" ;;
     tf32) run train_tf32 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              --precision tf32 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_tf32.json" ;;
     bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \

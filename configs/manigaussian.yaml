@@ -56,7 +56,8 @@ train:
   log_every: 100
   preview_every: 1000
   workers: 2
-  precision: fp32
+  precision: fp32  # fp32 | tf32 | bf16 (CUDA)
+  compile: false  # torch.compile the encoder and policy (CUDA: fused 100^3 ops; ~1 min to compile at the first step)
   augment:
     enabled: true
     translation: 0.125

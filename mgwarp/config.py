@@ -115,6 +115,7 @@ class TrainConfig:
     preview_every: int = 1000
     workers: int = 2  # dataloader workers
     precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
+    compile: bool = False  # torch.compile the 3D encoder and the PerceiverIO policy (compiled at the first step)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 

@@ -215,6 +215,27 @@ def test_non_finite_loss_stops_before_any_checkpoint(demos, tmp_path, monkeypatc
     assert terms == [{"loss": 1.5, "act": 2.0}, {"loss": 0.5}]
 
 
+def test_compiled_training_matches_eager(tmp_path):
+    """train.compile=true (torch.compile of the encoder and the policy, in place): the same weights after 3 steps as eager,
+    within float rounding of fused kernels, under the same parameter names (checkpoints are interchangeable)."""
+    from mgwarp.training.trainer import Trainer
+
+    write_fixture_demos(tmp_path / "d", ["open_drawer"], episodes=1, image_size=16, views=2)
+    common = TINY_MODEL + ["data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "train.workers=0",
+                           "tasks=[open_drawer]", f"data.root={tmp_path / 'd'}", f"run_root={tmp_path / 'runs'}", "train.steps=3",
+                           "model.dropout=0.0", "train.preview_every=1000"]
+    states = []
+    for flag in ("false", "true"):
+        exp = load_experiment("quick", common + [f"train.compile={flag}"])
+        tr = Trainer(exp, create_run_dir(exp, ["test"]))
+        assert tr.run()["status"] == "finished"
+        states.append(_final_state(tr))
+    eager, compiled = states
+    assert eager.keys() == compiled.keys()
+    for k in eager:
+        torch.testing.assert_close(compiled[k].float(), eager[k].float(), rtol=1e-4, atol=1e-5, msg=k)
+
+
 def _final_state(tr):
     return {k: v.clone() for k, v in tr.model.state_dict().items()}
 

@@ -230,6 +230,11 @@ class Trainer:
         self.frozen = FrozenEncoders(exp, self.device)
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
+        if t.compile:
+            # in place (nn.Module.compile): parameter names, and so checkpoints, are those of the eager model. The Warp
+            # parts (lifting, voxelization, splatting) stay eager; the 100^3 convolutions and the PerceiverIO get fused.
+            self.model.encoder.compile()
+            self.model.policy.compile()
         if self.dist.enabled and self.device.type == "cuda":
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)  # global-batch statistics, as one process
         self.optimizer = make_optimizer(self.model.parameters(), exp.optim)
