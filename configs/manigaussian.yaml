@@ -57,7 +57,7 @@ train:
   preview_every: 1000
   workers: 2
   precision: fp32  # fp32 | tf32 | bf16 (CUDA)
-  compile: false  # torch.compile the encoder and policy (CUDA: fused 100^3 ops; ~1 min to compile at the first step)
+  compile: false  # torch.compile the encoder and policy (fuses the 100^3 elementwise ops; compiled at the first step)
   augment:
     enabled: true
     translation: 0.125
