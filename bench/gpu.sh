@@ -29,7 +29,7 @@ repo=$(pwd)
 # Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
 # local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
 read -r -a extra <<< "${BENCH_OVERRIDES:-}"
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -66,6 +66,15 @@ for s in $stages; do
              mgwarp.cli generate-demos --tasks all --episodes 20 --split train --out /tmp/mgwarp-demos-gpu --batch-worlds \
              \${BATCH_WORLDS:-200}; echo rc_generate=\$?; echo start=\$s episodes=\$(find /tmp/mgwarp-demos-gpu -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s )); find /tmp/mgwarp-demos-gpu -name '*.h5' -printf '%T@\\n' | sort -n | sed -n '1p;\$p'" ;;
+    # Table 2 at the paper's model sizes scaled to the lease (ABLATE_STEPS per variant, 3 tasks, 5 + 5 demos per task made on
+    # the host's cores); resumable in /tmp/mgwarp-ablate, so a second call on the same machine finishes a cut-off sweep.
+    ablate) run ablate ${ABLATE_LIMIT:-540} python -m mgwarp.cli ablate --config ${ABLATE_CONFIG:-manigaussian} --losses geo,sem,dyna \
+             "tasks=[${ABLATE_TASKS:-open_drawer,slide_block,turn_tap}]" data.train_episodes=5 data.test_episodes=5 \
+             train.steps=${ABLATE_STEPS:-400} train.checkpoint_every=100 train.log_every=10 train.dyna_warmup=$(( ${ABLATE_STEPS:-400} / 10 )) \
+             optim.warmup_steps=$(( ${ABLATE_STEPS:-400} / 20 )) eval.episodes=5 eval.max_steps=10 data.workers=$(nproc) \
+             data.root=/tmp/mgwarp-ablate/data run_root=/tmp/mgwarp-ablate/runs "${extra[@]}"
+             for f in /tmp/mgwarp-ablate/runs/*/ablate-*/table2.md /tmp/mgwarp-ablate/runs/*/ablate-*/table2.csv; do
+               [ -f "$f" ] && cp "$f" "$out/"; done ;;
     demos-bench) run demos_bench 300 python "$repo/bench/demos.py" --batch-worlds 40 --device cuda --episodes 4 --mixed ;;
     *) echo "unknown stage $s"; exit 2 ;;
   esac
