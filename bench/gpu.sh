@@ -36,8 +36,9 @@ for s in $stages; do
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
     splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
-    # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages
-    batch-tests) run tests_batch 240 python -m pytest -q "$repo/tests/test_batch.py" -p no:cacheprovider ;;
+    # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages (the
+    # CPU tests run in CI; here they would compile mujoco_warp for the CPU too, which ran this stage past 240 s in session 4)
+    batch-tests) run tests_batch 360 python -m pytest -q -k cuda "$repo/tests/test_batch.py" -p no:cacheprovider ;;
     train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
              "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
     # the same with a torch.profiler table of 3 steps (ops and stage ranges by CUDA time) in train_profile.profile.txt
