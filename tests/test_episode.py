@@ -45,6 +45,15 @@ def test_depth_millimetres_handles_invalid():
     mm = depth_to_mm(np.array([0.0, -1.0, np.nan, np.inf, 1.2346, 70.0]))
     assert mm.dtype == np.uint16 and mm.tolist() == [0, 0, 0, 0, 1235, 0]
     np.testing.assert_allclose(mm_to_depth(np.array([1500], np.uint16)), [1.5])
+    # the float64 form it replaced, on float32 and float64 images with invalid values and the range's edges
+    rng = np.random.default_rng(0)
+    for dtype in (np.float32, np.float64):
+        d = (rng.random((7, 33, 35)) * 70.0 - 2.0).astype(dtype)
+        d.flat[:8] = [np.nan, np.inf, -np.inf, 0.0, 65.535, 65.5355, 0.0005, 0.0015]
+        ref = np.nan_to_num(np.asarray(d, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        ref = np.round(np.where((ref > 0) & (ref <= 65.535), ref, 0.0) * 1000.0).astype(np.uint16)
+        np.testing.assert_array_equal(depth_to_mm(d), ref)
+    assert depth_to_mm(np.array([[2]], np.int64)).tolist() == [[2000]]
 
 
 def test_validation_names_the_field(tmp_path):

@@ -78,9 +78,15 @@ class Episode:
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     """Metres -> uint16 millimetres; invalid (<= 0, NaN, inf) and out-of-range depths become 0."""
-    d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    d = np.where((d > 0) & (d <= MAX_DEPTH_M), d, 0.0)
-    return np.round(d * DEPTH_SCALE).astype(np.uint16)
+    d = np.asarray(depth)
+    if d.dtype not in (np.float32, np.float64):
+        d = d.astype(np.float64)
+    valid = (d > 0) & (d <= np.float64(MAX_DEPTH_M))  # compared in float64; NaN and +-inf fail it
+    mm = np.multiply(d, DEPTH_SCALE, dtype=np.float64)  # float32 input widens exactly: same as converting first
+    np.rint(mm, out=mm)
+    mm[~valid] = 0.0
+    # (half of a demo's write time went to nan_to_num, where and the float64 copies of the old form)
+    return mm.astype(np.uint16)
 
 
 def mm_to_depth(mm: np.ndarray) -> np.ndarray:
