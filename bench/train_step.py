@@ -62,7 +62,6 @@ def main() -> None:
         extra.append(f"data.root={a.data}")
 
     results = {}
-    total = a.warmup + a.steps
     for mode in ("timed", "untimed") + (("profile",) if a.profile > 0 else ()):
         end = a.warmup + (a.profile if mode == "profile" else a.steps)
         # one step past the window: the trainer's checkpoint at its last step falls outside the measurement

@@ -423,7 +423,7 @@ class Trainer:
                     if info.enabled:
                         self._stop = distributed.any_across(self._stop, info, self.device)  # all ranks stop at one step
                     if self._stop:
-                        drain()
+                        drain()  # (under DDP the stop may have come from another rank just now)
                         if main and done % t.checkpoint_every and done != total:
                             save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                         status = "interrupted"
