@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -183,10 +184,14 @@ def _failed_report(job: dict, failures: list, timing: Timing) -> dict:
     return {"ok": False, "path": str(job["path"]), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
 
 
+MAX_WRITES_QUEUED = 2  # rendered episodes waiting for the writer thread (each holds its images: tens of MB)
+
+
 def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None,
                      graph: bool = True) -> list[dict]:
     """Build ``jobs`` (generate_one's) with their physics batched: waves of up to ``worlds`` episodes run as the worlds of
-    :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered and written one by one.
+    :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered one by one, each
+    written by a writer thread while the next renders.
     A failed attempt is retried with the next attempt's seed in a later wave (same variation), as generate_one does.
 
     Physics time is the wave's wall time shared equally among its episodes. ``stats`` (optional) receives the batch's
@@ -204,30 +209,40 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
     queue = deque((job, 0, [], Timing()) for job in jobs)
     reports = []
     waves = 0
-    while queue:
-        wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
-        plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"]) for job, attempt, _, _ in wave]
-        fns = [lambda make_sim, t=job["task"], v=v, s=s: run_expert_episode(t, v, s, make_sim)
-               for (job, _, _, _), (v, s) in zip(wave, plans)]
-        t0 = time.perf_counter()
-        results = batch.run(fns)
-        share = (time.perf_counter() - t0) / len(wave)
-        waves += 1
-        for (job, attempt, failures, timing), (v, s), (env, why) in zip(wave, plans, results):
-            timing.physics += share
-            before = len(reports)
-            if env is None:
-                failures.append(_failure(job, v, s, why))
-                if attempt + 1 < MAX_ATTEMPTS:
-                    queue.append((job, attempt + 1, failures, timing))
+    # One writer thread: HDF5 writing mostly runs outside the GIL, so episode i is written while episode i + 1 renders.
+    # Every report (failed ones too) goes through its FIFO, so reports keep their order; a few episodes at most wait.
+    with ThreadPoolExecutor(1, thread_name_prefix="demo-writer") as writer:
+        pending: deque = deque()
+
+        def finish(keep: int) -> None:
+            while len(pending) > keep:
+                reports.append(pending.popleft().result())
+                if progress:
+                    progress(len(reports), len(jobs))
+
+        while queue:
+            wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
+            plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"]) for job, attempt, _, _ in wave]
+            fns = [lambda make_sim, t=job["task"], v=v, s=s: run_expert_episode(t, v, s, make_sim)
+                   for (job, _, _, _), (v, s) in zip(wave, plans)]
+            t0 = time.perf_counter()
+            results = batch.run(fns)
+            share = (time.perf_counter() - t0) / len(wave)
+            waves += 1
+            for (job, attempt, failures, timing), (v, s), (env, why) in zip(wave, plans, results):
+                timing.physics += share
+                if env is None:
+                    failures.append(_failure(job, v, s, why))
+                    if attempt + 1 < MAX_ATTEMPTS:
+                        queue.append((job, attempt + 1, failures, timing))
+                    else:
+                        pending.append(writer.submit(_failed_report, job, failures, timing))
                 else:
-                    reports.append(_failed_report(job, failures, timing))
-            else:
-                ep = episode_from_env(env, job["split"], job["image_size"], job["views"], tuple(job["cameras"]), job["sample_every"], timing)
-                reports.append(_write_report(job, ep, v, s, failures, timing))
-            if progress and len(reports) > before:
-                progress(len(reports), len(jobs))
-        del results  # the episodes' models and recordings
+                    ep = episode_from_env(env, job["split"], job["image_size"], job["views"], tuple(job["cameras"]), job["sample_every"], timing)
+                    pending.append(writer.submit(_write_report, job, ep, v, s, failures, timing))
+                finish(MAX_WRITES_QUEUED)
+            del results  # the episodes' models and recordings
+        finish(0)
     if stats is not None:
         stats.update(waves=waves, frames=batch.timing["frames"], build=batch.timing["build"], step=batch.timing["step"])
     return reports
