@@ -29,6 +29,14 @@ repo=$(pwd)
 # Extra key=value overrides for the training/eval stages, e.g. BENCH_OVERRIDES="model.language_encoder=hf:DIR" to use a
 # local stand-in text encoder (it runs once per instruction and is cached, so it does not change step times).
 read -r -a extra <<< "${BENCH_OVERRIDES:-}"
+# bench/train_step.py at configs/manigaussian.yaml (two tasks' fixture demos, 4 views): name, timeout, then its options
+# and any key=value overrides, in that order
+train_bench() {
+  local name=$1 limit=$2; shift 2
+  # options, then its key=value overrides as one run of positionals (argparse reads a single block of them)
+  run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
+    "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
+}
 stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate]
 for s in $stages; do
   case $s in
@@ -39,19 +47,13 @@ for s in $stages; do
     # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages (the
     # CPU tests run in CI; here they would compile mujoco_warp for the CPU too, which ran this stage past 240 s in session 4)
     batch-tests) run tests_batch 360 python -m pytest -q -k cuda "$repo/tests/test_batch.py" -p no:cacheprovider ;;
-    train) run train_step 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_step.json" ;;
+    train) train_bench train_step 200 ;;
     # the same with a torch.profiler table of 3 steps (ops and stage ranges by CUDA time) in train_profile.profile.txt
-    train-profile) run train_profile 260 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             --profile 3 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_profile.json" ;;
+    train-profile) train_bench train_profile 260 --profile 3 ;;
+    tf32) train_bench train_tf32 200 --precision tf32 ;;
+    bf16) train_bench train_bf16 300 --precision bf16 ;;
     # bf16 with train.compile=true (torch.compile of the encoder and policy; compiled in the warm-up steps)
-    bf16-compile) run train_bf16_compile 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 train.compile=true "${extra[@]}" \
-             --json "$out/train_bf16_compile.json" ;;
-    tf32) run train_tf32 200 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             --precision tf32 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_tf32.json" ;;
-    bf16) run train_bf16 300 python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
-             --precision bf16 "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/train_bf16.json" ;;
+    bf16-compile) train_bench train_bf16_compile 300 --precision bf16 train.compile=true ;;
     eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
     # batched-worlds eval against one-by-one, the stored expert's actions executed so every episode runs its full physics
     eval-batched) run eval_batched 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 8 --batch-worlds 8 \
@@ -60,7 +62,6 @@ for s in $stages; do
     demos) run demos 200 bash -c "s=\$(date +%s); python -m mgwarp.cli generate-demos --tasks all --episodes 20 --split train \
              --out /tmp/mgwarp-demos --workers \$(nproc); echo episodes=\$(find /tmp/mgwarp-demos -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s ))" ;;
-    # The train split as batched worlds on the GPU (physics and rendering there); resumable, so a cut-off run can go on.
     # The train split as batched worlds on the GPU (physics and rendering there); resumable, so a cut-off run can go on. The
     # generator gets DEMOS_LIMIT seconds (default 300); the count and the first/last file times are printed either way.
     demos-batched) run demos_batched $(( ${DEMOS_LIMIT:-300} + 30 )) bash -c "s=\$(date +%s); timeout ${DEMOS_LIMIT:-300} python -m \
