@@ -327,3 +327,26 @@ def test_zero_weight_skips_branch(monkeypatch):
     assert calls == {"rasterize": 2, "regressor": 2, "deformation": 1} and "render" not in out
     model(inp, Branches.from_weights(0.01, 0.0, 0.001, dyna_active=False))  # warm-up: the deformation predictor is frozen
     assert calls["deformation"] == 1
+
+
+def test_patch_matmuls_match_convolutions():
+    """The PerceiverIO's patch conv and its transposed conv, run as matmuls, equal torch's convolutions (values and grads)."""
+    from mgwarp.models.perceiver import patchify_tokens, unpatchify_volume
+
+    torch.manual_seed(0)
+    conv, deconv = torch.nn.Conv3d(3, 5, 2, 2), torch.nn.ConvTranspose3d(5, 4, 2, 2)
+    x = torch.randn(2, 3, 6, 6, 6, dtype=torch.float64, requires_grad=True)
+    conv, deconv = conv.double(), deconv.double()
+    tok = patchify_tokens(x, conv)
+    ref = conv(x)
+    torch.testing.assert_close(tok, ref.flatten(2).transpose(1, 2))
+    vol = unpatchify_volume(tok, deconv, 3)
+    ref_vol = deconv(ref)
+    torch.testing.assert_close(vol, ref_vol)
+    w = torch.randn_like(vol)
+    grads = torch.autograd.grad((vol * w).sum(), [x, conv.weight, deconv.weight, deconv.bias])
+    ref_grads = torch.autograd.grad((ref_vol * w).sum(), [x, conv.weight, deconv.weight, deconv.bias])
+    for a, b in zip(grads, ref_grads):
+        torch.testing.assert_close(a, b)
+    deconv.bias = None
+    torch.testing.assert_close(unpatchify_volume(tok, deconv, 3), deconv(ref))

@@ -1,12 +1,12 @@
 """Action decoder: PerAct's PerceiverIO over voxel-patch tokens, language tokens and proprioception.
 
-Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d (C channels, (D/patch)^3 tokens), the
+Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d (run as a matmul) (C channels, (D/patch)^3 tokens), the
 proprioception is projected to C and tiled onto every patch token (2C-d tokens), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
 cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
 are read back by a decoder cross-attention whose queries are the tokens.
 
-Heads: the patch tokens, reshaped to a (D/patch)^3 volume, are upsampled to D^3 (a learned transposed conv of stride ``patch``),
+Heads: the patch tokens, reshaped to a (D/patch)^3 volume, are upsampled to D^3 (a learned transposed conv of stride ``patch``, run as a matmul),
 concatenated with the encoder volume and mapped by a 3^3 conv to one translation logit per voxel. Rotation/gripper/collision logits
 come from an MLP (-> 256 -> 128 -> 3*bins + 2 + 2) over pooled features (channel max-pool and 3D spatial-softmax keypoints) of the
 encoder volume, the decoder's token volume and the final volume.
@@ -76,6 +76,28 @@ def spatial_softmax_3d(x: torch.Tensor) -> torch.Tensor:
     return e.transpose(1, 2).reshape(B, 3 * C).to(x.dtype)
 
 
+def patchify_tokens(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
+    """``conv`` (kernel = stride = p, no padding) applied to x [B, C, D, D, D] as one matmul: -> tokens [B, (D/p)^3, C_out] in
+    the conv's output flatten order. Non-overlapping patches make the conv a linear map per patch; cuDNN's stride-p 3D conv
+    (and its weight gradient) is far slower than a GEMM at 100^3."""
+    B, C, D = x.shape[:3]
+    p = conv.kernel_size[0]
+    g = D // p
+    cols = x.reshape(B, C, g, p, g, p, g, p).permute(0, 2, 4, 6, 1, 3, 5, 7).reshape(B, g**3, C * p**3)
+    return F.linear(cols, conv.weight.reshape(conv.out_channels, -1), conv.bias)
+
+
+def unpatchify_volume(tokens: torch.Tensor, deconv: nn.ConvTranspose3d, grid: int) -> torch.Tensor:
+    """``deconv`` (kernel = stride = p, no padding) applied to the token volume [B, g^3, C_in] as one matmul: -> [B, C_out, gp, gp, gp].
+    Each token writes its own p^3 block, so the transposed conv is a per-token linear map (see :func:`patchify_tokens`)."""
+    B = tokens.shape[0]
+    p = deconv.kernel_size[0]
+    cout = deconv.out_channels
+    blocks = tokens @ deconv.weight.reshape(deconv.in_channels, cout * p**3)  # [B, g^3, C_out p^3]
+    vol = blocks.reshape(B, grid, grid, grid, cout, p, p, p).permute(0, 4, 1, 5, 2, 6, 3, 7).reshape(B, cout, grid * p, grid * p, grid * p)
+    return vol + deconv.bias.view(1, cout, 1, 1, 1) if deconv.bias is not None else vol
+
+
 def pool_features(x: torch.Tensor) -> torch.Tensor:
     """Channel max-pool + spatial-softmax keypoints: [B, C, ...] -> [B, 4C]."""
     return torch.cat([x.flatten(2).amax(-1), spatial_softmax_3d(x)], -1)
@@ -109,6 +131,7 @@ class PerceiverIOPolicy(nn.Module):
         tok = 2 * C
         self.voxel_size, self.patch, self.grid = voxel_size, patch_size, voxel_size // patch_size
         self.language_tokens, self.language_dim, self.rotation_bins = language_tokens, language_dim, rotation_bins
+        # conv modules hold the weights (and checkpoint names); forward runs them as matmuls (patchify_tokens, unpatchify_volume)
         self.patchify = nn.Sequential(nn.Conv3d(C, C, patch_size, patch_size), nn.LeakyReLU(0.02, inplace=True))
         self.proprio = nn.Sequential(nn.Linear(proprio_dim, C), nn.LeakyReLU(0.02, inplace=True))
         self.lang = nn.Linear(language_dim, tok)
@@ -133,9 +156,10 @@ class PerceiverIOPolicy(nn.Module):
         B = volume.shape[0]
         if lang.shape[1:] != (self.language_tokens, self.language_dim):
             raise ValueError(f"lang: expected [B, {self.language_tokens}, {self.language_dim}], got {list(lang.shape)}")
-        p = self.patchify(volume)  # [B, C, g, g, g]
-        pr = self.proprio(proprio)[:, :, None, None, None].expand(-1, -1, *p.shape[2:])
-        vox_tok = torch.cat([p, pr], 1).flatten(2).transpose(1, 2)  # [B, g^3, 2C]
+        g = self.grid
+        p = self.patchify[1](patchify_tokens(volume, self.patchify[0]))  # [B, g^3, C]
+        pr = self.proprio(proprio)[:, None, :].expand(-1, p.shape[1], -1)
+        vox_tok = torch.cat([p, pr], -1)  # [B, g^3, 2C]
         tokens = torch.cat([self.lang(lang), vox_tok], 1) + self.pos
         x = self.latents[None].expand(B, -1, -1)
         x = x + self.cross_attn(x, tokens)
@@ -144,9 +168,8 @@ class PerceiverIOPolicy(nn.Module):
             x = x + attn(x)
             x = x + ff(x)
         out = self.decoder_attn(tokens, x)[:, self.language_tokens :]  # [B, g^3, 2C]
-        g = self.grid
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
-        u = torch.cat([self.up(out_vol), volume], 1)
+        u = torch.cat([self.up[1](unpatchify_volume(out, self.up[0], g)), volume], 1)
         trans = self.trans_head(u).flatten(1)
         final = self.final(u)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
