@@ -69,8 +69,10 @@ for s in $stages; do
              \${BATCH_WORLDS:-200}; echo rc_generate=\$?; echo start=\$s episodes=\$(find /tmp/mgwarp-demos-gpu -name '*.h5' | wc -l) \
              wall_s=\$(( \$(date +%s) - s )); find /tmp/mgwarp-demos-gpu -name '*.h5' -printf '%T@\\n' | sort -n | sed -n '1p;\$p'" ;;
     # Table 2 at the paper's model sizes scaled to the lease (ABLATE_STEPS per variant, 3 tasks, 5 + 5 demos per task made on
-    # the host's cores); resumable in /tmp/mgwarp-ablate, so a second call on the same machine finishes a cut-off sweep.
+    # the host's cores); the variants train side by side (ABLATE_WORKERS processes sharing the GPU: one alone leaves it idle
+    # between its small kernels); resumable in /tmp/mgwarp-ablate, so a second call on the same machine finishes a cut-off sweep.
     ablate) run ablate ${ABLATE_LIMIT:-540} python -m mgwarp.cli ablate --config ${ABLATE_CONFIG:-manigaussian} --losses geo,sem,dyna \
+             --workers ${ABLATE_WORKERS:-5} \
              "tasks=[${ABLATE_TASKS:-open_drawer,slide_block,turn_tap}]" data.train_episodes=5 data.test_episodes=5 \
              train.steps=${ABLATE_STEPS:-400} train.checkpoint_every=100 train.log_every=10 train.dyna_warmup=$(( ${ABLATE_STEPS:-400} / 10 )) \
              optim.warmup_steps=$(( ${ABLATE_STEPS:-400} / 20 )) eval.episodes=5 eval.max_steps=10 data.workers=$(nproc) \
