@@ -116,7 +116,8 @@ class CloseJar(Task):
         yield pose_action(seat + (0, 0, 0.05), q, False, False)
         yield pose_action(seat, q, False, True)
         turned = down_quat(yaw - math.pi / 2)  # a clockwise quarter turn seen from above
-        yield pose_action(seat, turned, False, True)
+        # The turn (the lid stays seated: the seat above is its own stop) lets go on arrival; the gripper acts while the arm
+        # settles, so turn and release are one keyframe, not a stop and then a release at the same pose.
         yield pose_action(seat, turned, True, True)
         yield pose_action(seat + (0, 0, 0.08), turned, True, True)
 

@@ -54,12 +54,11 @@ class PutInDrawer(Task):
         out = R[:, 0]
         qf = facing_quat(yaw)
         h = handle_position(cab, k)
-        # Open the drawer by its handle.
+        # Open the drawer by its handle. Every gripper action here acts on arrival of its move (the gripper acts while the arm
+        # settles): stopping first and then acting at the same pose is two keyframes for PerAct's heuristic.
         yield pose_action(h + 0.1 * out, qf, True, False)
-        yield pose_action(h, qf, True, True)
-        yield pose_action(h, qf, False, True)
-        yield pose_action(h + PULL * out, qf, False, True)
-        yield pose_action(h + PULL * out, qf, True, True)
+        yield pose_action(h, qf, False, True)  # close on the handle
+        yield pose_action(h + PULL * out, qf, True, True)  # pull, let go
         yield pose_action(h + (PULL + 0.08) * out, qf, True, True)
         # Pick the item from the cabinet top.
         p = env.body_pose("obj_item")
@@ -85,8 +84,7 @@ class PutInDrawer(Task):
         tip, now = env.tip_pose(), env.body_pose("obj_item")
         place = dest + (tip[:3] - now[:3])
         yield pose_action(np.array([place[0], place[1], lift[2]]), q, False, False)
-        yield pose_action(place, q, False, True)
-        yield pose_action(place, q, True, True)
+        yield pose_action(place, q, True, True)  # lower into the drawer, let go
         yield pose_action(place + (0, 0, 0.1), q, True, True)
 
     def success(self, env):
