@@ -125,3 +125,15 @@ def test_ray_backend_matches_local(tmp_path):
     r = CliRunner().invoke(app, args)  # finished: read back, nothing retrained (and no Ray instance needed)
     assert r.exit_code == 0, r.output + (r.stderr or "")
     assert ab.summary_path(root / "geo-s0").stat().st_mtime_ns == stamp
+
+
+def test_local_workers_match_sequential(tmp_path):
+    """--workers 2 (variants in spawned processes) gives the sequential sweep's metrics and table, with the trainer's own
+    data-loader workers running inside each variant's process (a daemonic pool refused those children)."""
+    write_fixture_demos(tmp_path / "data", ["open_drawer"], episodes=1, image_size=16, views=2)
+    base = [o for o in TINY if not o.startswith("train.workers=")] + ["train.workers=1", f"data.root={tmp_path / 'data'}"]
+    _, seq = ab.run_sweep("quick", base + [f"run_root={tmp_path / 'seq'}"], ["geo"], [0])
+    _, par = ab.run_sweep("quick", base + [f"run_root={tmp_path / 'par'}"], ["geo"], [0], workers=2)
+    assert json.loads((par / "table2.json").read_text()) == json.loads((seq / "table2.json").read_text())
+    for v in ("none", "geo"):
+        assert _csv_rows(par / f"{v}-s0" / "metrics.csv") == _csv_rows(seq / f"{v}-s0" / "metrics.csv")

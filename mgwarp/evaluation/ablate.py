@@ -11,6 +11,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,9 +188,15 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
         else:
             n = min(workers, len(todo))
             args = [(j.__dict__, max(1, _cpus() // n)) for j in todo]
-            with mp.get_context("spawn").Pool(n) as pool:
-                for job, summary in zip(todo, pool.imap(_star, args)):
+            # An executor, not mp.Pool: a Pool's workers are daemonic and may not start the trainer's data-loader workers.
+            # On an error or Ctrl-C the queued variants are dropped and the running ones (interrupted too: one process
+            # group) are waited for, so they leave their checkpoints for the resume.
+            ex = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"))
+            try:
+                for job, summary in zip(todo, ex.map(_star, args)):
                     collect(job, summary)
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
     by_seed = {v: [s for _, s in sorted(runs, key=lambda r: r[0])] for v, runs in results.items()}  # order-free table
     rows = tables.table2(by_seed, losses)
     write_tables(root, rows, losses, seeds)
