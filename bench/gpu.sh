@@ -9,6 +9,9 @@
 #   cat part* > all.tar && tar -xf all.tar && (cd w && sha256sum -c --quiet SHA256SUMS) &&
 #   pip install -q --no-index --no-deps --target $HOME/site w/*.whl &&
 #   BENCH_OVERRIDES="model.language_encoder=hf:$HOME/gw/lm" OUT=$OUT bash bench/gpu.sh voxelize splat tests train
+# The CLI stages (demos, demos-batched, ablate) also need typer's pydantic, missing from that tar: in session 5 the wheels of
+# pydantic 2.13.4, pydantic_core 2.46.4 (the device's python is 3.12: its cp312 wheel), annotated-types 0.7.0 and
+# typing-inspection 0.4.2 went in .gpuwheels/pyd (carried, 2.7 MB) and were installed the same way into $HOME/site.
 set -uo pipefail
 out=${OUT:-/tmp/mgwarp-gpu}
 mkdir -p "$out" "$HOME/pkg/mgwarp"
