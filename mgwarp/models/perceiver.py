@@ -1,6 +1,6 @@
 """Action decoder: PerAct's PerceiverIO over voxel-patch tokens, language tokens and proprioception.
 
-Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d (run as a matmul) (C channels, (D/patch)^3 tokens), the
+Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d, run as a matmul (C channels, (D/patch)^3 tokens), the
 proprioception is projected to C and tiled onto every patch token (2C-d tokens), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
 cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
@@ -78,8 +78,8 @@ def spatial_softmax_3d(x: torch.Tensor) -> torch.Tensor:
 
 def patchify_tokens(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     """``conv`` (kernel = stride = p, no padding) applied to x [B, C, D, D, D] as one matmul: -> tokens [B, (D/p)^3, C_out] in
-    the conv's output flatten order. Non-overlapping patches make the conv a linear map per patch; cuDNN's stride-p 3D conv
-    (and its weight gradient) is far slower than a GEMM at 100^3."""
+    the conv's output flatten order. Non-overlapping patches make the conv a linear map per patch, so one GEMM replaces cuDNN's
+    strided 3D conv and its weight gradient (the step rates in docs/benchmarks.md include it; the two forms were not timed apart)."""
     B, C, D = x.shape[:3]
     p = conv.kernel_size[0]
     g = D // p
