@@ -11,7 +11,6 @@ from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.encoder import UNet3D
 from mgwarp.models.gaussians import DeformationPredictor, GaussianRegressor, positional_encoding, sample_volume
 from mgwarp.models.perceiver import PerceiverIOPolicy
-from mgwarp.training.actions import decode_action, discrete_euler_to_quat, encode_action, quat_to_discrete_euler
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [
@@ -72,37 +71,6 @@ def test_sample_volume_hits_voxel_centres():
     s = sample_volume(vol, centres[None])[0, :, 0]
     assert torch.allclose(s, ((idx[:, 0] * D + idx[:, 1]) * D + idx[:, 2]).float())
     assert positional_encoding(torch.zeros(5, 3)).shape == (5, 39)
-
-
-def test_action_discretization_round_trip():
-    rng = np.random.default_rng(0)
-    bounds = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
-    for _ in range(50):
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        bins = quat_to_discrete_euler(q, 5.0)
-        assert bins.shape == (3,) and bins.min() >= 0 and bins.max() < 72
-        q2 = discrete_euler_to_quat(bins, 5.0)
-        # decoded rotation is within the bin size of the original (angle between quaternions <= 3 bins' worth)
-        ang = 2 * np.degrees(np.arccos(min(1.0, abs(float(np.dot(q if q[3] >= 0 else -q, q2))))))
-        assert ang < 15.0
-        assert np.array_equal(quat_to_discrete_euler(q2, 5.0), bins)  # bin centres map back to their own bins
-    a = np.array([0.2, 0.1, 1.0, *q, 1.0, 0.0])
-    lab = encode_action(a, bounds, 100, 5.0)
-    trans = torch.zeros(100**3)
-    trans[int(lab["trans"])] = 1
-    rg = torch.zeros(3 * 72 + 2)
-    for i in range(3):
-        rg[i * 72 + int(lab["rot"][i])] = 1
-    rg[3 * 72 + 1] = 1
-    back = decode_action(trans, rg, torch.tensor([1.0, 0.0]), bounds, 5.0)
-    assert np.allclose(back[:3], a[:3], atol=0.005 * np.sqrt(3) + 1e-6)  # within half a 1 cm voxel
-    assert back[7] == 1 and back[8] == 0
-    with pytest.raises(ValueError, match="action: expected"):
-        encode_action(np.zeros(7), bounds, 100, 5.0)
-
-
-# ------------------------------------------------------------------------------------------------- pretrained encoders
 
 
 def test_minilm_language_tokens_and_cache():

@@ -5,7 +5,8 @@ An RLBench action is ``[x, y, z, qx, qy, qz, qw, open, ignore_collisions]`` (qua
 - translation: the voxel of ``(x, y, z)`` in the D^3 grid over ``bounds``, as one class ``(ix * D + iy) * D + iz`` (the grid's
   (x, y, z) axis order, as :func:`mgwarp.kernels.voxelize.voxelize` lays it out);
 - rotation: the quaternion made ``w >= 0``, converted to extrinsic xyz Euler angles in degrees (``R = Rz(c) Ry(b) Rx(a)``, as
-  SciPy's ``as_euler('xyz')``), shifted by +180 and cut into ``360 / resolution`` bins per axis (72 for 5 degrees);
+  SciPy's ``as_euler('xyz')``, c = 0 at the gimbal lock), shifted by +180 and rounded to the nearest of ``360 / resolution``
+  bins per axis (72 for 5 degrees; PerAct's ``np.around``);
 - gripper open (2 classes) and ignore collisions (2 classes).
 
 Back (:func:`decode_action`): the argmax voxel's centre, the bins' angles ``bin * resolution - 180`` (PerAct's inverse) converted to
@@ -64,15 +65,21 @@ def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
     return out.reshape(R.shape[:-2] + (4,))
 
 
-def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
-    """Extrinsic xyz Euler angles (radians) of R = Rz(c) Ry(b) Rx(a); b in [-pi/2, pi/2], a and c in (-pi, pi]."""
+def matrix_to_euler_xyz(R: np.ndarray, lock_tol: float = 1e-9) -> np.ndarray:
+    """Extrinsic xyz Euler angles (radians) of R = Rz(c) Ry(b) Rx(a); b in [-pi/2, pi/2], a and c in (-pi, pi].
+
+    At the gimbal lock (b = +-90 deg) only a - c (b = +90) or a + c (b = -90) is defined. Where ``|cos b| <= lock_tol`` the
+    angles are canonicalized as SciPy's ``as_euler('xyz')`` does: c = 0 and a carries the whole rotation about the vertical.
+    """
     R = np.asarray(R, np.float64)
     sb = np.clip(-R[..., 2, 0], -1.0, 1.0)
     b = np.arcsin(sb)
-    cb = np.cos(b)
-    regular = np.abs(cb) > 1e-9
-    a = np.where(regular, np.arctan2(R[..., 2, 1], R[..., 2, 2]), 0.0)
-    c = np.where(regular, np.arctan2(R[..., 1, 0], R[..., 0, 0]), np.arctan2(-R[..., 0, 1], R[..., 1, 1]))
+    regular = np.abs(np.cos(b)) > lock_tol
+    # a of c = 0: the x angle of Ry(-b) R with b = +-90 exactly, i.e. atan2 of s R[0,1], s R[0,2] (s = sign b); at the lock
+    # these are sin, cos of a - c (b = +90) or of a + c (b = -90); near it this is the x angle closest to R.
+    a_lock = np.arctan2(np.sign(sb) * R[..., 0, 1], np.sign(sb) * R[..., 0, 2])
+    a = np.where(regular, np.arctan2(R[..., 2, 1], R[..., 2, 2]), a_lock)
+    c = np.where(regular, np.arctan2(R[..., 1, 0], R[..., 0, 0]), 0.0)
     return np.stack([a, b, c], -1)
 
 
@@ -131,15 +138,23 @@ def in_bounds(xyz, bounds) -> bool:
 
 
 def quat_to_discrete_euler(quat_xyzw: np.ndarray, resolution: float) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) -> three Euler bin indices in [0, 360/resolution)."""
+    """Unit quaternion (x, y, z, w) -> three Euler bin indices in [0, 360/resolution).
+
+    As PerAct and the official code: degrees + 180 rounded to the *nearest* bin (``np.around``), bin 360/res wrapping to 0, so
+    a pose at a bin centre keeps one label under float and physics noise (flooring split 0 degrees between bins 0 and 71).
+    Poses whose y angle rounds to the +-90 deg bin are canonicalized at the gimbal lock (c = 0, see
+    :func:`matrix_to_euler_xyz`): there a and c are not separately defined, and independent per-head argmaxes of two
+    decompositions 180 deg apart would decode a 180 deg yaw error.
+    """
     q = np.asarray(quat_xyzw, np.float64)
     q = q / np.linalg.norm(q)
     if q[3] < 0:
         q = -q
-    deg = np.degrees(matrix_to_euler_xyz(quat_xyzw_to_matrix(q))) + 180.0
     n = rotation_bins(resolution)
-    # Round away float noise before flooring so that exact bin edges (e.g. 0 degrees) land in their own bin.
-    return (np.floor(np.round(deg / resolution, 6)).astype(np.int64)) % n
+    # The y bin is +-90 deg exactly when |b| >= 90 - res/2, i.e. |cos b| <= sin(res/2).
+    lock_tol = math.sin(math.radians(resolution / 2))
+    deg = np.degrees(matrix_to_euler_xyz(quat_xyzw_to_matrix(q), lock_tol)) + 180.0
+    return np.around(deg / resolution).astype(np.int64) % n
 
 
 def discrete_euler_to_quat(bins: np.ndarray, resolution: float) -> np.ndarray:
