@@ -208,20 +208,11 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             frames.append(_mark_target(rgb[0], action[:3], V, K))
         steps = step + 1
         try:
-            r = env.step(action)
-        except Exception as e:  # a physics blow-up or solver error ends this episode only
-            success, reason = False, f"physics error: {type(e).__name__}: {e}"
-            break
+            outcome = execute_step(env, action)
         finally:
             t = tick("physics", t)
-        if not r.ok:
-            success, reason = False, f"planning failure: {r.reason}"
-            break
-        if not np.all(np.isfinite(env.sim.body_q())):
-            success, reason = False, "physics error: non-finite body state"
-            break
-        if env.success():
-            success, reason = True, "success"
+        if outcome is not None:
+            success, reason = outcome
             break
     record.update(success=bool(success), reason=reason, steps=steps, actions=actions, seconds=round(time.perf_counter() - t0, 3))
     if video_dir is not None and frames:
@@ -230,6 +221,24 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         frames.append(rgb[0])
         record["video"] = str(_write_gif(video_dir / f"{spec.task}_{spec.index:04d}.gif", frames))
     return record
+
+
+def execute_step(env, action) -> tuple[bool, str] | None:
+    """One keyframe action through ``TaskEnv.step``: (success, reason) when the episode ends here, else None.
+
+    A planning failure, a physics error (an exception of the solver, or a non-finite body state) or success ends it; the
+    same rules for the policy (:func:`run_episode`) and for replays of expert labels (:mod:`mgwarp.evaluation.replay`)."""
+    try:
+        r = env.step(action)
+    except Exception as e:  # a physics blow-up or solver error ends this episode only
+        return False, f"physics error: {type(e).__name__}: {e}"
+    if not r.ok:
+        return False, f"planning failure: {r.reason}"
+    if not np.all(np.isfinite(env.sim.body_q())):
+        return False, "physics error: non-finite body state"
+    if env.success():
+        return True, "success"
+    return None
 
 
 def _mark_target(rgb: np.ndarray, xyz: np.ndarray, V: np.ndarray, K: np.ndarray) -> np.ndarray:
