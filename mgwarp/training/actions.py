@@ -69,7 +69,7 @@ def matrix_to_euler_xyz(R: np.ndarray, lock_tol: float = 1e-9) -> np.ndarray:
     """Extrinsic xyz Euler angles (radians) of R = Rz(c) Ry(b) Rx(a); b in [-pi/2, pi/2], a and c in (-pi, pi].
 
     At the gimbal lock (b = +-90 deg) only a - c (b = +90) or a + c (b = -90) is defined. Where ``|cos b| <= lock_tol`` the
-    angles are canonicalized as SciPy's ``as_euler('xyz')`` does: c = 0 and a carries the whole rotation about the vertical.
+    angles are canonicalized as SciPy's ``as_euler('xyz')`` does: c = 0 and a carries the whole rotation left about the gripper axis.
     """
     R = np.asarray(R, np.float64)
     sb = np.clip(-R[..., 2, 0], -1.0, 1.0)
