@@ -21,7 +21,7 @@ def evaluate(
     ckpt: str = typer.Option("last", "--ckpt", help="last, best, or a step number."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated tasks (default: the run's tasks)."),
     episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: the config's eval.episodes)."),
-    max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps)."),
+    max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps); the time feature keeps the run's eval.max_steps."),
     seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed); a new seed builds its own test split."),
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
     video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),

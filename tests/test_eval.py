@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -68,3 +69,27 @@ def test_eval_cli_and_errors(trained_run):
     r = CliRunner().invoke(app, ["eval", str(trained_run), "--ckpt", "best"])
     assert r.exit_code == 0, r.output + r.stderr
     assert "Average" in r.output
+
+
+def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatch):
+    """--max-steps N caps the episode; the proprioception's time channel stays scaled by the run's eval.max_steps (2 here),
+    the horizon training used. The policy is replaced by the stored expert (a planning-safe action per step)."""
+    from mgwarp.data.dataset import find_episodes, time_feature
+    from mgwarp.data.episode import read_episode
+    from mgwarp.evaluation.evaluate import Policy, run_episode, stored_test_episodes
+
+    policy = Policy(trained_run, "last")
+    assert policy.exp.eval.max_steps == 2
+    spec = stored_test_episodes(policy.exp, ["open_drawer"], 1)[0]
+    expert = read_episode(find_episodes(policy.exp.data.root, "test", ["open_drawer"], 1)["open_drawer"][0], images=False).actions
+    seen = []
+
+    def act(self, rgb, depth, K, viewmat, proprio, instruction):
+        seen.append(float(proprio[3]))
+        return expert[min(len(seen) - 1, len(expert) - 1)].astype(np.float64)
+
+    monkeypatch.setattr(Policy, "act", act)
+    rec = run_episode(policy, spec, 4)
+    assert rec["steps"] == len(seen) >= 3  # open_drawer's expert needs more than two keyframes: the cap of 4 is used
+    assert seen == [time_feature(k, 2) for k in range(len(seen))] == [1.0, -1.0, -1.0, -1.0][: len(seen)]
+    assert seen[1] != time_feature(1, 4)  # what scaling by --max-steps gave

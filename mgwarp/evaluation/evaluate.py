@@ -1,7 +1,8 @@
 """Closed-loop evaluation: reset each stored test episode, then observe -> predict the keyframe action -> execute it in Newton.
 
 An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged) or
-after ``max_steps`` keyframe steps. Everything is deterministic: episodes reset from their stored (variation, seed), the
+after ``max_steps`` keyframe steps (``--max-steps`` caps the episode only: the proprioception's time channel is always scaled
+by the run's own ``eval.max_steps``, the horizon the policy was trained with). Everything is deterministic: episodes reset from their stored (variation, seed), the
 policy runs in eval mode, CPU physics is bit-for-bit repeatable, and worker processes only split the episode list.
 
 With ``batch_worlds`` K > 0 the episodes run in waves of K threads whose physics steps together as the worlds of
@@ -200,7 +201,8 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
                 rc, dc = renderer.render(state, Vc, Kc)
                 obs.append((rc[0], dc[0], Kc, Vc))
             t = tick("observe", t)
-            proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
+            # the time channel is scaled by the training horizon (the run's eval.max_steps), whatever cap this eval uses
+            proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, exp.eval.max_steps)
             action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
             t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
