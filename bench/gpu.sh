@@ -40,7 +40,7 @@ train_bench() {
   run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
     "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
 }
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -51,6 +51,9 @@ for s in $stages; do
     # CPU tests run in CI; here they would compile mujoco_warp for the CPU too, which ran this stage past 240 s in session 4)
     batch-tests) run tests_batch 360 python -m pytest -q -k cuda "$repo/tests/test_batch.py" -p no:cacheprovider ;;
     train) train_bench train_step 200 ;;
+    # the translation decoder's trilinear x5 + 5^3 conv at the paper's size (128 ch, 20^3 -> 100^3, batch 2): torch's direct
+    # form against the fold onto the token grid that the policy runs (fwd + bwd, fp32 then bf16)
+    heads) run heads 120 bash -c "python $repo/bench/heads.py --device cuda && python $repo/bench/heads.py --device cuda --precision bf16" ;;
     # the same with a torch.profiler table of 3 steps (ops and stage ranges by CUDA time) in train_profile.profile.txt
     train-profile) train_bench train_profile 260 --profile 3 ;;
     tf32) train_bench train_tf32 200 --precision tf32 ;;

@@ -26,6 +26,17 @@ def test_unet_shapes_paper_strides():
     net = UNet3D([8, 16, 32, 64], 12)
     x = torch.randn(1, 10, 100 // 4, 100 // 4, 100 // 4)  # 25 -> 13 -> 7 -> 4 and back, odd sizes included
     assert net(x).shape == (1, 12, 25, 25, 25)
+    # the official encoder's convs: stem, then a stride-2 and a stride-1 3^3 conv per scale (each + BN + LeakyReLU) ...
+    convs = [(m.in_channels, m.out_channels, m.kernel_size[0], m.stride[0]) for m in net.modules() if type(m) is torch.nn.Conv3d]
+    assert convs == [(10, 8, 3, 1), (8, 16, 3, 2), (16, 16, 3, 1), (16, 32, 3, 2), (32, 32, 3, 1), (32, 64, 3, 2), (64, 64, 3, 1), (8, 12, 1, 1)]
+    # ... and a linear 1x1 output: the volume is an affine map of the last skip sum (no norm, no activation after it)
+    feats = {}
+    net.out.register_forward_hook(lambda mod, inp, out: feats.update(inp=inp[0]))
+    net.eval()
+    with torch.no_grad():
+        y = net(x)
+    torch.testing.assert_close(y, torch.nn.functional.conv3d(feats["inp"], net.out.weight, net.out.bias))
+    assert float(y.min()) < -0.1  # unclipped: a LeakyReLU output would be >= 0.01 * min
     with pytest.raises(ValueError, match="voxels: expected"):
         net(torch.randn(1, 9, 8, 8, 8))
 
@@ -39,6 +50,46 @@ def test_policy_shapes():
         pol(torch.randn(2, 8, 10, 10, 10), torch.randn(2, 4), torch.randn(2, 70, 384))
     with pytest.raises(ValueError, match="model.patch_size"):
         PerceiverIOPolicy(10, 8, 384, 77, 3, 8, 16, 2, 2, 0.1, 72)
+    with pytest.raises(ValueError, match="model.patch_size: expected an odd divisor"):  # even: the p^3 'same' convs
+        PerceiverIOPolicy(10, 8, 384, 77, 2, 8, 16, 2, 2, 0.1, 72)
+
+
+def test_policy_heads_as_the_official_code():
+    """The translation decoder of the official code (C = feature_dim): p^3 conv 2C -> C on the token grid, trilinear x p, p^3 conv
+    C -> C, concatenation with the encoder volume, 3^3 conv 2C -> C, 3^3 conv C -> 1; replicate padding throughout."""
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 2, 2, 0.0, 72)
+    shapes = [(c.in_channels, c.out_channels, c.kernel_size[0], c.padding_mode) for c in (pol.up0.conv0, pol.up0.conv1, pol.final, pol.trans_decoder)]
+    assert shapes == [(16, 8, 5, "replicate"), (8, 8, 5, "replicate"), (16, 8, 3, "replicate"), (8, 1, 3, "replicate")]
+    pol.eval()
+    vol, pr, lang = torch.randn(2, 8, 10, 10, 10), torch.randn(2, 4), torch.randn(2, 77, 384)
+    seen = {}
+    pol.decoder_attn.register_forward_hook(lambda mod, inp, out: seen.update(tokens=out))
+    out = pol(vol, pr, lang)
+    # the same logits written the long way, with torch's own upsampling and convolutions
+    lrelu = lambda x: torch.nn.functional.leaky_relu(x, 0.02)  # noqa: E731
+    t = seen["tokens"][:, 77:].transpose(1, 2).reshape(2, 16, 2, 2, 2)
+    up = lrelu(pol.up0.conv1(torch.nn.functional.interpolate(lrelu(pol.up0.conv0(t)), scale_factor=5, mode="trilinear", align_corners=False)))
+    final = lrelu(pol.final(torch.cat([vol, up], 1)))
+    torch.testing.assert_close(out["trans"], pol.trans_decoder(final).flatten(1), rtol=1e-4, atol=1e-5)
+
+
+def test_upsample_conv_matches_interpolate_then_conv():
+    """upsample_conv (the p^3 conv folded onto the token grid) equals trilinear upsampling then the replicate-padded conv,
+    values and gradients, for several odd p and grid sizes (borders included)."""
+    from mgwarp.models.perceiver import upsample_conv
+
+    torch.manual_seed(0)
+    for p, g in [(5, 3), (3, 4), (7, 2), (1, 3)]:
+        conv = torch.nn.Conv3d(4, 3, p, padding=p // 2, padding_mode="replicate").double()
+        x = torch.randn(2, 4, g, g, g, dtype=torch.float64, requires_grad=True)
+        ref = conv(torch.nn.functional.interpolate(x, scale_factor=p, mode="trilinear", align_corners=False))
+        out = upsample_conv(x, conv)
+        torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+        w = torch.randn_like(out)
+        grads = torch.autograd.grad((out * w).sum(), [x, conv.weight, conv.bias])
+        ref_grads = torch.autograd.grad((ref * w).sum(), [x, conv.weight, conv.bias])
+        for a, b in zip(grads, ref_grads):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
 
 
 def test_regressor_and_deformation_shapes_and_masking():
@@ -144,12 +195,19 @@ def test_spatial_softmax_matches_marginals():
         n = x.shape[2 + axis]
         marg = p.sum(dim=[2 + a for a in range(3) if a != axis])
         ref.append((marg * torch.linspace(-1.0, 1.0, n, dtype=torch.float64)).sum(-1))
-    out = spatial_softmax_3d(x)
+    out = spatial_softmax_3d(x, temperature=1.0)
     assert out.dtype == torch.float64 and out.shape == (2, 9)
     torch.testing.assert_close(out, torch.cat(ref, -1).float().double(), rtol=1e-5, atol=1e-6)
+    # the default is the official temperature, 0.01: softmax(x / 0.01)
+    torch.testing.assert_close(spatial_softmax_3d(x), spatial_softmax_3d(x * 100, temperature=1.0), rtol=1e-4, atol=1e-4)  # fp32 inside
+    assert not torch.allclose(spatial_softmax_3d(x), out, atol=1e-2)
     peak = torch.full((1, 1, 3, 3, 3), -50.0)
     peak[0, 0, 2, 0, 1] = 50.0  # all mass on one voxel: its coordinates exactly
-    torch.testing.assert_close(spatial_softmax_3d(peak), torch.tensor([[1.0, -1.0, 0.0]]))
+    torch.testing.assert_close(spatial_softmax_3d(peak, temperature=1.0), torch.tensor([[1.0, -1.0, 0.0]]))
+    near = torch.zeros(1, 1, 10, 10, 10)
+    near[0, 0, 9, 0, 5] = 0.2  # a 0.2 bump: nearly uniform at temperature 1, a keypoint at 0.01
+    assert float(spatial_softmax_3d(near, temperature=1.0)[0, 0]) < 0.01
+    torch.testing.assert_close(spatial_softmax_3d(near), torch.tensor([[1.0, -1.0, 1 / 9]]), rtol=0, atol=1e-3)
 
 
 def test_top_eigenvectors_match_eigh():
@@ -271,6 +329,55 @@ def test_each_loss_reaches_its_parameters(agent_out):
     assert head[23:].abs().sum() > 0 and head[11:23].abs().sum() == 0  # semantic loss does not touch the colour head
 
 
+def test_action_loss_reaches_every_encoder_and_policy_parameter(agent_out):
+    """Gradient flow through the new heads: L_act gives every parameter of q and of the policy a non-zero gradient (the
+    upsampling convs through the translation logits, the final volume through both heads, the encoder through the skip)."""
+    from mgwarp.training.losses import action_loss
+
+    exp, model, inp, out = agent_out
+    labels = {"trans": torch.tensor([3, 500]), "rot": torch.tensor([[1, 2, 3], [70, 0, 36]]), "grip": torch.tensor([0, 1]), "collide": torch.tensor([1, 0])}
+    model.zero_grad(set_to_none=True)
+    action_loss(out, labels)["act"].backward(retain_graph=True)
+    dead = [f"{part}.{n}" for part in ("encoder", "policy") for n, p in getattr(model, part).named_parameters()
+            if p.grad is None or not torch.isfinite(p.grad).all() or float(p.grad.abs().sum()) == 0]
+    assert dead == []
+    trans_only = torch.autograd.grad(out["trans"].logsumexp(-1).sum(), [model.policy.up0.conv1.weight, model.policy.rot_mlp[0].weight],
+                                     retain_graph=True, allow_unused=True)
+    assert float(trans_only[0].abs().sum()) > 0 and trans_only[1] is None  # the translation logits reach the upsampling convs only
+
+
+def test_old_architecture_checkpoint_is_one_clear_line(tmp_path):
+    """A checkpoint of the previous heads (transposed-conv upsampling, 1x1 final conv, a BN+LeakyReLU encoder output) or of
+    another width fails with one line naming the mismatched keys, not a state-dict traceback."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from mgwarp.training.checkpoint import load_checkpoint, save_checkpoint
+    from mgwarp.training.optim import make_optimizer, make_scheduler
+
+    exp = tiny_exp()
+    model = ManiGaussianAgent(exp, 384)
+    opt = make_optimizer(model.parameters(), exp.optim)
+    path = save_checkpoint(tmp_path, 0, model, opt, make_scheduler(opt, exp.optim, 10), keep=1)
+    tensors = load_file(path)
+    meta = safe_open(path, "pt").metadata()
+    old = {k: v for k, v in tensors.items() if not k.startswith(("model.policy.up0.", "model.policy.trans_decoder.", "model.encoder.out."))}
+    old["model.policy.up.0.weight"] = torch.zeros(16, 8, 5, 5, 5)
+    old["model.policy.trans_head.weight"] = torch.zeros(1, 16, 3, 3, 3)
+    old["model.encoder.out.0.weight"] = torch.zeros(8, 4, 1, 1, 1)
+    save_file(old, tmp_path / "old.safetensors", metadata=meta)
+    with pytest.raises(ValueError, match=r"does not match the model .*missing \['encoder.out.weight'.*unexpected \['encoder.out.0.weight'") as e:
+        load_checkpoint(tmp_path / "old.safetensors", ManiGaussianAgent(exp, 384))
+    assert "\n" not in str(e.value) and "older mgwarp" in str(e.value)
+    wide = dict(tensors)
+    wide["model.policy.final.weight"] = torch.zeros(8, 16, 1, 1, 1)  # same key, other shape: no size-mismatch traceback either
+    save_file(wide, tmp_path / "wide.safetensors", metadata=meta)
+    with pytest.raises(ValueError, match=r"shape \['policy.final.weight \[8, 16, 1, 1, 1\] vs \[8, 16, 3, 3, 3\]'\]") as e:
+        load_checkpoint(tmp_path / "wide.safetensors", ManiGaussianAgent(exp, 384))
+    assert "\n" not in str(e.value)
+    assert load_checkpoint(path, ManiGaussianAgent(exp, 384), restore_rng=False) == 0
+
+
 def test_zero_weight_skips_branch(monkeypatch):
     import mgwarp.render as render
 
@@ -297,24 +404,18 @@ def test_zero_weight_skips_branch(monkeypatch):
     assert calls["deformation"] == 1
 
 
-def test_patch_matmuls_match_convolutions():
-    """The PerceiverIO's patch conv and its transposed conv, run as matmuls, equal torch's convolutions (values and grads)."""
-    from mgwarp.models.perceiver import patchify_tokens, unpatchify_volume
+def test_patch_matmul_matches_convolution():
+    """The PerceiverIO's patch conv, run as a matmul, equals torch's convolution (values and grads)."""
+    from mgwarp.models.perceiver import patchify_tokens
 
     torch.manual_seed(0)
-    conv, deconv = torch.nn.Conv3d(3, 5, 2, 2), torch.nn.ConvTranspose3d(5, 4, 2, 2)
+    conv = torch.nn.Conv3d(3, 5, 2, 2).double()
     x = torch.randn(2, 3, 6, 6, 6, dtype=torch.float64, requires_grad=True)
-    conv, deconv = conv.double(), deconv.double()
     tok = patchify_tokens(x, conv)
-    ref = conv(x)
-    torch.testing.assert_close(tok, ref.flatten(2).transpose(1, 2))
-    vol = unpatchify_volume(tok, deconv, 3)
-    ref_vol = deconv(ref)
-    torch.testing.assert_close(vol, ref_vol)
-    w = torch.randn_like(vol)
-    grads = torch.autograd.grad((vol * w).sum(), [x, conv.weight, deconv.weight, deconv.bias])
-    ref_grads = torch.autograd.grad((ref_vol * w).sum(), [x, conv.weight, deconv.weight, deconv.bias])
+    ref = conv(x).flatten(2).transpose(1, 2)
+    torch.testing.assert_close(tok, ref)
+    w = torch.randn_like(tok)
+    grads = torch.autograd.grad((tok * w).sum(), [x, conv.weight, conv.bias])
+    ref_grads = torch.autograd.grad((ref * w).sum(), [x, conv.weight, conv.bias])
     for a, b in zip(grads, ref_grads):
         torch.testing.assert_close(a, b)
-    deconv.bias = None
-    torch.testing.assert_close(unpatchify_volume(tok, deconv, 3), deconv(ref))

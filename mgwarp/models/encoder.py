@@ -1,8 +1,11 @@
-"""Representation model q: a shallow 3D UNet over the 10-channel voxel grid (GNFactor's, which ManiGaussian reuses).
+"""Representation model q: a shallow 3D UNet over the 10-channel voxel grid (GNFactor's ``MultiLayer3DEncoderShallow``, which
+ManiGaussian reuses).
 
-Stem Conv3d(10 -> c0) at D^3, then one stride-2 Conv3d stage per further entry of ``channels`` (8, 16@D/2, 32@D/4, 64@D/8 for
-[8, 16, 32, 64] at D = 100: 100 -> 50 -> 25 -> 13), transposed convolutions back up with additive skips, and a 1x1 Conv3d to
-``feature_dim`` channels at D^3. Every conv is followed by BatchNorm and LeakyReLU.
+Stem Conv3d(10 -> c0) at D^3, then per further entry of ``channels`` a stride-2 and a stride-1 3^3 conv (8, 16, 16, 32, 32, 64,
+64 channels for [8, 16, 32, 64] at D = 100: 100 -> 50 -> 25 -> 13), transposed convolutions back up with additive skips, each
+conv followed by BatchNorm and LeakyReLU (slope 0.01, InPlaceABN's default in the official code); then a plain 1x1 Conv3d to
+``feature_dim`` channels at D^3, linear as in the official code: the volume feeds the policy, the spatial softmaxes and the
+Gaussian regressor unclipped.
 """
 
 from __future__ import annotations
@@ -13,15 +16,18 @@ from torch import nn
 from mgwarp.kernels.voxelize import NUM_CHANNELS
 
 
-def _block(cin: int, cout: int, stride: int = 1, kernel: int = 3) -> nn.Sequential:
-    return nn.Sequential(nn.Conv3d(cin, cout, kernel, stride, kernel // 2, bias=False), nn.BatchNorm3d(cout), nn.LeakyReLU(0.02, inplace=True))
+SLOPE = 0.01
+
+
+def _block(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout), nn.LeakyReLU(SLOPE, inplace=True))
 
 
 class _Up(nn.Module):
     def __init__(self, cin: int, cout: int):
         super().__init__()
         self.conv = nn.ConvTranspose3d(cin, cout, 3, stride=2, padding=1, bias=False)
-        self.post = nn.Sequential(nn.BatchNorm3d(cout), nn.LeakyReLU(0.02, inplace=True))
+        self.post = nn.Sequential(nn.BatchNorm3d(cout), nn.LeakyReLU(SLOPE, inplace=True))
 
     def forward(self, x: torch.Tensor, size) -> torch.Tensor:
         return self.post(self.conv(x, output_size=list(size)))
@@ -36,9 +42,11 @@ class UNet3D(nn.Module):
             raise ValueError(f"model.feature_dim: expected >= 1, got {feature_dim}")
         self.in_channels = in_channels
         self.stem = _block(in_channels, channels[0])
-        self.down = nn.ModuleList([_block(channels[i - 1], channels[i], stride=2) for i in range(1, len(channels))])
+        self.down = nn.ModuleList(
+            [nn.Sequential(_block(channels[i - 1], channels[i], stride=2), _block(channels[i], channels[i])) for i in range(1, len(channels))]
+        )
         self.up = nn.ModuleList([_Up(channels[i], channels[i - 1]) for i in range(len(channels) - 1, 0, -1)])
-        self.out = _block(channels[0], feature_dim, kernel=1)
+        self.out = nn.Conv3d(channels[0], feature_dim, 1)
         self.feature_dim = feature_dim
 
     def forward(self, voxels: torch.Tensor) -> torch.Tensor:

@@ -6,13 +6,19 @@ proprioception is projected to C and tiled onto every patch token (2C-d tokens),
 cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
 are read back by a decoder cross-attention whose queries are the tokens.
 
-Heads: the patch tokens, reshaped to a (D/patch)^3 volume, are upsampled to D^3 (a learned transposed conv of stride ``patch``, run as a matmul),
-concatenated with the encoder volume and mapped by a 3^3 conv to one translation logit per voxel. Rotation/gripper/collision logits
-come from an MLP (-> 256 -> 128 -> 3*bins + 2 + 2) over pooled features (channel max-pool and 3D spatial-softmax keypoints) of the
-encoder volume, the decoder's token volume and the final volume.
+Heads, as the official ManiGaussian/PerAct code builds them (``Conv3DUpsampleBlock``, ``final``, ``trans_decoder``; C = feature_dim,
+128 in the paper): the decoder's token volume [2C, g^3] goes through a p^3 conv to C (LeakyReLU), trilinear x p upsampling to D^3
+and a p^3 conv (LeakyReLU); that is concatenated with the encoder volume and mapped by a 3^3 conv 2C -> C (LeakyReLU), the final
+volume, and a linear 3^3 conv to one translation logit per voxel. All of them pad by replication, as PerAct's ``Conv3DBlock``. The
+upsample-then-conv pair runs on the token grid (:func:`upsample_conv`: the same numbers, 4.6x fewer multiply-adds). Rotation/gripper/
+collision logits come from an MLP (-> 256 -> 128 -> 3*bins + 2 + 2) over pooled features (channel max-pool and 3D spatial-softmax
+keypoints at temperature 0.01) of the encoder volume, the decoder's token volume and the final volume. Convs and dense layers are
+initialised as PerAct's blocks (Kaiming for LeakyReLU layers, Xavier for linear ones, zero biases).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -21,6 +27,8 @@ from torch import nn
 DIM_HEAD = 64
 CROSS_HEADS = 1
 FF_MULT = 4
+SLOPE = 0.02  # PerAct's LRELU_SLOPE
+TEMPERATURE = 0.01  # the official SpatialSoftmax3D's: at 1, a softmax over 10^6 voxels of O(1) features is nearly uniform
 
 
 class Attention(nn.Module):
@@ -65,13 +73,13 @@ def _coordinate_grid(shape, device) -> torch.Tensor:
     return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
-def spatial_softmax_3d(x: torch.Tensor) -> torch.Tensor:
-    """[B, C, D, H, W] -> [B, 3C] expected (d, h, w) coordinates in [-1, 1] of each channel's softmax over space
+def spatial_softmax_3d(x: torch.Tensor, temperature: float = TEMPERATURE) -> torch.Tensor:
+    """[B, C, D, H, W] -> [B, 3C] expected (d, h, w) coordinates in [-1, 1] of each channel's softmax(x / temperature) over space
     (all d's, then all h's, then all w's). One matmul of the softmax with the voxels' coordinates: a single pass over the
     (large: 2 x 128 x 100^3 at full size) probabilities forward and backward, where summing marginals takes one per axis."""
     B, C = x.shape[:2]
     with torch.autocast(x.device.type, enabled=False):  # fp32 under bf16 autocast too: a mean over 10^6 small weights
-        p = torch.softmax(x.flatten(2).float(), -1)  # [B, C, N]
+        p = torch.softmax(x.flatten(2).float() / temperature, -1)  # [B, C, N]
         e = p @ _coordinate_grid(x.shape[2:], x.device)  # [B, C, 3]
     return e.transpose(1, 2).reshape(B, 3 * C).to(x.dtype)
 
@@ -87,15 +95,60 @@ def patchify_tokens(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     return F.linear(cols, conv.weight.reshape(conv.out_channels, -1), conv.bias)
 
 
-def unpatchify_volume(tokens: torch.Tensor, deconv: nn.ConvTranspose3d, grid: int) -> torch.Tensor:
-    """``deconv`` (kernel = stride = p, no padding) applied to the token volume [B, g^3, C_in] as one matmul: -> [B, C_out, gp, gp, gp].
-    Each token writes its own p^3 block, so the transposed conv is a per-token linear map (see :func:`patchify_tokens`)."""
-    B = tokens.shape[0]
-    p = deconv.kernel_size[0]
-    cout = deconv.out_channels
-    blocks = tokens @ deconv.weight.reshape(deconv.in_channels, cout * p**3)  # [B, g^3, C_out p^3]
-    vol = blocks.reshape(B, grid, grid, grid, cout, p, p, p).permute(0, 4, 1, 5, 2, 6, 3, 7).reshape(B, cout, grid * p, grid * p, grid * p)
-    return vol + deconv.bias.view(1, cout, 1, 1, 1) if deconv.bias is not None else vol
+def _upsample_taps(p: int, device, dtype) -> torch.Tensor:
+    """[p, p, 3]: for output phase r (voxel p*i + r) and conv tap k (voxel p*i + r + k - p//2), the weights of tokens i-1, i, i+1
+    in PyTorch's trilinear x p upsampling (align_corners=False) of the replicate-extended token grid."""
+    P = p // 2
+    A = torch.zeros(p, p, 3, dtype=torch.float64)
+    for r in range(p):
+        for k in range(p):
+            s = (r + k - P + 0.5) / p - 0.5  # source coordinate relative to token i, in (-1, 1) for odd p
+            i0 = math.floor(s)
+            A[r, k, i0 + 1] += 1.0 - (s - i0)
+            A[r, k, i0 + 2] += s - i0
+    return A.to(device=device, dtype=dtype)
+
+
+def upsample_conv(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
+    """``conv`` (p^3 kernel, replicate padding p//2) applied to ``F.interpolate(x, scale_factor=p, mode="trilinear")``, computed
+    on the token grid: x [B, C_in, g, g, g] -> [B, C_out, gp, gp, gp].
+
+    Each output voxel p*i + r reads, through the interpolation, only tokens i-1..i+1 of the replicate-padded grid, with weights
+    that depend on its phase r alone; so the pair is one 3^3 conv from C_in to p^3 * C_out channels on the token grid (the
+    conv's weight folded with the interpolation taps), then a pixel shuffle. At the paper's size (128 -> 128, 20^3 -> 100^3)
+    that is 0.44 instead of 2.05 T multiply-adds per sample; replication padding at D^3 equals replication at the token grid,
+    so the borders match too."""
+    B, _, g = x.shape[:3]
+    p = conv.kernel_size[0]
+    cout = conv.out_channels
+    dt = torch.promote_types(conv.weight.dtype, torch.float32)
+    A = _upsample_taps(p, x.device, dt)
+    with torch.autocast(x.device.type, enabled=False):  # fold in (at least) fp32; the conv below runs at the autocast precision
+        w = torch.einsum("oiabc,rad,sbe,tcf->rstoidef", conv.weight.to(dt), A, A, A).reshape(p**3 * cout, conv.in_channels, 3, 3, 3)
+    bias = conv.bias.repeat(p**3) if conv.bias is not None else None
+    y = F.conv3d(F.pad(x, (1,) * 6, mode="replicate"), w.to(conv.weight.dtype), bias)  # [B, (r1 r2 r3 C_out), g, g, g]
+    return y.view(B, p, p, p, cout, g, g, g).permute(0, 4, 5, 1, 6, 2, 7, 3).reshape(B, cout, g * p, g * p, g * p)
+
+
+class UpsampleConv(nn.Module):
+    """PerAct's ``Conv3DUpsampleBlock``: p^3 conv + LeakyReLU on the token grid, trilinear x p, p^3 conv + LeakyReLU."""
+
+    def __init__(self, cin: int, cout: int, p: int):
+        super().__init__()
+        self.conv0 = nn.Conv3d(cin, cout, p, padding=p // 2, padding_mode="replicate")
+        self.conv1 = nn.Conv3d(cout, cout, p, padding=p // 2, padding_mode="replicate")  # run by upsample_conv
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.leaky_relu(upsample_conv(F.leaky_relu(self.conv0(x), SLOPE), self.conv1), SLOPE, inplace=True)
+
+
+def _init_like_peract(layer: nn.Module, activation: bool) -> None:
+    """PerAct's Conv3DBlock/DenseBlock initialisation: Kaiming-uniform for LeakyReLU layers, Xavier-uniform for linear ones."""
+    if activation:
+        nn.init.kaiming_uniform_(layer.weight, a=SLOPE, nonlinearity="leaky_relu")
+    else:
+        nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
 
 
 def pool_features(x: torch.Tensor) -> torch.Tensor:
@@ -120,8 +173,9 @@ class PerceiverIOPolicy(nn.Module):
         proprio_dim: int = 4,
     ):
         super().__init__()
-        if voxel_size % patch_size:
-            raise ValueError(f"model.patch_size: expected a divisor of model.voxel_size={voxel_size}, got {patch_size}")
+        if voxel_size % patch_size or patch_size % 2 == 0:
+            # odd: the decoder's p^3 convs keep their size with padding p // 2, as in the official code
+            raise ValueError(f"model.patch_size: expected an odd divisor of model.voxel_size={voxel_size}, got {patch_size}")
         for key, v in [("model.num_latents", num_latents), ("model.latent_dim", latent_dim), ("model.attention_heads", heads)]:
             if v < 1:
                 raise ValueError(f"{key}: expected >= 1, got {v}")
@@ -131,9 +185,9 @@ class PerceiverIOPolicy(nn.Module):
         tok = 2 * C
         self.voxel_size, self.patch, self.grid = voxel_size, patch_size, voxel_size // patch_size
         self.language_tokens, self.language_dim, self.rotation_bins = language_tokens, language_dim, rotation_bins
-        # conv modules hold the weights (and checkpoint names); forward runs them as matmuls (patchify_tokens, unpatchify_volume)
-        self.patchify = nn.Sequential(nn.Conv3d(C, C, patch_size, patch_size), nn.LeakyReLU(0.02, inplace=True))
-        self.proprio = nn.Sequential(nn.Linear(proprio_dim, C), nn.LeakyReLU(0.02, inplace=True))
+        # the conv module holds the weights (and checkpoint names); forward runs it as a matmul (patchify_tokens)
+        self.patchify = nn.Sequential(nn.Conv3d(C, C, patch_size, patch_size), nn.LeakyReLU(SLOPE, inplace=True))
+        self.proprio = nn.Sequential(nn.Linear(proprio_dim, C), nn.LeakyReLU(SLOPE, inplace=True))
         self.lang = nn.Linear(language_dim, tok)
         self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok) * 0.02)
         self.latents = nn.Parameter(torch.randn(num_latents, latent_dim) * 0.02)
@@ -143,13 +197,17 @@ class PerceiverIOPolicy(nn.Module):
             [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT, dropout)]) for _ in range(layers)]
         )
         self.decoder_attn = Attention(tok, latent_dim, CROSS_HEADS, DIM_HEAD, 0.0)
-        self.up = nn.Sequential(nn.ConvTranspose3d(tok, C, patch_size, patch_size), nn.LeakyReLU(0.02, inplace=True))
-        self.trans_head = nn.Conv3d(2 * C, 1, 3, padding=1)
-        self.final = nn.Sequential(nn.Conv3d(2 * C, C, 1), nn.LeakyReLU(0.02, inplace=True))
+        self.up0 = UpsampleConv(tok, C, patch_size)
+        self.final = nn.Conv3d(2 * C, C, 3, padding=1, padding_mode="replicate")
+        self.trans_decoder = nn.Conv3d(C, 1, 3, padding=1, padding_mode="replicate")
         pooled = 4 * C + 4 * tok + 4 * C
         self.rot_mlp = nn.Sequential(
-            nn.Linear(pooled, 256), nn.LeakyReLU(0.02, inplace=True), nn.Linear(256, 128), nn.LeakyReLU(0.02, inplace=True), nn.Linear(128, 3 * rotation_bins + 4)
+            nn.Linear(pooled, 256), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(256, 128), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(128, 3 * rotation_bins + 4)
         )
+        for layer in (self.patchify[0], self.proprio[0], self.up0.conv0, self.up0.conv1, self.final, self.rot_mlp[0], self.rot_mlp[2]):
+            _init_like_peract(layer, activation=True)
+        for layer in (self.trans_decoder, self.rot_mlp[4]):
+            _init_like_peract(layer, activation=False)
 
     def forward(self, volume: torch.Tensor, proprio: torch.Tensor, lang: torch.Tensor) -> dict[str, torch.Tensor]:
         """volume [B, C, D^3 grid], proprio [B, 4], lang [B, L, language_dim] -> logits trans [B, D^3], rot [B, 3, bins], grip [B, 2], collide [B, 2]."""
@@ -169,9 +227,8 @@ class PerceiverIOPolicy(nn.Module):
             x = x + ff(x)
         out = self.decoder_attn(tokens, x)[:, self.language_tokens :]  # [B, g^3, 2C]
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
-        u = torch.cat([self.up[1](unpatchify_volume(out, self.up[0], g)), volume], 1)
-        trans = self.trans_head(u).flatten(1)
-        final = self.final(u)
+        final = F.leaky_relu(self.final(torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
+        trans = self.trans_decoder(final).flatten(1)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
         return {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}

@@ -84,9 +84,13 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
     """Restore model (strict), optimizer, scheduler and RNG from ``path``; returns the step it was saved at."""
     tensors, meta = read_checkpoint(path)
     msd = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
-    missing, unexpected = model.load_state_dict(msd, strict=False)
-    if missing or unexpected:
-        raise ValueError(f"{path}: checkpoint does not match the model (missing {missing[:5]}, unexpected {unexpected[:5]}); was it made with another model config?")
+    own = model.state_dict()
+    missing, unexpected = [k for k in own if k not in msd], [k for k in msd if k not in own]
+    shape = [f"{k} {list(v.shape)} vs {list(own[k].shape)}" for k, v in msd.items() if k in own and v.shape != own[k].shape]
+    if missing or unexpected or shape:  # checked here: load_state_dict reports a size mismatch as a multi-line traceback
+        raise ValueError(f"{path}: checkpoint does not match the model (missing {missing[:5]}, unexpected {unexpected[:5]}, shape "
+                         f"{shape[:3]}); was it made with another model config or an older mgwarp architecture?")
+    model.load_state_dict(msd)
     if optimizer is not None:
         sd = _join_optimizer(tensors, json.loads(meta["optimizer"]))
         optimizer.load_state_dict(sd)
