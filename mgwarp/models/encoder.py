@@ -4,8 +4,7 @@ ManiGaussian reuses).
 Stem Conv3d(10 -> c0) at D^3, then per further entry of ``channels`` a stride-2 and a stride-1 3^3 conv (8, 16, 16, 32, 32, 64,
 64 channels for [8, 16, 32, 64] at D = 100: 100 -> 50 -> 25 -> 13), transposed convolutions back up with additive skips, each
 conv followed by BatchNorm and LeakyReLU (slope 0.01, InPlaceABN's default in the official code); then a plain 1x1 Conv3d to
-``feature_dim`` channels at D^3, linear as in the official code: the volume feeds the policy, the spatial softmaxes and the
-Gaussian regressor unclipped.
+``feature_dim`` channels at D^3, linear (no norm, no activation) as in the official code.
 """
 
 from __future__ import annotations

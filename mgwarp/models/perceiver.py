@@ -1,6 +1,8 @@
 """Action decoder: PerAct's PerceiverIO over voxel-patch tokens, language tokens and proprioception.
 
-Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d, run as a matmul (C channels, (D/patch)^3 tokens), the
+Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d, run as a matmul (C channels, (D/patch)^3 tokens;
+unpadded, unlike the official conv, so that every voxel reaches a token and the upsampling puts each token back at its patch's centre:
+docs/benchmarks.md), the
 proprioception is projected to C and tiled onto every patch token (2C-d tokens), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
 cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
@@ -18,6 +20,7 @@ initialised as PerAct's blocks (Kaiming for LeakyReLU layers, Xavier for linear 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -95,18 +98,24 @@ def patchify_tokens(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     return F.linear(cols, conv.weight.reshape(conv.out_channels, -1), conv.bias)
 
 
-def _upsample_taps(p: int, device, dtype) -> torch.Tensor:
-    """[p, p, 3]: for output phase r (voxel p*i + r) and conv tap k (voxel p*i + r + k - p//2), the weights of tokens i-1, i, i+1
-    in PyTorch's trilinear x p upsampling (align_corners=False) of the replicate-extended token grid."""
+@functools.lru_cache(maxsize=None)
+def _upsample_taps(p: int) -> tuple:
+    """[p][p][3]: for output phase r (voxel p*i + r) and conv tap k (voxel p*i + r + k - p//2), the weights of tokens i-1, i, i+1
+    in PyTorch's trilinear x p upsampling (align_corners=False) of the replicate-extended token grid. Plain Python numbers: a
+    constant under torch.compile."""
     P = p // 2
-    A = torch.zeros(p, p, 3, dtype=torch.float64)
+    taps = []
     for r in range(p):
+        row = []
         for k in range(p):
             s = (r + k - P + 0.5) / p - 0.5  # source coordinate relative to token i, in (-1, 1) for odd p
             i0 = math.floor(s)
-            A[r, k, i0 + 1] += 1.0 - (s - i0)
-            A[r, k, i0 + 2] += s - i0
-    return A.to(device=device, dtype=dtype)
+            w = [0.0, 0.0, 0.0]
+            w[i0 + 1] += 1.0 - (s - i0)
+            w[i0 + 2] += s - i0
+            row.append(tuple(w))
+        taps.append(tuple(row))
+    return tuple(taps)
 
 
 def upsample_conv(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
@@ -122,7 +131,7 @@ def upsample_conv(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     p = conv.kernel_size[0]
     cout = conv.out_channels
     dt = torch.promote_types(conv.weight.dtype, torch.float32)
-    A = _upsample_taps(p, x.device, dt)
+    A = torch.tensor(_upsample_taps(p), dtype=dt, device=x.device)
     with torch.autocast(x.device.type, enabled=False):  # fold in (at least) fp32; the conv below runs at the autocast precision
         w = torch.einsum("oiabc,rad,sbe,tcf->rstoidef", conv.weight.to(dt), A, A, A).reshape(p**3 * cout, conv.in_channels, 3, 3, 3)
     bias = conv.bias.repeat(p**3) if conv.bias is not None else None
