@@ -6,6 +6,7 @@ tasks: [close_jar, open_drawer, sweep_to_dustpan, meat_off_grill, turn_tap, slid
 data:
   root: data
   train_episodes: 20          # demos per task
+  val_episodes: 2             # per task, the train split's next 2 demos: validation only (not in the paper; never trained on)
   test_episodes: 25           # eval episodes per task
   image_size: 128            # 16,384 Gaussians: one per front pixel
   input_cameras: [front]      # single front RGB-D view
@@ -54,6 +55,7 @@ train:
   checkpoint_every: 10000
   keep_checkpoints: 3
   log_every: 100
+  val_every: 1000             # validation pass on data.val_episodes' keyframes (and at the end); picks the `best` checkpoint
   preview_every: 1000
   workers: 2
   precision: fp32  # fp32 | tf32 | bf16 (CUDA)

@@ -6,6 +6,7 @@ tasks: [open_drawer, slide_block]
 data:
   root: data/quick
   train_episodes: 2
+  val_episodes: 1            # per task: episode_0002, held out of training (validation, `best` checkpoint)
   test_episodes: 2
   image_size: 64             # 4,096 Gaussians (one per front pixel)
   supervision_views: 4
@@ -28,6 +29,7 @@ train:
   dyna_warmup: 40
   checkpoint_every: 40
   log_every: 10
+  val_every: 40
   preview_every: 40
   workers: 0
 eval:

@@ -43,6 +43,7 @@ class ConfigError(ValueError):
 class DataConfig:
     root: str = "data"  # demos live in <root>/<split>/<task>/episode_XXXX.h5
     train_episodes: int = 20  # demos per task for training
+    val_episodes: int = 2  # per task, the train split's next demos after train_episodes: validation only, never trained on
     test_episodes: int = 25  # stored test episodes per task for evaluation
     image_size: int = 128  # every camera renders image_size x image_size
     input_cameras: list[str] = field(default_factory=lambda: ["front"])
@@ -112,6 +113,7 @@ class TrainConfig:
     checkpoint_every: int = 10000
     keep_checkpoints: int = 3
     log_every: int = 100
+    val_every: int = 1000  # validation pass (data.val_episodes' keyframes) every N steps and at the end; 0: none
     preview_every: int = 1000
     workers: int = 2  # dataloader workers
     precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
@@ -307,6 +309,9 @@ def validate(exp: Experiment) -> None:
     ]:
         if v < 1:
             raise ConfigError(f"{key}: expected an integer >= 1, got {v}")
+    for key, v in [("data.val_episodes", exp.data.val_episodes), ("train.val_every", exp.train.val_every)]:
+        if v < 0:
+            raise ConfigError(f"{key}: expected an integer >= 0 (0: no validation), got {v}")
     for key, v in [("data.batch_worlds", exp.data.batch_worlds), ("eval.batch_worlds", exp.eval.batch_worlds)]:
         if v < 0:
             raise ConfigError(f"{key}: expected 0 (no batched worlds) or a positive number of worlds, got {v}")

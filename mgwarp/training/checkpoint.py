@@ -1,6 +1,7 @@
 """Checkpoints: one safetensors file per save (model, optimizer and RNG tensors; step, scheduler and optimizer scalars as JSON
 metadata), written atomically (temporary name + rename). ``<run>/checkpoints/step_XXXXXXX.safetensors`` keeps the last K;
-``last.safetensors`` is always the newest. Nothing is pickled.
+``last.safetensors`` is always the newest; ``best.safetensors`` (written by validation, :func:`save_best`) is the step that
+scored best on the validation demos, its scores in the metadata key ``val``. Nothing is pickled.
 """
 
 from __future__ import annotations
@@ -40,9 +41,7 @@ def _join_optimizer(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
     return {"state": state, "param_groups": meta["param_groups"]}
 
 
-def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, optimizer, scheduler, keep: int) -> Path:
-    """Write step_<step> and last; drop step files beyond the newest ``keep``."""
-    ckdir = Path(run_dir) / "checkpoints"
+def _blob(step: int, model: torch.nn.Module, optimizer, scheduler, extra_meta: dict | None = None) -> bytes:
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     opt_t, opt_meta = _split_optimizer(optimizer.state_dict())
     tensors.update({k: v.detach().cpu().contiguous() for k, v in opt_t.items()})
@@ -55,8 +54,15 @@ def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, opti
         "step": str(step),
         "optimizer": json.dumps(opt_meta),
         "scheduler": json.dumps(scheduler.state_dict()),
+        **(extra_meta or {}),
     }
-    blob = st_save(tensors, metadata=meta)
+    return st_save(tensors, metadata=meta)
+
+
+def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, optimizer, scheduler, keep: int) -> Path:
+    """Write step_<step> and last; drop step files beyond the newest ``keep``."""
+    ckdir = Path(run_dir) / "checkpoints"
+    blob = _blob(step, model, optimizer, scheduler)
     path = ckdir / f"step_{step:07d}.safetensors"
     atomic_write_bytes(path, blob)
     atomic_write_bytes(ckdir / "last.safetensors", blob)
@@ -64,6 +70,22 @@ def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, opti
     for old in steps[: max(0, len(steps) - max(1, keep))]:
         old.unlink(missing_ok=True)
     return path
+
+
+def save_best(run_dir: str | Path, step: int, model: torch.nn.Module, optimizer, scheduler, val: dict) -> Path:
+    """Write ``best.safetensors`` (a complete checkpoint) with the validation scores ``val`` in its metadata."""
+    path = Path(run_dir) / "checkpoints" / "best.safetensors"
+    atomic_write_bytes(path, _blob(step, model, optimizer, scheduler, {"val": json.dumps(val)}))
+    return path
+
+
+def read_best(run_dir: str | Path) -> tuple[int, dict] | None:
+    """(step, validation scores) of the run's best checkpoint, or None when it has none."""
+    path = Path(run_dir) / "checkpoints" / "best.safetensors"
+    if not path.is_file():
+        return None
+    _, meta = read_checkpoint(path)
+    return int(meta["step"]), json.loads(meta.get("val", "{}"))
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:

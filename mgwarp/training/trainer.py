@@ -59,12 +59,14 @@ from mgwarp.models.semantic import TeacherCache, make_teacher
 from .actions import encode_action
 from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from . import distributed
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, read_best, save_best, save_checkpoint
 from .losses import total_loss
+from .metrics import ACCURACY_TERMS, action_accuracy
 from .optim import make_optimizer, make_scheduler
 from .timing import NO_TIMER, StageTimer
+from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line, validation_enabled
 
-LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna"]
+LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna", *ACCURACY_TERMS]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -95,8 +97,9 @@ class FrozenEncoders:
 
 
 def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER,
-                  skip_actions=()):
-    """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled.
+                  skip_actions=(), augment: bool = True):
+    """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled (and
+    ``augment``: validation passes False).
 
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
@@ -120,14 +123,15 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
                 invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev, None).float() / 127.5 - 1.0,
             ))
         aug = exp.train.augment
+        augment = augment and aug.enabled
         rng = np.random.default_rng([exp.train.seed, step, 1])
-        if aug.enabled:
+        if augment:
             for a in skip_actions:
                 sample_transform(rng, np.asarray(a)[:3], exp.data.bounds, aug)
         points, extra_points, actions, cur_vm, next_vm = [], [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
-            T = sample_transform(rng, a[:3], exp.data.bounds, aug) if aug.enabled else np.eye(4)
+            T = sample_transform(rng, a[:3], exp.data.bounds, aug) if augment else np.eye(4)
             points.append(transform_points(lifted.points[b], T))
             if extra:
                 extra_points.append(torch.cat([transform_points(x.points[b], T) for x in extra]))
@@ -175,7 +179,7 @@ class _Logs:
 
     def __init__(self, run_dir: Path, resume_step: int | None):
         self.path = run_dir / "metrics.csv"
-        self.fields = ["step", "lr", *LOG_TERMS, "it_per_s", "wall_s"]
+        self.fields = ["step", "lr", *LOG_TERMS, "it_per_s", "wall_s", *(f"val_{k}" for k in VAL_COLUMNS)]
         rows = []
         if resume_step is not None and self.path.is_file():
             with open(self.path, newline="") as f:
@@ -199,6 +203,9 @@ class _Logs:
             for k in ["lr", *LOG_TERMS, "it_per_s"]:
                 if row.get(k, "") != "":
                     self.tb.add_scalar(f"train/{k}", float(row[k]), int(row["step"]))
+            for k in VAL_COLUMNS:
+                if row.get(f"val_{k}", "") not in ("", "nan"):
+                    self.tb.add_scalar(f"val/{k}", float(row[f"val_{k}"]), int(row["step"]))
             self.tb.flush()
 
     def close(self) -> None:
@@ -225,9 +232,17 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
             # process-wide switch; "fp32" leaves matmuls in full fp32 (convolutions use cuDNN's TF32 default either way)
             torch.backends.cuda.matmul.allow_tf32 = t.precision == "tf32"
-        episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
+        if t.val_every < 0:
+            raise ValueError(f"train.val_every: expected >= 0 (0: no validation), got {t.val_every}")
+        val_episodes = None
+        if validation_enabled(exp):  # the train split's next data.val_episodes demos, never in self.dataset
+            episodes, val_episodes = split_train_val(exp)
+        else:
+            episodes = find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
         self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size, exp.data.input_cameras)
         self.frozen = FrozenEncoders(exp, self.device)
+        # rank 0 alone validates (it writes the best checkpoint); validation runs the unwrapped module in eval mode
+        self.validator = Validator(exp, val_episodes, self.frozen, self.device) if val_episodes and self.dist.is_main else None
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
         if t.compile:
@@ -251,6 +266,12 @@ class Trainer:
                 find_unused_parameters=self.find_unused,
             )
         self.sampler: StepSampler | None = None
+        self.best: tuple[int, tuple] | None = None  # (step, score) of checkpoints/best.safetensors
+        if resume and self.validator is not None:
+            prev = read_best(self.run_dir)
+            if prev is not None and prev[0] <= self.step and "acc_action" in prev[1]:  # a best past the checkpoint is of a lost future
+                self.best = (prev[0], score(prev[1]))
+        self.last_val: dict | None = None
         self.timer = StageTimer(self.device)
         self.console = console
         self._stop = False
@@ -278,6 +299,7 @@ class Trainer:
         with timer("optimizer"):
             self.optimizer.step()
             self.scheduler.step()
+        terms.update(action_accuracy(out, labels, exp.data.bounds))
         self._last = (inputs, targets, out)
         # Detached device scalars: reading them here would be a host sync per step and keep the GPU's queue empty while
         # the next batch is prepared. run() reads them at its log steps (read_terms), where a non-finite loss is raised.
@@ -350,6 +372,22 @@ class Trainer:
         sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs])
         return save_png(self.run_dir / "previews" / f"step_{step:07d}.png", sheet)
 
+    # ------------------------------------------------------------------------------------------------------ validation
+    def validate(self, step: int, console=None) -> dict:
+        """A validation pass (:mod:`mgwarp.training.validation`) after ``step``; writes ``best`` when it scores best so far."""
+        m = self.validator.run(self.model, loss_weights(self.exp, step))
+        s = score(m)
+        is_best = self.best is None or s > self.best[1]
+        if is_best:
+            keep = {k: m[k] for k in VAL_COLUMNS} | {"per_task": m["per_task"]}
+            save_best(self.run_dir, step, self.model, self.optimizer, self.scheduler, keep)
+            self.best = (step, s)
+        m["best"] = is_best
+        self.last_val = m
+        if console is not None:
+            console.print(summary_line(step, m, is_best), soft_wrap=True)
+        return m
+
     # ------------------------------------------------------------------------------------------------------ the loop
     def _on_sigint(self, signum, frame):
         if self._stop:
@@ -399,6 +437,12 @@ class Trainer:
                     saving = main and (done % t.checkpoint_every == 0 or done == total)
                     if done % t.log_every == 0 or done == total or saving or self._stop:
                         drain()  # before any checkpoint: none is written after a non-finite loss
+                    val = None
+                    if self.validator is not None and (done % t.val_every == 0 or done == total):
+                        t_val = time.perf_counter()
+                        val = self.validate(done, progress.console)
+                        t_interval += time.perf_counter() - t_val  # it/s counts training steps only
+                        val = {f"val_{k}": f"{val[k]:.6g}" for k in VAL_COLUMNS}
                     if done % t.log_every == 0 or done == total:
                         now = time.perf_counter()
                         n = len(interval["loss"])
@@ -409,10 +453,13 @@ class Trainer:
                         if main:
                             row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now - t_start:.3f}"}  # since this process began training
                             row.update({k: f"{v:.6g}" for k, v in means.items()})
-                            logs.write(row)
+                            logs.write(row | (val or {}))
                         shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
+                        shown += f" action acc={100 * means['acc_action']:.0f}%"
                         progress.update(bar, rate=f"{it_s:.2f} it/s", terms=shown)
                         interval, t_interval = {}, now
+                    elif val is not None:
+                        logs.write({"step": done, **val})
                     progress.update(bar, completed=done)
                     if main and done % t.preview_every == 0:
                         self.preview(done)
@@ -434,7 +481,8 @@ class Trainer:
                 signal.signal(signal.SIGINT, old)
             if logs is not None:
                 logs.close()
-        return {"status": status, "step": self.step, "it_per_s": it_s, "run_dir": str(self.run_dir)}
+        return {"status": status, "step": self.step, "it_per_s": it_s, "run_dir": str(self.run_dir), "val": self.last_val,
+                "best_step": self.best[0] if self.best else None}
 
 
 def all_parameters_used(exp: Experiment, step: int) -> bool:

@@ -1,0 +1,84 @@
+"""Per-head accuracies of the policy's predicted action against its labels, and PSNR of renders: what ``mg train`` logs to
+show learning (training batches and validation passes alike).
+
+For a batch of logits and the labels of :func:`~mgwarp.training.actions.encode_action` (each a batch mean in [0, 1]):
+
+- ``acc_trans``: the argmax voxel is the label's voxel; ``acc_trans_1vox``: it is within one voxel on every axis (the 27
+  voxels around the label's); ``acc_trans_2cm``: the two voxels' centres are at most 2 cm apart (Euclidean; per axis the
+  voxel pitch of ``bounds``, so at 100^3 over 1 m, 1 cm voxels, this is about two voxels, at coarse grids only exact);
+- ``acc_rot_x|y|z``: that Euler axis's argmax bin is the label's; ``acc_rot_x|y|z_1bin``: within +-1 bin, circularly (bin 0 and
+  the last bin are neighbours: -180 and +175 degrees at 5 degrees per bin);
+- ``acc_grip``, ``acc_collide``: the two-class heads' argmax is the label;
+- ``acc_action``: the whole action is right to within what execution tolerates: translation within one voxel, every rotation
+  axis within +-1 bin and the gripper exact (ignore-collisions is left out: it changes the motion planner's path, not the goal).
+  Validation picks the ``best`` checkpoint by it.
+
+Everything stays on the logits' device (no host sync); the trainer reads the values at its log steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+ACCURACY_TERMS = [
+    "acc_trans", "acc_trans_1vox", "acc_trans_2cm",
+    "acc_rot_x", "acc_rot_y", "acc_rot_z", "acc_rot_x_1bin", "acc_rot_y_1bin", "acc_rot_z_1bin",
+    "acc_grip", "acc_collide", "acc_action",
+]
+AXES = "xyz"
+
+
+def _voxel_index(flat: torch.Tensor, D: int) -> torch.Tensor:
+    """Flat translation classes [B] -> (ix, iy, iz) [B, 3], the layout of :func:`~mgwarp.training.actions.encode_action`."""
+    return torch.stack([flat // (D * D), (flat // D) % D, flat % D], -1)
+
+
+@torch.no_grad()
+def action_accuracy(out: dict, labels: dict, bounds, reduce: bool = True) -> dict[str, torch.Tensor]:
+    """Batch-mean accuracies (0-dim float tensors; per sample [B] with ``reduce=False``) of the logits in ``out`` against
+    ``labels`` (see the module docstring)."""
+    trans = out["trans"].detach().reshape(out["trans"].shape[0], -1)
+    B, N = trans.shape
+    D = round(N ** (1 / 3))
+    if D**3 != N:
+        raise ValueError(f"trans logits: expected D^3 classes, got {N}")
+    pitch = (torch.as_tensor(np.asarray(bounds[3:], np.float64) - np.asarray(bounds[:3], np.float64)) / D).float()
+    pred_i, true_i = _voxel_index(trans.argmax(1), D), _voxel_index(labels["trans"], D)
+    dv = (pred_i - true_i).abs()
+    dist = ((pred_i - true_i).float() * pitch.to(trans.device)).norm(dim=-1)
+    res: dict[str, torch.Tensor] = {}
+    res["acc_trans"] = (dv.amax(-1) == 0).float()
+    one_vox = dv.amax(-1) <= 1
+    res["acc_trans_1vox"] = one_vox.float()
+    res["acc_trans_2cm"] = (dist <= 0.02 + 1e-6).float()
+    rot = out["rot"].detach()
+    bins = rot.shape[-1]
+    rot_ok = torch.ones(B, dtype=torch.bool, device=trans.device)
+    for i, ax in enumerate(AXES):
+        d = (rot[:, i].argmax(-1) - labels["rot"][:, i]).abs()
+        d = torch.minimum(d, bins - d)  # circular: the first and last bins are neighbours
+        res[f"acc_rot_{ax}"] = (d == 0).float()
+        res[f"acc_rot_{ax}_1bin"] = (d <= 1).float()
+        rot_ok &= d <= 1
+    grip_ok = out["grip"].detach().argmax(-1) == labels["grip"]
+    res["acc_grip"] = grip_ok.float()
+    res["acc_collide"] = (out["collide"].detach().argmax(-1) == labels["collide"]).float()
+    res["acc_action"] = (one_vox & rot_ok & grip_ok).float()
+    return {k: v.mean() for k, v in res.items()} if reduce else res
+
+
+def per_sample_psnr(render: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """PSNR (dB) per sample of renders [B, H, W, 3] (clipped to [0, 1]) against targets [B, H, W, 3] in [0, 1]; 100 dB for an
+    exact match (as :func:`mgwarp.evaluation.render.psnr`)."""
+    mse = ((render.detach().float().clamp(0, 1) - target.float()) ** 2).flatten(1).mean(1)
+    return torch.where(mse < 1e-10, torch.full_like(mse, 100.0), -10.0 * torch.log10(mse.clamp(min=1e-10)))
+
+
+def fmt_pct(x: float) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.0f}%"
+
+
+__all__ = ["ACCURACY_TERMS", "action_accuracy", "fmt_pct", "per_sample_psnr"]
