@@ -56,6 +56,7 @@ def main():
     exp = load_experiment(a.config, a.overrides + [
         f"data.root={tmp / 'data'}", f"run_root={tmp / 'runs'}", "data.train_episodes=1", f"train.steps={a.train_steps}",
         f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"data.test_episodes={a.episodes}", "train.workers=0",
+        "data.val_episodes=0",
     ])
     run = create_run_dir(exp, ["bench/eval.py"])
     Trainer(exp, run).run()

@@ -49,7 +49,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="mgwarp-bench-"))
     base = load_experiment(a.config, a.overrides)
     extra = [f"run_root={tmp / 'runs'}", "train.dyna_warmup=0", "train.checkpoint_every=1000000", "train.preview_every=1000000",
-             "train.log_every=1000000"]
+             "train.log_every=1000000", "data.val_episodes=0"]  # steps only: no validation passes
     if a.device:
         extra.append(f"device={a.device}")
     if a.precision:

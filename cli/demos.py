@@ -30,7 +30,8 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
 def generate_demos(
     config: Path = typer.Option(None, "--config", help="Experiment YAML; its data and tasks sections give the defaults below."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated task names, or 'all'."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task."),
+    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: data.test_episodes for test; for train "
+                                 "data.train_episodes + data.val_episodes, the validation demos mg train holds out)."),
     split: str = typer.Option("train", "--split", help="train or test."),
     out: Path = typer.Option(None, "--out", help="Dataset root directory."),
     seed: int = typer.Option(None, "--seed", help="Base seed (default data.seed for train, eval.seed for test); episode k of a task uses a seed derived from it and the split."),
@@ -56,7 +57,9 @@ def generate_demos(
             raise ValueError(f"--tasks: the experiment's tasks {exp.tasks} include none built so far ({', '.join(available)})")
     else:
         task_names = _parse_tasks(tasks, available)
-    n = episodes if episodes is not None else (d.train_episodes if split == "train" else d.test_episodes)
+    from mgwarp.config import train_split_episodes
+
+    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else d.test_episodes)  # + validation demos
     root = Path(out) if out is not None else Path(d.root)
     base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
     nw = workers if workers is not None else d.workers  # generate() validates these before any work

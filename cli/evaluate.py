@@ -10,7 +10,8 @@ from ._common import guarded
 
 
 def register(app: typer.Typer) -> None:
-    app.command("eval", help="Run a trained policy closed-loop in Newton on the stored test episodes; write success tables.")(evaluate)
+    app.command("eval", help="Run a trained policy closed-loop in Newton on the stored test episodes (or, --split train, on its "
+                "own training demos' episodes); write success tables.")(evaluate)
     app.command("ablate", help="Train and evaluate the loss variants of the paper's Table 2 and print the table.")(ablate)
     app.command("render", help="Ground truth | current render | predicted future render for keyframes of a demo, with PSNR.")(render)
 
@@ -18,9 +19,12 @@ def register(app: typer.Typer) -> None:
 @guarded("eval")
 def evaluate(
     run: Path = typer.Argument(..., help="Run directory written by mg train."),
-    ckpt: str = typer.Option("last", "--ckpt", help="last, best, or a step number."),
+    ckpt: str = typer.Option("last", "--ckpt", help="last, best (best validation pass), or a step number."),
+    split: str = typer.Option("test", "--split", help="test: the stored test episodes; train: the training demos' own (variation, "
+                              "seed) episodes; val: the held-out validation demos' (data.val_episodes). Results in eval/CKPT "
+                              "(test) or eval/CKPT-SPLIT."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated tasks (default: the run's tasks)."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: the config's eval.episodes)."),
+    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test, every demo for train/val)."),
     max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps)."),
     seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed); a new seed builds its own test split."),
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
@@ -44,8 +48,8 @@ def evaluate(
         tid = bar.add_task("eval", total=None)
         summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
                                     progress=lambda done, total: bar.update(tid, completed=done, total=total),
-                                    batch_worlds=batch_worlds)
-    table = Table(title=f"success (%) — {run_dir} @ step {summary['checkpoint_step']}")
+                                    batch_worlds=batch_worlds, split=split)
+    table = Table(title=f"success (%) — {run_dir} @ step {summary['checkpoint_step']}, {split} episodes")
     table.add_column("task")
     table.add_column("success %", justify="right")
     for t, v in summary["tasks"].items():

@@ -29,7 +29,9 @@ def ensure_demos(exp) -> None:
     from mgwarp.tasks.demos import ensure_demos as make_missing
 
     make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr))
-    find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
+    from mgwarp.config import train_split_episodes
+
+    find_episodes(exp.data.root, "train", exp.tasks, train_split_episodes(exp))  # training + validation demos
 
 
 @guarded("train")
@@ -74,6 +76,7 @@ def train(
             ensure_demos(exp)
         distributed.barrier(info)  # the other ranks wait for demos rank 0 may be generating
 
+        from mgwarp.data.dataset import sampling_summary
         from mgwarp.training.trainer import Trainer
 
         if resume is None:
@@ -83,6 +86,14 @@ def train(
         if info.is_main:
             procs = f" x {info.world_size} processes (DDP, {'NCCL' if device.type == 'cuda' else 'gloo'})" if info.enabled else ""
             print(f"mg train: run {run} on {trainer.device}{procs}, step {trainer.step} of {exp.train.steps}, {len(trainer.dataset)} samples",
+                  file=sys.stderr)
+            for line in sampling_summary(trainer.dataset, exp.train.batch_size, exp.train.steps, info.world_size):
+                print(f"mg train: {line}", file=sys.stderr)
+            v = trainer.validator
+            print("mg train: " + (f"validation every {exp.train.val_every} steps on {len(v)} keyframe samples of {exp.data.val_episodes} "
+                                  f"held-out demo(s) per task (train split episodes {exp.data.train_episodes}.."
+                                  f"{exp.data.train_episodes + exp.data.val_episodes - 1}); checkpoints/best.safetensors is the best"
+                                  if v is not None else "no validation (train.val_every or data.val_episodes is 0): --ckpt best is the last"),
                   file=sys.stderr)
         summary = trainer.run()
     finally:

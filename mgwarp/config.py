@@ -341,6 +341,16 @@ def load_experiment(path: str | Path | None = None, overrides: list[str] | None 
     return exp
 
 
+def validation_enabled(exp: Experiment) -> bool:
+    """Whether training runs validation passes: ``train.val_every`` > 0 and ``data.val_episodes`` > 0."""
+    return exp.train.val_every > 0 and exp.data.val_episodes > 0
+
+
+def train_split_episodes(exp: Experiment) -> int:
+    """Episodes per task the train split must hold: the training demos, then the validation demos (when validating)."""
+    return exp.data.train_episodes + (exp.data.val_episodes if validation_enabled(exp) else 0)
+
+
 def to_dict(exp: Experiment) -> dict:
     return dataclasses.asdict(exp)
 

@@ -335,15 +335,17 @@ def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) ->
 
 def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int | None = None, log=print) -> None:
     """Produce the experiment's missing demos of ``split`` with the same code as ``mg generate-demos --config EXP``
-    (base seed ``data.seed`` for train, ``eval.seed`` for test).
+    (base seed ``data.seed`` for train, ``eval.seed`` for test). The train split's count includes the validation demos.
 
     Stages that need demos call this, so one experiment file runs end to end on a fresh checkout. ``data.batch_worlds``
     0: CPU processes (``data.workers``); K > 0: batches of K mujoco_warp worlds on the experiment's ``device`` (auto: CUDA
     when Warp sees it, else Warp's CPU device), as ``mg generate-demos --batch-worlds K --batch-device DEVICE``.
     """
+    from mgwarp.config import train_split_episodes
+
     d = exp.data
     tasks = tasks or exp.tasks
-    n = episodes if episodes is not None else (d.train_episodes if split == "train" else d.test_episodes)
+    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else d.test_episodes)
     root = Path(d.root)
     todo = missing_episodes(root, split, tasks, n)
     if not todo:

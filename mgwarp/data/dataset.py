@@ -255,6 +255,22 @@ class StepSampler(torch.utils.data.Sampler):
             yield self.batch(s)
 
 
+def sampling_summary(ds: DemoDataset, batch_size: int, steps: int, world_size: int = 1) -> list[str]:
+    """What :class:`StepSampler` will show each task: its training samples and how often each is drawn (``mg train`` prints
+    this at start). A task is drawn uniformly, so it gets 1/T of every batch whatever its sample count; an *epoch* is
+    ``len(ds)`` draws (as many as there are samples). A task with many samples sees each of them less often."""
+    T, B = len(ds.tasks), batch_size * world_size
+    demos = {t: len({ds.samples[i].episode for i in ids}) for t, ids in zip(ds.tasks, ds.task_samples)}
+    N = len(ds)
+    lines = ["training samples per task: " + ", ".join(f"{t} {len(ids)} ({demos[t]} demos)" for t, ids in zip(ds.tasks, ds.task_samples))
+             + f"; {N} in all"]
+    per_epoch = ", ".join(f"{t} {N / (T * len(ids)):.2f}" for t, ids in zip(ds.tasks, ds.task_samples))
+    per_run = ", ".join(f"{t} {steps * B / (T * len(ids)):.1f}" for t, ids in zip(ds.tasks, ds.task_samples))
+    lines.append(f"sampling: each task 1/{T} of every batch; an epoch ({N} samples drawn) is {N / B:.1f} steps of batch {B}; "
+                 f"times each sample is seen per epoch: {per_epoch}; over {steps} steps: {per_run}")
+    return lines
+
+
 def collate(items: list[dict]) -> dict:
     out = {}
     for k in items[0]:

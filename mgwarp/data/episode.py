@@ -93,6 +93,12 @@ def mm_to_depth(mm: np.ndarray) -> np.ndarray:
     return np.asarray(mm, dtype=np.float32) / np.float32(DEPTH_SCALE)
 
 
+def as_stored_depth(depth: np.ndarray) -> np.ndarray:
+    """Metres -> the metres a stored episode gives back (millimetre rounding, invalid depths 0): what training reads, so
+    closed-loop evaluation feeds the policy the same quantization (a policy fitted to demos can hinge on 0.5 mm)."""
+    return mm_to_depth(depth_to_mm(depth))
+
+
 def validate(ep: Episode) -> None:
     """Raise ValueError naming the field when shapes or values are inconsistent."""
     T = ep.num_frames

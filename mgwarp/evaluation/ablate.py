@@ -100,8 +100,10 @@ def demos_missing(exp: Experiment) -> bool:
     """Whether :func:`prepare_demos` has anything to make (only looks for the files)."""
     from mgwarp.tasks.demos import missing_episodes
 
-    root, d = Path(exp.data.root), exp.data
-    return bool(missing_episodes(root, "train", exp.tasks, d.train_episodes) + missing_episodes(root, "test", exp.tasks, exp.eval.episodes))
+    from mgwarp.config import train_split_episodes
+
+    root = Path(exp.data.root)
+    return bool(missing_episodes(root, "train", exp.tasks, train_split_episodes(exp)) + missing_episodes(root, "test", exp.tasks, exp.eval.episodes))
 
 
 def run_variant(job: VariantJob) -> dict:

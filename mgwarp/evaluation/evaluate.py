@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import Experiment, load_experiment
+from ..config import Experiment, load_experiment, validation_enabled
 from ..data.dataset import camera_order
 from ..io import atomic_write_text
 from . import tables
@@ -71,6 +71,36 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
     return specs
 
 
+SPLITS = ("test", "train", "val")
+
+
+def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, split: str = "test") -> list[EpisodeSpec]:
+    """The episodes ``mg eval --split`` runs: ``test`` the stored test episodes (:func:`stored_test_episodes`); ``train`` the
+    training demos' own (variation, seed), episodes 0 .. data.train_episodes-1 of the train split (can the policy do what it
+    was shown?); ``val`` the held-out validation demos', the next data.val_episodes. ``episodes`` caps the count per task
+    (None: all of that split's). The train and val demos must exist (the run trained on them)."""
+    import h5py
+
+    from ..data.dataset import find_episodes
+
+    if split not in SPLITS:
+        raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
+    if split == "test":
+        return stored_test_episodes(exp, tasks, episodes if episodes is not None else exp.eval.episodes)
+    n, m = exp.data.train_episodes, exp.data.val_episodes
+    lo, hi = (0, n) if split == "train" else (n, n + m)
+    if hi == lo:
+        raise ValueError("--split val: the run has no validation demos (data.val_episodes=0)")
+    hi = min(hi, lo + episodes) if episodes is not None else hi
+    files = find_episodes(exp.data.root, "train", tasks, hi)
+    specs = []
+    for t in tasks:
+        for i, p in enumerate(files[t][lo:hi], start=lo):
+            with h5py.File(p, "r") as f:
+                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+    return specs
+
+
 # ------------------------------------------------------------------------------------------------ the policy
 
 
@@ -89,7 +119,7 @@ class Policy:
 
         self.exp = load_experiment(run_dir / "config.yaml")
         self.device = resolve_device(device)
-        self.path = checkpoint_path(run_dir, ckpt)
+        self.path = checkpoint_path(run_dir, ckpt, validation_enabled(self.exp))
         self.language = make_language_encoder(self.exp.model.language_encoder, self.exp.model.language_tokens)
         self.model = ManiGaussianAgent(self.exp, self.language.dim).to(self.device)
         self.step = load_checkpoint(self.path, self.model, restore_rng=False)
@@ -128,10 +158,17 @@ class Policy:
         return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
 
 
-def checkpoint_path(run_dir: Path, ckpt: str) -> Path:
+def checkpoint_path(run_dir: Path, ckpt: str, validated: bool = True) -> Path:
+    """``last``, ``best`` (the best validation pass's, :mod:`mgwarp.training.validation`; the last for a run trained without
+    validation, ``validated`` False) or a step number -> that checkpoint file."""
     d = Path(run_dir) / "checkpoints"
-    if ckpt in ("last", "best"):
-        p = d / "last.safetensors"  # training keeps no validation split, so the best checkpoint is the last one
+    if ckpt == "last" or (ckpt == "best" and not validated):
+        p = d / "last.safetensors"
+    elif ckpt == "best":
+        p = d / "best.safetensors"
+        if not p.is_file() and (d / "last.safetensors").is_file():
+            raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
+                                    f"steps and at the end; use --ckpt last)")
     elif ckpt.isdigit():
         p = d / f"step_{int(ckpt):07d}.safetensors"
     else:
@@ -166,6 +203,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     from mgwarp.tasks.render import Renderer, extra_camera
 
     from ..data.dataset import proprioception
+    from ..data.episode import as_stored_depth
 
     exp = policy.exp
     size = exp.data.image_size
@@ -194,11 +232,11 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             t = tick("wait", t)
             state = scene_state()
             rgb, depth = renderer.render(state, V, K)
-            obs = [(rgb[0], depth[0], K, V)]
+            obs = [(rgb[0], as_stored_depth(depth[0]), K, V)]
             for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
                 Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
                 rc, dc = renderer.render(state, Vc, Kc)
-                obs.append((rc[0], dc[0], Kc, Vc))
+                obs.append((rc[0], as_stored_depth(dc[0]), Kc, Vc))
             t = tick("observe", t)
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
             action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
@@ -355,9 +393,12 @@ def evaluate(
     seed: int | None = None,
     progress=None,
     batch_worlds: int | None = None,
+    split: str = "test",
 ) -> tuple[dict, Path]:
-    """Evaluate a run's checkpoint; writes ``<run>/eval/<ckpt>/`` (episodes.jsonl, summary.json, success.md/.csv) and
-    returns (summary, that directory). ``progress(done, total)`` is called after each episode (batched: each wave).
+    """Evaluate a run's checkpoint; writes ``<run>/eval/<ckpt>/`` (``<ckpt>-train``/``<ckpt>-val`` for ``split`` train/val;
+    episodes.jsonl, summary.json, success.md/.csv) and returns (summary, that directory). ``progress(done, total)`` is called
+    after each episode (batched: each wave). ``split``: which episodes (:func:`stored_episodes`); ``episodes`` (default
+    eval.episodes for test, every training/validation demo for train/val) caps them per task.
 
     ``batch_worlds`` (default ``eval.batch_worlds``) 0: episodes one after another (CPU MuJoCo; ``workers`` processes when
     the policy is on the CPU); K > 0: waves of K episodes as batched mujoco_warp worlds on the policy's device
@@ -365,7 +406,9 @@ def evaluate(
     run_dir = Path(run_dir)
     exp = load_experiment(run_dir / "config.yaml", [f"eval.seed={seed}"] if seed is not None else [])
     tasks = tasks or exp.tasks
-    episodes = episodes if episodes is not None else exp.eval.episodes
+    if split not in SPLITS:
+        raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
+    episodes = episodes if episodes is not None else (exp.eval.episodes if split == "test" else 10**9)
     max_steps = max_steps if max_steps is not None else exp.eval.max_steps
     workers = workers if workers is not None else exp.eval.workers
     batch_worlds = batch_worlds if batch_worlds is not None else exp.eval.batch_worlds
@@ -375,12 +418,12 @@ def evaluate(
     from mgwarp.tasks.batch import check_device, check_worlds
 
     check_worlds(batch_worlds)
-    out_dir = run_dir / "eval" / ckpt
+    out_dir = run_dir / "eval" / (ckpt if split == "test" else f"{ckpt}-{split}")
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
         check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
-    specs = stored_test_episodes(exp, tasks, episodes)
+    specs = stored_episodes(exp, tasks, episodes, split)
     records: list[dict] = []
     if batch_worlds:
         records = run_batched(policy, specs, max_steps, batch_worlds, video_dir, progress)
@@ -400,7 +443,7 @@ def evaluate(
     order = {(s.task, s.index): i for i, s in enumerate(specs)}
     records.sort(key=lambda r: order[(r["task"], r["index"])])
     summary = tables.summarize(records)
-    summary.update(run=str(run_dir), checkpoint=str(policy.path), checkpoint_step=policy.step, max_steps=max_steps)
+    summary.update(run=str(run_dir), checkpoint=str(policy.path), checkpoint_step=policy.step, max_steps=max_steps, split=split)
     atomic_write_text(out_dir / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     atomic_write_text(out_dir / "summary.json", tables.to_json(summary))
     rows, cols = tables.summary_rows(summary)

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.config import Experiment, validation_enabled
 from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
 from mgwarp.kernels.camera import invert_rigid
 from mgwarp.kernels import upload
@@ -64,7 +64,7 @@ from .losses import total_loss
 from .metrics import ACCURACY_TERMS, action_accuracy
 from .optim import make_optimizer, make_scheduler
 from .timing import NO_TIMER, StageTimer
-from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line, validation_enabled
+from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
 LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna", *ACCURACY_TERMS]
 

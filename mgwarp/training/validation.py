@@ -25,7 +25,7 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.config import Experiment, validation_enabled
 from mgwarp.data.dataset import DemoDataset, collate, find_episodes
 from mgwarp.models.agent import Branches
 
@@ -40,10 +40,6 @@ def split_train_val(exp: Experiment) -> tuple[dict, dict]:
     n, m = exp.data.train_episodes, exp.data.val_episodes
     files = find_episodes(exp.data.root, "train", exp.tasks, n + m)
     return {t: f[:n] for t, f in files.items()}, {t: f[n:] for t, f in files.items()}
-
-
-def validation_enabled(exp: Experiment) -> bool:
-    return exp.train.val_every > 0 and exp.data.val_episodes > 0
 
 
 def score(metrics: dict) -> tuple[float, float]:
@@ -139,4 +135,4 @@ def summary_line(step: int, m: dict, best: bool) -> str:
     return " | ".join(parts) + (" [green]-> best[/]" if best else "")
 
 
-__all__ = ["VAL_COLUMNS", "Validator", "score", "split_train_val", "summary_line", "validation_enabled"]
+__all__ = ["VAL_COLUMNS", "Validator", "score", "split_train_val", "summary_line"]
