@@ -43,6 +43,7 @@ class ConfigError(ValueError):
 class DataConfig:
     root: str = "data"  # demos live in <root>/<split>/<task>/episode_XXXX.h5
     train_episodes: int = 20  # demos per task for training
+    val_episodes: int = 2  # per task, the train split's next demos after train_episodes: validation only, never trained on
     test_episodes: int = 25  # stored test episodes per task for evaluation
     image_size: int = 128  # every camera renders image_size x image_size
     input_cameras: list[str] = field(default_factory=lambda: ["front"])
@@ -112,6 +113,7 @@ class TrainConfig:
     checkpoint_every: int = 10000
     keep_checkpoints: int = 3
     log_every: int = 100
+    val_every: int = 1000  # validation pass (data.val_episodes' keyframes) every N steps and at the end; 0: none
     preview_every: int = 1000
     workers: int = 2  # dataloader workers
     precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
@@ -307,6 +309,9 @@ def validate(exp: Experiment) -> None:
     ]:
         if v < 1:
             raise ConfigError(f"{key}: expected an integer >= 1, got {v}")
+    for key, v in [("data.val_episodes", exp.data.val_episodes), ("train.val_every", exp.train.val_every)]:
+        if v < 0:
+            raise ConfigError(f"{key}: expected an integer >= 0 (0: no validation), got {v}")
     for key, v in [("data.batch_worlds", exp.data.batch_worlds), ("eval.batch_worlds", exp.eval.batch_worlds)]:
         if v < 0:
             raise ConfigError(f"{key}: expected 0 (no batched worlds) or a positive number of worlds, got {v}")
@@ -334,6 +339,16 @@ def load_experiment(path: str | Path | None = None, overrides: list[str] | None 
         _apply(exp, _nest(key, value), "", {}, f"command line ('{text}')")
     validate(exp)
     return exp
+
+
+def validation_enabled(exp: Experiment) -> bool:
+    """Whether training runs validation passes: ``train.val_every`` > 0 and ``data.val_episodes`` > 0."""
+    return exp.train.val_every > 0 and exp.data.val_episodes > 0
+
+
+def train_split_episodes(exp: Experiment) -> int:
+    """Episodes per task the train split must hold: the training demos, then the validation demos (when validating)."""
+    return exp.data.train_episodes + (exp.data.val_episodes if validation_enabled(exp) else 0)
 
 
 def to_dict(exp: Experiment) -> dict:
