@@ -10,8 +10,10 @@ The defaults are the paper's and the official code's settings; ``configs/manigau
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
+import math
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -151,15 +153,97 @@ class Experiment:
     render: RenderConfig = field(default_factory=RenderConfig)
 
 
-# Semantic checks beyond types: (dotted key, predicate, what is expected).
+# Semantic checks beyond types. Every leaf key of the schema has one (tests/test_config.py walks them all).
 _CHOICES = {
     "optim.name": ["lamb", "adam"],
     "optim.schedule": ["cosine", "constant"],
     "train.precision": ["fp32", "tf32", "bf16"],
 }
 
+INF = float("inf")
+# Numeric ranges: dotted key -> (low, high, low inclusive, high inclusive). Lists are checked element-wise.
+_RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "data.train_episodes": (1, INF, True, False),
+    "data.test_episodes": (1, INF, True, False),
+    "data.image_size": (8, 4096, True, True),
+    "data.supervision_views": (1, 1000, True, True),
+    "data.sample_every": (1, INF, True, False),
+    "data.seed": (0, 2**31 - 1, True, True),
+    "data.workers": (1, 1024, True, True),
+    "data.batch_worlds": (0, INF, True, False),
+    "model.voxel_size": (1, 1024, True, True),
+    "model.encoder_channels": (1, 65536, True, True),
+    "model.feature_dim": (1, 65536, True, True),
+    "model.language_tokens": (1, 4096, True, True),
+    "model.patch_size": (1, 1024, True, True),
+    "model.num_latents": (1, INF, True, False),
+    "model.latent_dim": (1, INF, True, False),
+    "model.self_attention_layers": (0, 1024, True, True),
+    "model.attention_heads": (1, 1024, True, True),
+    "model.dropout": (0.0, 1.0, True, False),
+    "model.rotation_resolution": (0.0, 360.0, False, True),
+    "model.sh_degree": (0, 3, True, True),
+    "model.semantic_channels": (1, 65536, True, True),
+    "model.regressor_width": (1, INF, True, False),
+    "model.regressor_blocks": (1, 1024, True, True),
+    "model.max_scale": (0.0, INF, False, False),
+    "loss.geo": (0.0, INF, True, False),
+    "loss.sem": (0.0, INF, True, False),
+    "loss.dyna": (0.0, INF, True, False),
+    "optim.lr": (0.0, INF, False, False),
+    "optim.weight_decay": (0.0, INF, True, False),
+    "optim.betas": (0.0, 1.0, True, False),
+    "optim.eps": (0.0, INF, False, False),
+    "optim.warmup_steps": (0, INF, True, False),
+    "train.augment.translation": (0.0, 1.0, True, True),
+    "train.augment.yaw": (0.0, 180.0, True, True),
+    "train.augment.yaw_step": (0.0, 360.0, False, True),
+    "train.augment.tries": (1, 10000, True, True),
+    "train.seed": (0, 2**31 - 1, True, True),
+    "train.steps": (1, INF, True, False),
+    "train.batch_size": (1, INF, True, False),
+    "train.dyna_warmup": (0, INF, True, False),
+    "train.checkpoint_every": (1, INF, True, False),
+    "train.keep_checkpoints": (1, INF, True, False),
+    "train.log_every": (1, INF, True, False),
+    "train.preview_every": (1, INF, True, False),
+    "train.workers": (0, 1024, True, True),
+    "eval.episodes": (1, INF, True, False),
+    "eval.max_steps": (2, INF, True, False),  # it also scales the proprioception's time channel, which needs two ends
+    "eval.seed": (0, 2**31 - 1, True, True),
+    "eval.workers": (1, 1024, True, True),
+    "eval.batch_worlds": (0, INF, True, False),
+    "render.near": (0.0, INF, False, False),
+    "render.far": (0.0, INF, False, False),
+    "render.background": (0.0, 1.0, True, True),
+}
+# Input cameras beyond the front one (mgwarp.tasks.render.EXTRA_CAMERAS renders them; config stays free of task imports).
+INPUT_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
+_LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}
+
+
+def _range_text(lo, hi, lo_in, hi_in) -> str:
+    if hi == INF:
+        return f"{'>=' if lo_in else '>'} {lo:g}"
+    return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+
+
+def _get(exp, key: str):
+    obj = exp
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
 
 # ----------------------------------------------------------------------------------------------------------- loading
+
+
+def _yaml_error(e: yaml.YAMLError, source: str, what: str) -> ConfigError:
+    """One line: source:line:column, what was wrong (PyYAML's own message spans several lines)."""
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    at = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark is not None else source
+    problem = " ".join(str(x) for x in (getattr(e, "context", None), getattr(e, "problem", None)) if x) or str(e).splitlines()[0]
+    return ConfigError(f"{at}: {what}: {' '.join(problem.split())}")
 
 
 def _yaml_with_lines(text: str, source: str) -> tuple[Any, dict[str, str]]:
@@ -167,7 +251,7 @@ def _yaml_with_lines(text: str, source: str) -> tuple[Any, dict[str, str]]:
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{source}: invalid YAML: {e}") from None
+        raise _yaml_error(e, source, "invalid YAML") from None
     where: dict[str, str] = {}
 
     def walk(n, path):
@@ -177,9 +261,17 @@ def _yaml_with_lines(text: str, source: str) -> tuple[Any, dict[str, str]]:
                 where[key] = f"{source}:{k.start_mark.line + 1}"
                 walk(v, key)
 
-    if node is not None:
-        walk(node, "")
-    data = yaml.safe_load(text)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:  # e.g. a !!python/object tag: safe_load refuses to build arbitrary objects
+        raise _yaml_error(e, source, "refused YAML (only plain mappings, lists, numbers and strings are allowed)") from None
+    if node is None:
+        raise ConfigError(f"{source}: the experiment file is empty; expected a mapping of keys (configs/manigaussian.yaml lists "
+                          "every key; an empty file would silently mean the full paper setup)")
+    if not isinstance(node, yaml.MappingNode):
+        raise ConfigError(f"{source}:{node.start_mark.line + 1}: expected a mapping of keys at the top level, got a "
+                          f"{'list' if isinstance(node, yaml.SequenceNode) else 'single value'}")
+    walk(node, "")
     return data, where
 
 
@@ -283,57 +375,98 @@ def _nest(key: str, value) -> dict:
     return out
 
 
-def validate(exp: Experiment) -> None:
-    """Checks across keys and value ranges that types alone cannot express."""
+def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
+    """Every key's range and the checks across keys that types alone cannot express; ConfigError names the dotted key,
+    the value, the allowed range and (``where``: dotted key -> 'file:line' or 'command line') where it was set."""
+    where = where or {}
+
+    def bad(key: str, expected: str, got) -> ConfigError:
+        loc = where.get(key) or where.get(key.split("[")[0])
+        return ConfigError(f"{key}: expected {expected}, got {got!r}" + (f" at {loc}" if loc else ""))
+
+    for key, (lo, hi, lo_in, hi_in) in _RANGES.items():
+        v = _get(exp, key)
+        for i, x in enumerate(v if isinstance(v, list) else [v]):
+            ok = math.isfinite(x) and (x >= lo if lo_in else x > lo) and (x <= hi if hi_in else x < hi)
+            if not ok:
+                k = f"{key}[{i}]" if isinstance(v, list) else key
+                rng = _range_text(lo, hi, lo_in, hi_in)
+                raise bad(k, f"{'a number' if isinstance(x, float) else 'an integer'}{'' if hi == INF else ' in'} {rng}", x)
+    for key, n in _LENGTHS.items():
+        if len(_get(exp, key)) != n:
+            raise bad(key, f"a list of {n} numbers", _get(exp, key))
     for key, choices in _CHOICES.items():
-        sect, name = key.split(".")
-        v = getattr(getattr(exp, sect), name)
+        v = _get(exp, key)
         if v not in choices:
-            raise ConfigError(f"{key}: expected one of {choices}, got {v!r}")
+            raise bad(key, f"one of {choices}", v)
+    for key in ("name", "run_root", "data.root"):
+        v = _get(exp, key)
+        if not v.strip():
+            raise bad(key, "a non-empty " + ("name" if key == "name" else "path"), v)
+    if "/" in exp.name or "\\" in exp.name or exp.name in (".", ".."):
+        raise bad("name", "a plain name (it becomes the directory run_root/name)", exp.name)
+    dev = exp.device
+    if not (dev in ("auto", "cpu", "cuda") or (dev.startswith("cuda:") and dev[5:].isdigit())):
+        raise bad("device", "auto, cpu, cuda or cuda:N", dev)
     known = PAPER_TASKS
+    if not exp.tasks:
+        raise bad("tasks", "at least one task", exp.tasks)
     for t in exp.tasks:
         if t not in known:
             close = difflib.get_close_matches(t, known, n=1)
             raise ConfigError(f"tasks: unknown task {t!r}" + (f"; did you mean {close[0]!r}?" if close else f"; known: {', '.join(known)}"))
+    if len(set(exp.tasks)) != len(exp.tasks):
+        raise bad("tasks", "each task once", exp.tasks)
+    for i, c in enumerate(exp.data.input_cameras):
+        if c not in INPUT_CAMERAS:
+            raise bad(f"data.input_cameras[{i}]", f"one of {list(INPUT_CAMERAS)}", c)
     b = exp.data.bounds
-    if len(b) != 6 or not all(b[i] < b[i + 3] for i in range(3)):
-        raise ConfigError(f"data.bounds: expected [xmin, ymin, zmin, xmax, ymax, zmax] with min < max, got {b}")
-    for key, v in [
-        ("model.voxel_size", exp.model.voxel_size),
-        ("data.image_size", exp.data.image_size),
-        ("train.steps", exp.train.steps),
-        ("train.batch_size", exp.train.batch_size),
-        ("eval.episodes", exp.eval.episodes),
-    ]:
-        if v < 1:
-            raise ConfigError(f"{key}: expected an integer >= 1, got {v}")
-    for key, v in [("data.batch_worlds", exp.data.batch_worlds), ("eval.batch_worlds", exp.eval.batch_worlds)]:
-        if v < 0:
-            raise ConfigError(f"{key}: expected 0 (no batched worlds) or a positive number of worlds, got {v}")
-    if exp.eval.max_steps < 2:  # it also scales the proprioception's time channel, which needs two ends
-        raise ConfigError(f"eval.max_steps: expected an integer >= 2, got {exp.eval.max_steps}")
+    if not all(math.isfinite(x) for x in b) or not all(b[i] < b[i + 3] for i in range(3)):
+        raise bad("data.bounds", "[xmin, ymin, zmin, xmax, ymax, zmax], finite, with min < max", b)
+    if not exp.model.encoder_channels:
+        raise bad("model.encoder_channels", "at least one stage's channels", exp.model.encoder_channels)
     if exp.model.voxel_size % exp.model.patch_size:
-        raise ConfigError(f"model.patch_size: expected a divisor of model.voxel_size={exp.model.voxel_size}, got {exp.model.patch_size}")
-    for key in ("geo", "sem", "dyna"):
-        if getattr(exp.loss, key) < 0:
-            raise ConfigError(f"loss.{key}: expected a weight >= 0, got {getattr(exp.loss, key)}")
-    if not 0 <= exp.model.sh_degree <= 3:
-        raise ConfigError(f"model.sh_degree: expected 0..3, got {exp.model.sh_degree}")
+        raise bad("model.patch_size", f"a divisor of model.voxel_size={exp.model.voxel_size}", exp.model.patch_size)
+    bins = 360.0 / exp.model.rotation_resolution
+    if abs(bins - round(bins)) > 1e-9:
+        raise bad("model.rotation_resolution", "a divisor of 360 degrees", exp.model.rotation_resolution)
+    lang = exp.model.language_encoder
+    if not (lang == "all-minilm-l6-v2" or (lang.startswith("hf:") and len(lang) > 3)):
+        raise bad("model.language_encoder", "'all-minilm-l6-v2' or 'hf:<directory of a saved text model>'", lang)
+    teacher = exp.model.semantic_teacher
+    if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
+        raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
+    if exp.render.far <= exp.render.near:
+        raise bad("render.far", f"a distance > render.near={exp.render.near:g}", exp.render.far)
 
 
 def load_experiment(path: str | Path | None = None, overrides: list[str] | None = None) -> Experiment:
-    """Defaults <- YAML file (path or shipped name) <- dotted overrides; validated."""
+    """Defaults <- YAML file (path or shipped name) <- dotted overrides; validated (types and every range) before returning."""
     exp = Experiment()
+    where: dict[str, str] = {}
     if path is not None:
         p, source = _resolve_path(path)
-        data, where = _yaml_with_lines(p.read_text(), source)
-        if data is not None:
-            _apply(exp, data, "", where, source)
+        try:
+            text = p.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{source}: expected a UTF-8 YAML text file, got undecodable bytes at offset {e.start}") from None
+        data, where = _yaml_with_lines(text, source)
+        _apply(exp, data, "", where, source)
     for text in overrides or []:
         key, value = _parse_override(text)
         _apply(exp, _nest(key, value), "", {}, f"command line ('{text}')")
-    validate(exp)
+        where[key] = f"command line ('{text}')"
+    validate(exp, where)
     return exp
+
+
+def absolute_paths(exp: Experiment) -> Experiment:
+    """A copy with data.root and run_root made absolute (against the current directory): what a run's config.yaml stores,
+    so the run is evaluated and resumed from anywhere."""
+    out = copy.deepcopy(exp)
+    out.data.root = str(Path(exp.data.root).expanduser().absolute())
+    out.run_root = str(Path(exp.run_root).expanduser().absolute())
+    return out
 
 
 def to_dict(exp: Experiment) -> dict:

@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .config import ConfigError, Experiment, dump_yaml
+from .config import ConfigError, Experiment, absolute_paths, dump_yaml
 from .io import atomic_write_text
 
 
@@ -45,7 +45,7 @@ def create_run_dir_at(run: Path, exp: Experiment, argv: list[str] | None = None)
     """Make run directory ``run`` (which must not exist yet) and record config.yaml, command.txt and git.txt in it."""
     run = Path(run)
     run.mkdir(parents=True)  # FileExistsError for an existing run: never overwritten
-    atomic_write_text(run / "config.yaml", dump_yaml(exp))
+    atomic_write_text(run / "config.yaml", dump_yaml(absolute_paths(exp)))  # absolute: usable from any directory
     atomic_write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
     atomic_write_text(run / "git.txt", git_revision() + "\n")
     return run
