@@ -14,6 +14,8 @@ def register(app: typer.Typer) -> None:
         generate_demos
     )
     app.command("inspect", help="Contact sheet of a demo's keyframes (front + supervision views, depth) and a text summary.")(inspect)
+    app.command("check-demos", help="Verify a dataset: every episode opens, has every dataset of the format, holds valid values and "
+                "matches its index.json size and sha256.")(check_demos)
 
 
 def _parse_tasks(text: str, available: list[str]) -> list[str]:
@@ -68,7 +70,8 @@ def generate_demos(
                 raise ValueError(f"--cameras: expected names from {', '.join(EXTRA_CAMERAS)}, got {c!r}")
             if c not in cams:
                 cams.append(c)
-    from mgwarp.tasks.demos import generate, missing_episodes
+    from mgwarp.io import check_writable
+    from mgwarp.tasks.demos import generate, missing_episodes, verify_split
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
@@ -76,7 +79,8 @@ def generate_demos(
 
     if check_worlds(batch_worlds):  # before the summary line, as the other argument checks
         check_device(batch_device, "--batch-device")
-    todo = missing_episodes(root, split, task_names, max(n, 0))
+    check_writable(root / split, "--out")
+    todo = missing_episodes(root, split, task_names, max(n, 0)) + len(verify_split(root, split, task_names, max(n, 0)))
     print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
           f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, "
           + (f"{batch_worlds} batched worlds on {batch_device}" if batch_worlds else f"{nw} worker(s)"))
@@ -85,7 +89,7 @@ def generate_demos(
         tid = bar.add_task("episodes", total=todo)
         reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
                            progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
-                           batch_device=batch_device)
+                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True))
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")
@@ -104,14 +108,49 @@ def generate_demos(
 @guarded("inspect")
 def inspect(
     file: Path = typer.Argument(..., help="An episode HDF5 file written by mg generate-demos."),
-    out: Path = typer.Option(None, "--out", help="Where to write the contact sheet PNG."),
+    out: Path = typer.Option(None, "--out", help="Where to write the contact sheet PNG (default: ./<task>_<episode>.png)."),
 ) -> None:
     from mgwarp.tasks.sheet import contact_sheet, summary
 
     from mgwarp.data.episode import read_episode
 
-    ep = read_episode(file)
+    ep = read_episode(file)  # validated: a damaged file is one line naming it and the field
     print(summary(ep))
-    if out is not None:
-        contact_sheet(ep, out)
-        print(f"contact sheet: {out}")
+    out = out if out is not None else Path(f"{ep.task}_{Path(file).stem}.png")
+    from mgwarp.io import check_writable
+
+    check_writable(out.absolute().parent, "--out")
+    contact_sheet(ep, out)
+    print(f"contact sheet: {out}")
+
+
+@guarded("check-demos")
+def check_demos(
+    root: Path = typer.Argument(..., help="Dataset root (the --out of mg generate-demos, data.root of an experiment)."),
+    deep: bool = typer.Option(False, "--deep", help="Also decompress every image dataset (finds a damaged chunk in a file "
+                              "index.json does not list; slower)."),
+) -> None:
+    """Exit 0 when every episode is complete and matches index.json, 1 when some are not (each listed on one line)."""
+    from mgwarp.tasks.demos import check_demos as check
+
+    if not Path(root).is_dir():
+        raise FileNotFoundError(f"dataset root not found: {root}")
+    report = check(root, deep=deep)
+    failed = False
+    for split, r in report.items():
+        if r["index"]:
+            print(f"  note: {r['index']}")
+        for p, why in r["bad"].items():
+            print(f"  CORRUPT {p}: {why}")
+        for p in r["missing"]:
+            print(f"  MISSING {p} (listed in index.json)")
+        for p in r["unindexed"]:
+            print(f"  note: {p} is not listed in index.json (its checksum cannot be checked)")
+        ok = r["files"] - len(r["bad"])
+        print(f"{Path(root) / split}: {ok} of {r['files']} episode(s) ok" + (f", {len(r['bad'])} corrupt" if r["bad"] else "")
+              + (f", {len(r['missing'])} missing" if r["missing"] else ""))
+        failed = failed or bool(r["bad"] or r["missing"])
+    if failed:
+        print(f"rebuild with: mg generate-demos --out {root} --split SPLIT (with the dataset's --config/--seed/--episodes); "
+              "it rebuilds every corrupt or missing file")
+        raise typer.Exit(1)

@@ -26,7 +26,9 @@ def info() -> None:
     from rich.table import Table
 
     from mgwarp.kernels import _bridge
+    from mgwarp.procs import init_warp_quietly
 
+    driver = init_warp_quietly()  # the one place the missing-driver notice appears (other verbs start Warp quietly)
     _bridge.init()
     t = Table(title="mgwarp", show_header=False)
     for pkg in ("mgwarp", "warp-lang", "newton", "mujoco", "mujoco-warp", "torch", "numpy"):
@@ -34,6 +36,7 @@ def info() -> None:
             t.add_row(pkg, md.version(pkg))
         except md.PackageNotFoundError:
             t.add_row(pkg, "not installed")
+    t.add_row("cuda", "available" if driver else "not available: Warp could not find or load the NVIDIA CUDA driver (CPU only)")
     t.add_row("warp devices", ", ".join(f"{d.alias} ({d.name})" for d in wp.get_devices()))
     cuda = [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() else []
     t.add_row("torch devices", ", ".join(["cpu"] + [f"cuda:{i} ({n})" for i, n in enumerate(cuda)]))
@@ -52,15 +55,17 @@ def quickstart(
     """
     from rich.console import Console
 
-    from mgwarp.config import load_experiment
+    from mgwarp.config import absolute_paths, load_experiment
     from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.io import check_writable
     from mgwarp.runs import create_run_dir, latest_run
     from mgwarp.tasks.demos import ensure_demos
-    from mgwarp.training.checkpoint import read_checkpoint
+    from mgwarp.training.checkpoint import read_checkpoint, resume_checkpoint
     from mgwarp.training.trainer import Trainer
 
     console = Console()
     exp = load_experiment(config, overrides or [])
+    check_writable(Path(exp.run_root) / exp.name, "run_root")
     console.rule("1/3 demos")
     ensure_demos(exp, "train", log=console.print)
     ensure_demos(exp, "test", log=console.print)
@@ -68,10 +73,10 @@ def quickstart(
     console.print(f"demos under {exp.data.root} (first front view voxelized: {picture})")
     console.rule("2/3 train")
     run = latest_run(exp)
-    if run is not None and load_experiment(run / "config.yaml") != exp:
+    if run is not None and absolute_paths(load_experiment(run / "config.yaml")) != absolute_paths(exp):
         run = None  # the latest run under this name had other settings: never reuse its directory
-    last = run / "checkpoints" / "last.safetensors" if run is not None else None
-    step = int(read_checkpoint(last)[1]["step"]) if last is not None and last.is_file() else 0
+    last = resume_checkpoint(run, log=console.print) if run is not None else None  # a bad `last`: the newest good one
+    step = int(read_checkpoint(last)[1]["step"]) if last is not None else 0
     if run is None:
         run = create_run_dir(exp, ["mg", "quickstart", *(overrides or [])])
     if step < exp.train.steps:

@@ -22,14 +22,27 @@ def register(app: typer.Typer) -> None:
     )
 
 
-def ensure_demos(exp) -> None:
+def ensure_demos(exp, config: str) -> None:
     """Training demos present, or made now by the demo stage (``mgwarp.tasks.demos.ensure_demos``, the code behind
-    ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2)."""
+    ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2). Every stored
+    file is checked first (sizes, checksums, values; cached by mtime): a corrupt one is refused, naming it and the command
+    that rebuilds it."""
     from mgwarp.data.dataset import find_episodes
     from mgwarp.tasks.demos import ensure_demos as make_missing
 
-    make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr))
+    rebuild = f"mg generate-demos --config {config} --out {exp.data.root} --split train"
+    make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr), refuse=rebuild)
     find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes)
+
+
+def check_outputs(exp, run: Path | None) -> None:
+    """Where the run writes (its directory, or run_root for a new one) must be writable, before any demo or step."""
+    from mgwarp.io import check_writable
+
+    if run is not None:
+        check_writable(run / "checkpoints", "--resume")
+    else:
+        check_writable(Path(exp.run_root) / exp.name, "run_root")
 
 
 @guarded("train")
@@ -50,17 +63,22 @@ def train(
     if gpus is not None and info.enabled and gpus != info.world_size:
         raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
 
+    from mgwarp.training.checkpoint import checkpoint_candidates
+
     if resume is not None:
         run = open_run_dir(resume)
-        if not (run / "checkpoints" / "last.safetensors").is_file():
+        if not checkpoint_candidates(run):
             raise FileNotFoundError(f"--resume: {run} has no checkpoint yet (expected {run / 'checkpoints' / 'last.safetensors'})")
         exp = load_experiment(run / "config.yaml", overrides or [])
+        config = str(run / "config.yaml")
     else:
         exp = load_experiment(experiment, overrides or [])
+        config = experiment
+    check_outputs(exp, run if resume is not None else None)
 
     if gpus is not None and gpus > 1 and not info.enabled:  # the launcher: check, make the demos once, then torchrun
         distributed.check_gpus(gpus, exp.device)
-        ensure_demos(exp)
+        ensure_demos(exp, config)
         argv = ["train", experiment, *(overrides or [])] + (["--resume", str(resume)] if resume is not None else [])
         print(f"mg train: launching {gpus} processes: {' '.join(distributed.torchrun_command(gpus, argv))}", file=sys.stderr)
         rc = distributed.launch(gpus, argv)
@@ -71,7 +89,7 @@ def train(
     info, device = distributed.setup(exp.device)
     try:
         if info.is_main:
-            ensure_demos(exp)
+            ensure_demos(exp, config)
         distributed.barrier(info)  # the other ranks wait for demos rank 0 may be generating
 
         from mgwarp.training.trainer import Trainer

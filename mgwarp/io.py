@@ -43,3 +43,23 @@ def atomic_write_bytes(target: str | Path, data: bytes) -> None:
 
 def atomic_write_text(target: str | Path, text: str) -> None:
     atomic_write_bytes(target, text.encode())
+
+
+def check_writable(path: str | Path, what: str) -> None:
+    """ValueError, one line naming ``what``, unless directory ``path`` exists writable or can be created (checked before
+    any compute, so a bad output directory fails at once instead of after an episode's or a run's work).
+
+    Creates nothing: the nearest existing ancestor gets a temporary file, removed at once (a real write test: os.access
+    says yes to root on a read-only filesystem)."""
+    path = Path(path).absolute()
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{what}: cannot create {path}: {probe} is a file, not a directory")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".mgwarp-write-test.", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise ValueError(f"{what}: {path} is not writable ({probe}: {e.strerror or type(e).__name__})") from None

@@ -6,16 +6,21 @@ import pytest
 from mgwarp.data.episode import CameraStream, Episode, depth_to_mm, file_sha256, mm_to_depth, read_episode, write_episode
 
 
+def _unit_quats(a):
+    a[:, 3:7] /= np.linalg.norm(a[:, 3:7], axis=1, keepdims=True)  # poses and actions hold unit quaternions (validate)
+    return a
+
+
 def make_episode(T=6, H=8, V=2, rng=None):
     rng = rng or np.random.default_rng(0)
     depth = rng.uniform(0.3, 2.0, (T, H, H)).astype(np.float32)
     depth[0, 0, 0] = 0.0
     return Episode(
         task="open_drawer", variation=1, instruction="open the middle drawer", seed=7, split="train", success=True, dt=0.1,
-        gripper_pose=rng.normal(size=(T, 7)).astype(np.float32), gripper_open=np.ones(T, np.float32),
+        gripper_pose=_unit_quats(rng.normal(size=(T, 7))).astype(np.float32), gripper_open=np.ones(T, np.float32),
         finger_positions=rng.uniform(0, 0.04, (T, 2)).astype(np.float32), joint_positions=rng.normal(size=(T, 8)).astype(np.float32),
         joint_velocities=rng.normal(size=(T, 8)).astype(np.float32), ignore_collisions=np.zeros(T, np.float32),
-        keyframes=np.array([2, T - 1]), actions=rng.normal(size=(2, 9)).astype(np.float32),
+        keyframes=np.array([2, T - 1]), actions=_unit_quats(rng.normal(size=(2, 9))).astype(np.float32),
         cameras={"front": CameraStream(rgb=rng.integers(0, 255, (T, H, H, 3), dtype=np.uint8), depth=depth, K=np.eye(3), viewmat=np.eye(4))},
         view_frames=np.array([0, 2, T - 1]), view_rgb=rng.integers(0, 255, (3, V, H, H, 3), dtype=np.uint8),
         view_depth=rng.uniform(0.3, 2.0, (3, V, H, H)).astype(np.float32), view_K=np.repeat(np.eye(3)[None], V, 0),

@@ -21,7 +21,10 @@ Layout (``FORMAT_VERSION`` 1; T frames at ``dt`` seconds; K keyframes; F recorde
     /views/K                   [V, 3, 3]    float32
     /views/viewmat             [V, 4, 4]    float32
 
-Files are written under a temporary name and renamed when complete, so a file that exists is whole.
+Files are written under a temporary name and renamed when complete, so a file that exists was whole when written. What
+can still happen to it later (truncation, a flipped bit, a file from elsewhere) is caught by :func:`check_episode_file`
+(structure, values, and the checksum of the split's index.json) and by :func:`read_episode`, which validates what it reads;
+both report one line naming the file and the field.
 """
 
 from __future__ import annotations
@@ -37,6 +40,17 @@ from ..io import atomic_path
 FORMAT_VERSION = 1
 DEPTH_SCALE = 1000.0  # depth stored as uint16 millimetres
 MAX_DEPTH_M = 65.535
+QUAT_TOL = 1e-3  # |norm - 1| allowed for stored quaternions (float32 writes are within 1e-6)
+POSITION_LIMIT = 10.0  # metres: every stored position lies within +-10 m of the world origin (the workspace is ~1 m)
+
+ATTRS = ("format_version", "task", "variation", "instruction", "seed", "split", "success", "dt")
+STATE = ("gripper_pose", "gripper_open", "finger_positions", "joint_positions", "joint_velocities", "ignore_collisions")
+CAMERA_DATASETS = ("rgb", "depth", "K", "viewmat")
+VIEW_DATASETS = ("frame_index", "rgb", "depth", "K", "viewmat")
+
+
+class EpisodeError(ValueError):
+    """A demo file that cannot be used: the message is one line naming the file and what is wrong with it."""
 
 
 @dataclass
@@ -93,8 +107,12 @@ def mm_to_depth(mm: np.ndarray) -> np.ndarray:
     return np.asarray(mm, dtype=np.float32) / np.float32(DEPTH_SCALE)
 
 
-def validate(ep: Episode) -> None:
-    """Raise ValueError naming the field when shapes or values are inconsistent."""
+def validate(ep: Episode, images: bool = True) -> None:
+    """Raise ValueError naming the field when shapes or values are inconsistent: shapes against the frame count, every float
+    finite, quaternions of unit norm (within ``QUAT_TOL``), positions within ``POSITION_LIMIT`` of the origin.
+
+    ``images=False``: the camera and view pixel arrays are not checked (a summary read skips them). Image fields may also be
+    h5py datasets (only their ``shape``, ``ndim`` and ``dtype`` are used), so a file is checked without reading its pixels."""
     T = ep.num_frames
     for name, arr, tail in [
         ("gripper_pose", ep.gripper_pose, (7,)),
@@ -111,6 +129,26 @@ def validate(ep: Episode) -> None:
         raise ValueError(f"episode.keyframes: expected increasing frame indices in [0, {T}), got {kf.tolist()}")
     if ep.actions.shape != (len(kf), 9):
         raise ValueError(f"episode.actions: expected shape ({len(kf)}, 9), got {ep.actions.shape}")
+    finite = [("gripper_pose", ep.gripper_pose), ("gripper_open", ep.gripper_open), ("finger_positions", ep.finger_positions),
+              ("joint_positions", ep.joint_positions), ("joint_velocities", ep.joint_velocities),
+              ("ignore_collisions", ep.ignore_collisions), ("actions", ep.actions)]
+    finite += [(f"cameras.{n}.{k}", getattr(c, k)) for n, c in ep.cameras.items() for k in ("K", "viewmat")]
+    finite += [(k, getattr(ep, k)) for k in ("view_K", "view_viewmat") if getattr(ep, k) is not None]
+    for name, arr in finite:
+        _check_finite(name, arr)
+    for name, arr in (("gripper_pose", ep.gripper_pose), ("actions", ep.actions)):
+        a = np.asarray(arr, np.float64)
+        norm = np.linalg.norm(a[:, 3:7], axis=1)
+        off = np.abs(norm - 1.0) > QUAT_TOL
+        if off.any():
+            i = int(np.argmax(off))
+            raise ValueError(f"episode.{name}[{i}, 3:7]: expected a unit quaternion (norm 1 +- {QUAT_TOL:g}), got norm {norm[i]:.6g}")
+        far = np.abs(a[:, :3]) > POSITION_LIMIT
+        if far.any():
+            i, j = (int(x) for x in np.argwhere(far)[0])
+            raise ValueError(f"episode.{name}[{i}, {j}]: expected a position within +-{POSITION_LIMIT:g} m, got {a[i, j]:.6g}")
+    if not images:
+        return
     for name, cam in ep.cameras.items():
         if cam.rgb.dtype != np.uint8 or cam.rgb.ndim != 4 or cam.rgb.shape[0] != T or cam.rgb.shape[-1] != 3:
             raise ValueError(f"episode.cameras.{name}.rgb: expected uint8 [T={T}, H, W, 3], got {cam.rgb.dtype} {cam.rgb.shape}")
@@ -118,6 +156,8 @@ def validate(ep: Episode) -> None:
             raise ValueError(f"episode.cameras.{name}.depth: expected shape {cam.rgb.shape[:3]}, got {cam.depth.shape}")
         if cam.viewmat.shape not in ((4, 4), (T, 4, 4)):
             raise ValueError(f"episode.cameras.{name}.viewmat: expected [4, 4] or [{T}, 4, 4], got {cam.viewmat.shape}")
+        if cam.K.shape != (3, 3):
+            raise ValueError(f"episode.cameras.{name}.K: expected shape (3, 3), got {cam.K.shape}")
     if ep.view_rgb is not None:
         F = len(ep.view_frames)
         if ep.view_rgb.shape[0] != F or ep.view_depth is None or ep.view_depth.shape != ep.view_rgb.shape[:4]:
@@ -125,6 +165,16 @@ def validate(ep: Episode) -> None:
         V = ep.view_rgb.shape[1]
         if ep.view_K is None or ep.view_K.shape != (V, 3, 3) or ep.view_viewmat is None or ep.view_viewmat.shape != (V, 4, 4):
             raise ValueError(f"episode.view_K/view_viewmat: expected [{V}, 3, 3] and [{V}, 4, 4]")
+        vf = np.asarray(ep.view_frames)
+        if F and (vf.min() < 0 or vf.max() >= T):
+            raise ValueError(f"episode.view_frames: expected frame indices in [0, {T}), got {vf.min()}..{vf.max()}")
+
+
+def _check_finite(name: str, arr) -> None:
+    a = np.asarray(arr)
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        idx = tuple(int(x) for x in np.argwhere(~np.isfinite(a))[0])
+        raise ValueError(f"episode.{name}{list(idx)}: expected a finite number, got {a[idx]}")
 
 
 def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf") -> Path:
@@ -169,25 +219,74 @@ def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf"
     return path
 
 
-def read_episode(path: str | Path, images: bool = True) -> Episode:
-    """Read a whole episode (``images=False`` skips camera and view pixels for quick summaries)."""
+def _dataset(f, name: str, path: Path, data: bool = True):
+    """``f[name]`` (its values when ``data``), a missing or unreadable dataset raising EpisodeError naming file and dataset."""
+    try:
+        d = f[name]
+    except KeyError:
+        raise EpisodeError(f"{path}: missing dataset /{name} (an incomplete or foreign file; rebuild it)") from None
+    if not data:
+        return d
+    try:
+        return d[()]
+    except (OSError, ValueError, RuntimeError) as e:  # a damaged chunk: HDF5's checksum or the decompressor fails
+        raise EpisodeError(f"{path}: /{name}: unreadable data ({_first_line(e)}; the file is corrupt, rebuild it)") from None
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
+def open_episode_file(path: str | Path):
+    """An h5py File of an episode opened read-only; a missing, empty, truncated or non-HDF5 file -> one-line error."""
     import h5py
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"episode file not found: {path}")
-    with h5py.File(path, "r") as f:
+    size = path.stat().st_size
+    if size == 0:
+        raise EpisodeError(f"{path}: empty file (0 bytes), expected an HDF5 episode; rebuild it")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        why = "truncated" if "truncated" in str(e) else "not a readable HDF5 file"
+        raise EpisodeError(f"{path}: {why} ({size} bytes; {_first_line(e)}); rebuild it") from None
+    try:
+        version = f.attrs.get("format_version", None)
+        if version is None or int(version) != FORMAT_VERSION:
+            raise EpisodeError(f"{path}: expected episode format_version {FORMAT_VERSION}, got {version!r}")
+        missing = [a for a in ATTRS if a not in f.attrs]
+        if missing:
+            raise EpisodeError(f"{path}: missing attribute(s) {', '.join(missing)} (an incomplete or foreign file; rebuild it)")
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def read_episode(path: str | Path, images: bool = True) -> Episode:
+    """Read a whole episode and validate it (:func:`validate`); a bad file raises EpisodeError, one line naming file and field.
+
+    ``images=False`` skips the camera and view pixels (quick summaries; their datasets' shapes are still checked)."""
+    path = Path(path)
+    with open_episode_file(path) as f:
         a = f.attrs
-        if int(a.get("format_version", -1)) != FORMAT_VERSION:
-            raise ValueError(f"{path}: expected episode format_version {FORMAT_VERSION}, got {a.get('format_version')}")
-        s = f["state"]
+
+        def ds(name, data=True):
+            return _dataset(f, name, path, data)
+
         cams = {}
-        for name, g in f["cameras"].items():
+        if "cameras" not in f or "front" not in f["cameras"]:
+            raise EpisodeError(f"{path}: missing dataset /cameras/front (an incomplete or foreign file; rebuild it)")
+        for name in f["cameras"]:
+            g = f"cameras/{name}"
             cams[name] = CameraStream(
-                rgb=g["rgb"][()] if images else np.zeros((0,), np.uint8),
-                depth=mm_to_depth(g["depth"][()]) if images else np.zeros((0,), np.float32),
-                K=g["K"][()],
-                viewmat=g["viewmat"][()],
+                rgb=ds(f"{g}/rgb", images),
+                depth=mm_to_depth(ds(f"{g}/depth")) if images else ds(f"{g}/depth", False),
+                K=ds(f"{g}/K"),
+                viewmat=ds(f"{g}/viewmat"),
             )
         ep = Episode(
             task=str(a["task"]),
@@ -197,25 +296,48 @@ def read_episode(path: str | Path, images: bool = True) -> Episode:
             split=str(a["split"]),
             success=bool(a["success"]),
             dt=float(a["dt"]),
-            gripper_pose=s["gripper_pose"][()],
-            gripper_open=s["gripper_open"][()],
-            finger_positions=s["finger_positions"][()],
-            joint_positions=s["joint_positions"][()],
-            joint_velocities=s["joint_velocities"][()],
-            ignore_collisions=s["ignore_collisions"][()],
-            keyframes=f["keyframes/index"][()],
-            actions=f["keyframes/action"][()],
+            **{k: ds(f"state/{k}") for k in STATE},
+            keyframes=ds("keyframes/index"),
+            actions=ds("keyframes/action"),
             cameras=cams,
         )
         if "views" in f:
-            v = f["views"]
-            ep.view_frames = v["frame_index"][()]
-            ep.view_K = v["K"][()]
-            ep.view_viewmat = v["viewmat"][()]
-            if images:
-                ep.view_rgb = v["rgb"][()]
-                ep.view_depth = mm_to_depth(v["depth"][()])
+            ep.view_frames = ds("views/frame_index")
+            ep.view_K = ds("views/K")
+            ep.view_viewmat = ds("views/viewmat")
+            ep.view_rgb = ds("views/rgb", images)
+            ep.view_depth = mm_to_depth(ds("views/depth")) if images else ds("views/depth", False)
+        try:
+            validate(ep)  # h5py datasets stand in for unread pixels: only their shapes are checked
+        except ValueError as e:
+            raise EpisodeError(f"{path}: {e}") from None
+        if not images:  # never hand out h5py datasets of a closed file
+            for cam in ep.cameras.values():
+                cam.rgb, cam.depth = np.zeros((0,), np.uint8), np.zeros((0,), np.float32)
+            if ep.view_rgb is not None:
+                ep.view_rgb = ep.view_depth = None
     return ep
+
+
+def check_episode_file(path: str | Path, sha256: str | None = None, size: int | None = None, deep: bool = False) -> str | None:
+    """Why ``path`` is not a complete, uncorrupted episode, or None when it is.
+
+    Complete: it opens, has every attribute and dataset of the format with consistent shapes and valid values (small arrays
+    are read; pixels are not, unless ``deep``), and matches ``size`` / ``sha256`` (from the split's index.json) when given.
+    ``deep`` also decompresses every pixel dataset (finds a damaged chunk in a file the index does not list)."""
+    path = Path(path)
+    try:
+        if size is not None and path.stat().st_size != size:
+            return f"size {path.stat().st_size} bytes, index.json says {size}"
+        if sha256 is not None and file_sha256(path) != sha256:
+            return "contents do not match the sha256 in index.json (corrupt)"
+        read_episode(path, images=deep)
+    except (EpisodeError, FileNotFoundError) as e:
+        msg = str(e)
+        return msg[len(str(path)) + 2 :] if msg.startswith(f"{path}: ") else msg
+    except OSError as e:
+        return f"unreadable ({_first_line(e)})"
+    return None
 
 
 def file_sha256(path: str | Path) -> str:

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Experiment, load_experiment
 from ..io import atomic_write_text
+from ..procs import worker_executor
 from . import tables
 
 LOSS_TERMS = ("geo", "sem", "dyna")
@@ -191,7 +190,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
             # An executor, not mp.Pool: a Pool's workers are daemonic and may not start the trainer's data-loader workers.
             # On an error or Ctrl-C the queued variants are dropped and the running ones (interrupted too: one process
             # group) are waited for, so they leave their checkpoints for the resume.
-            ex = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"))
+            ex = worker_executor(n)  # spawn context; workers die with this process (mgwarp.procs)
             try:
                 for job, summary in zip(todo, ex.map(_star, args)):
                     collect(job, summary)

@@ -1,7 +1,8 @@
 """Closed-loop evaluation: reset each stored test episode, then observe -> predict the keyframe action -> execute it in Newton.
 
-An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged) or
-after ``max_steps`` keyframe steps. Everything is deterministic: episodes reset from their stored (variation, seed), the
+An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged), on
+a non-finite policy output (a failure with reason ``non-finite policy output``; warned once per process) or after
+``max_steps`` keyframe steps. Everything is deterministic: episodes reset from their stored (variation, seed), the
 policy runs in eval mode, CPU physics is bit-for-bit repeatable, and worker processes only split the episode list.
 
 With ``batch_worlds`` K > 0 the episodes run in waves of K threads whose physics steps together as the worlds of
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
 import threading
 import time
 from dataclasses import dataclass
@@ -30,6 +30,24 @@ from ..io import atomic_write_text
 from . import tables
 
 CATEGORY_OF = {t: c for c, ts in tables.CATEGORIES.items() for t in ts}
+NON_FINITE = "non-finite policy output"
+
+
+class NonFinitePolicyOutput(ArithmeticError):
+    """The policy's logits held NaN or inf: the episode fails with reason NON_FINITE instead of acting on garbage."""
+
+
+_warned_non_finite = False
+
+
+def _warn_non_finite(where: str) -> None:
+    global _warned_non_finite
+    if not _warned_non_finite:
+        _warned_non_finite = True
+        import warnings
+
+        warnings.warn(f"{NON_FINITE} ({where}): the episode is marked failed with reason {NON_FINITE!r}; "
+                      "further occurrences are only recorded in episodes.jsonl", RuntimeWarning, stacklevel=2)
 
 
 @dataclass
@@ -60,8 +78,9 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
         raise ValueError(f"--seed: the test split under {Path(exp.data.root) / 'test'} was built with base seed {stored}, "
                          f"not eval.seed={exp.eval.seed}; build that split elsewhere (mg generate-demos --split test --seed "
                          f"{exp.eval.seed} --out DIR) and train with data.root=DIR")
-    if generate:
-        ensure_demos(exp, "test", tasks, episodes)
+    if generate:  # a corrupt stored test episode is refused here, naming it and the command that rebuilds it
+        ensure_demos(exp, "test", tasks, episodes, refuse=f"mg generate-demos --config RUN/config.yaml --out {exp.data.root} "
+                     f"--split test --seed {exp.eval.seed}")
     files = find_episodes(exp.data.root, "test", tasks, episodes)
     specs = []
     for t in tasks:
@@ -124,6 +143,9 @@ class Policy:
         pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
         vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)
         out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
+        bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
+        if bad:
+            raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
         rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
         return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
 
@@ -201,8 +223,14 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
                 obs.append((rc[0], dc[0], Kc, Vc))
             t = tick("observe", t)
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, max_steps)
-            action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
-            t = tick("policy", t)
+            try:
+                action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
+            except NonFinitePolicyOutput as e:
+                _warn_non_finite(f"{spec.task} episode {spec.index}, step {step}: {e}")
+                success, reason = False, NON_FINITE
+                break
+            finally:
+                t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:
             frames.append(_mark_target(rgb[0], action[:3], V, K))
@@ -376,6 +404,9 @@ def evaluate(
 
     check_worlds(batch_worlds)
     out_dir = run_dir / "eval" / ckpt
+    from ..io import check_writable
+
+    check_writable(out_dir, "RUN")  # before any episode is run
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
@@ -392,7 +423,9 @@ def evaluate(
     else:
         chunks = [[s.__dict__ for s in specs[w::workers]] for w in range(workers)]
         jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None) for c in chunks if c]
-        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+        from ..procs import worker_pool
+
+        with worker_pool(len(jobs)) as pool:
             for part in pool.imap_unordered(_worker, jobs):
                 records.extend(part)
                 if progress:

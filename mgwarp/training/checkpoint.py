@@ -1,10 +1,16 @@
 """Checkpoints: one safetensors file per save (model, optimizer and RNG tensors; step, scheduler and optimizer scalars as JSON
 metadata), written atomically (temporary name + rename). ``<run>/checkpoints/step_XXXXXXX.safetensors`` keeps the last K;
 ``last.safetensors`` is always the newest. Nothing is pickled.
+
+Integrity: the metadata holds ``tensors_sha256``, a SHA-256 over every tensor's name, dtype, shape and bytes. Reading verifies
+it, and an empty, truncated, foreign or mismatched file raises :class:`CheckpointError` (one line naming the file); a model
+whose weights are not all finite is refused. :func:`resume_checkpoint` picks the newest good checkpoint of a run (``last``
+first), saying which bad ones it passed over.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -15,6 +21,20 @@ from safetensors.torch import save as st_save
 from mgwarp.io import atomic_write_bytes
 
 FORMAT = "mgwarp-checkpoint-1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used; the message is one line naming it."""
+
+
+def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over (name, dtype, shape, bytes) of every tensor, in name order: independent of the file layout."""
+    h = hashlib.sha256()
+    for k in sorted(tensors):
+        t = tensors[k].detach().cpu().contiguous()
+        h.update(f"{k}|{str(t.dtype)}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy())  # a view: no copy of the bytes
+    return h.hexdigest()
 
 
 def _split_optimizer(sd: dict) -> tuple[dict[str, torch.Tensor], dict]:
@@ -55,6 +75,7 @@ def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, opti
         "step": str(step),
         "optimizer": json.dumps(opt_meta),
         "scheduler": json.dumps(scheduler.state_dict()),
+        "tensors_sha256": tensors_sha256(tensors),
     }
     blob = st_save(tensors, metadata=meta)
     path = ckdir / f"step_{step:07d}.safetensors"
@@ -66,18 +87,74 @@ def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, opti
     return path
 
 
-def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+def read_checkpoint(path: str | Path, verify: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """(tensors, metadata) of a checkpoint, checked: CheckpointError for an empty, truncated, foreign or corrupt file (its
+    ``tensors_sha256`` recomputed when ``verify``) or non-finite model weights."""
+    from safetensors import SafetensorError
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     data = path.read_bytes()
-
-    n = int.from_bytes(data[:8], "little")
-    header = json.loads(data[8 : 8 + n])
-    meta = header.get("__metadata__", {})
+    if not data:
+        raise CheckpointError(f"{path}: empty file (0 bytes), expected a safetensors checkpoint")
+    n = int.from_bytes(data[:8], "little") if len(data) >= 8 else -1
+    if n < 2 or 8 + n > len(data):
+        raise CheckpointError(f"{path}: truncated or not a safetensors file ({len(data)} bytes; its header needs {8 + max(n, 0)})")
+    try:
+        header = json.loads(data[8 : 8 + n])
+    except (ValueError, UnicodeDecodeError):
+        raise CheckpointError(f"{path}: corrupt safetensors header (not valid JSON)") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{path}: corrupt safetensors header (not a mapping)")
+    meta = header.get("__metadata__") or {}
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: expected an mgwarp checkpoint ({FORMAT}), got format {meta.get('format')!r}")
-    return st_load(data), meta
+        raise CheckpointError(f"{path}: expected an mgwarp checkpoint ({FORMAT}), got format {meta.get('format')!r}")
+    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v]
+    if 8 + n + max(ends, default=0) > len(data):
+        raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the header describes {8 + n + max(ends, default=0)})")
+    try:
+        tensors = st_load(data)
+    except (SafetensorError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: unreadable safetensors data ({' '.join(str(e).split())})") from None
+    for key in ("step", "optimizer", "scheduler"):
+        if key not in meta:
+            raise CheckpointError(f"{path}: metadata lacks {key!r} (an incomplete or foreign checkpoint)")
+    want = meta.get("tensors_sha256")
+    if verify and want is not None and tensors_sha256(tensors) != want:
+        raise CheckpointError(f"{path}: tensor checksum mismatch (the file is corrupt; its tensors_sha256 does not match)")
+    for k, v in tensors.items():
+        if k.startswith("model.") and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            bad = int((~torch.isfinite(v)).sum())
+            raise CheckpointError(f"{path}: {bad} non-finite value(s) in weight {k[6:]}; refusing to use this checkpoint")
+    return tensors, meta
+
+
+def checkpoint_candidates(run_dir: str | Path) -> list[Path]:
+    """A run's checkpoints, newest first: last, then step_* by decreasing step."""
+    ckdir = Path(run_dir) / "checkpoints"
+    steps = sorted(ckdir.glob("step_*.safetensors"), reverse=True)
+    last = ckdir / "last.safetensors"
+    return ([last] if last.is_file() else []) + steps
+
+
+def resume_checkpoint(run_dir: str | Path, log=print) -> Path | None:
+    """The newest checkpoint of a run that reads and verifies (``last`` first, then step files, newest first); each bad one
+    passed over gets one ``log`` line naming it and why. None when the run has no checkpoint file; CheckpointError when it
+    has some and none is good."""
+    bad = []
+    for p in checkpoint_candidates(run_dir):
+        try:
+            read_checkpoint(p)
+        except CheckpointError as e:
+            bad.append(str(e))
+            continue
+        if bad:
+            log(f"{'; '.join(bad)}; resuming from the newest good checkpoint, {p}")
+        return p
+    if bad:
+        raise CheckpointError(f"no usable checkpoint in {Path(run_dir) / 'checkpoints'}: {'; '.join(bad)}")
+    return None
 
 
 def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, scheduler=None, restore_rng: bool = True) -> int:

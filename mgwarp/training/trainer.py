@@ -40,6 +40,7 @@ import contextlib
 import csv
 import math
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -59,7 +60,7 @@ from mgwarp.models.semantic import TeacherCache, make_teacher
 from .actions import encode_action
 from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from . import distributed
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, resume_checkpoint, save_checkpoint
 from .losses import total_loss
 from .optim import make_optimizer, make_scheduler
 from .timing import NO_TIMER, StageTimer
@@ -241,7 +242,8 @@ class Trainer:
         self.scheduler = make_scheduler(self.optimizer, exp.optim, t.steps)
         self.step = 0
         if resume:
-            self.step = load_checkpoint(self.run_dir / "checkpoints" / "last.safetensors", self.model, self.optimizer, self.scheduler)
+            ck = resume_checkpoint(self.run_dir, log=lambda m: print(f"resume: {m}", file=sys.stderr) if self.dist.is_main else None)
+            self.step = load_checkpoint(ck or self.run_dir / "checkpoints" / "last.safetensors", self.model, self.optimizer, self.scheduler)
         self.net = self.model  # what the forward goes through: the module itself, or its DDP wrapper
         self.find_unused = False
         if self.dist.enabled:
