@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -68,3 +69,56 @@ def test_eval_cli_and_errors(trained_run):
     r = CliRunner().invoke(app, ["eval", str(trained_run), "--ckpt", "best"])
     assert r.exit_code == 0, r.output + r.stderr
     assert "Average" in r.output
+
+
+def test_non_finite_policy_output_fails_the_episode_and_warns_once(trained_run, monkeypatch):
+    import warnings
+
+    import torch
+
+    from mgwarp.evaluation import evaluate as E
+
+    policy = E.Policy(trained_run, "last", "cpu")
+    forward = policy.model.forward
+
+    def nan_logits(batch):
+        out = dict(forward(batch))
+        out["rot"] = torch.full_like(out["rot"], float("nan"))
+        return out
+
+    monkeypatch.setattr(policy.model, "forward", nan_logits)
+    monkeypatch.setattr(E, "_warned_non_finite", False)
+    spec = E.EpisodeSpec("open_drawer", 0, 0, 5)
+    with pytest.warns(RuntimeWarning, match="non-finite policy output"):
+        rec = E.run_episode(policy, spec, 2)
+    assert rec["success"] is False and rec["reason"] == "non-finite policy output" and rec["steps"] == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warned once: the second episode only records it
+        assert E.run_episode(policy, spec, 2)["reason"] == "non-finite policy output"
+
+
+def test_eval_refuses_a_corrupt_checkpoint_and_a_corrupt_test_demo(trained_run, tmp_path):
+    import shutil
+
+    from mgwarp.cli.app import app
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    last = run / "checkpoints" / "last.safetensors"
+    last.write_bytes(last.read_bytes()[:-8])
+    r = CliRunner().invoke(app, ["eval", str(run)])
+    assert r.exit_code == 2 and f"{last}: truncated" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    # the run's config.yaml holds absolute paths: the test split is the shared one (built by the first test, or now)
+    from mgwarp.config import load_experiment
+    from mgwarp.evaluation.evaluate import stored_test_episodes
+
+    exp = load_experiment(run / "config.yaml")
+    stored_test_episodes(exp, exp.tasks, 1)
+    victim = Path(exp.data.root) / "test" / "open_drawer" / "episode_0000.h5"
+    saved = victim.read_bytes()
+    try:
+        victim.write_bytes(saved[: len(saved) // 3])
+        r = CliRunner().invoke(app, ["eval", str(run), "--ckpt", "1"])
+        assert r.exit_code == 2 and f"corrupt demo {victim}" in r.stderr and "mg generate-demos" in r.stderr, r.stderr
+    finally:
+        victim.write_bytes(saved)

@@ -318,3 +318,16 @@ def test_generate_demos_workers_die_with_a_killed_parent(tmp_path):
     for w in survivors:
         os.kill(w, signal.SIGKILL)
     assert survivors == []
+
+
+def test_cuda_driver_notice_only_in_mg_info(tmp_path):
+    """On a machine without the CUDA driver Warp prints a warning at start; only mg info reports it (as a table row)."""
+    import warp as wp
+
+    env = {**os.environ, "COLUMNS": "200"}
+    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "generate-demos", "--tasks", "slide_block", "--split", "val",
+                        "--out", str(tmp_path)], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == ["mg generate-demos: error: --split: expected train or test, got 'val'"]
+    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "info"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "Warp CUDA warning" not in r.stderr
+    assert ("not available: Warp could not find or load the NVIDIA CUDA driver" in r.stdout) != wp.is_cuda_available()

@@ -103,7 +103,7 @@ def test_pluggable_language_encoder_from_local_files(tmp_path):
         make_language_encoder(f"hf:{tmp_path / 'nothing'}", 77)
 
 
-def test_mobilenet_teacher_loads_every_key_and_pca():
+def test_mobilenet_teacher_loads_every_key_and_pca(tmp_path):
     from mgwarp.models.semantic import MobileNetV2, TeacherCache, default_mobilenet_weights, make_teacher, pca_reduce
 
     sd = torch.load(default_mobilenet_weights(), map_location="cpu", weights_only=True)
@@ -127,9 +127,9 @@ def test_mobilenet_teacher_loads_every_key_and_pca():
     with pytest.raises(ValueError, match="model.semantic_teacher"):
         make_teacher("stable-diffusion")
     bad = {k: v for k, v in sd.items() if not k.startswith("classifier")}
-    torch.save(bad, "/tmp/_mgwarp_bad_mnv2.pth")
+    torch.save(bad, tmp_path / "bad_mnv2.pth")  # pytest's temporary directory: nothing left in the system's
     with pytest.raises(ValueError, match="missing"):
-        make_teacher("mobilenet_v2:/tmp/_mgwarp_bad_mnv2.pth")
+        make_teacher(f"mobilenet_v2:{tmp_path / 'bad_mnv2.pth'}")
 
 
 def test_spatial_softmax_matches_marginals():

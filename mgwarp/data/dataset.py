@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .episode import FORMAT_VERSION, mm_to_depth
+from .episode import FORMAT_VERSION, EpisodeError, mm_to_depth
 
 FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
 
@@ -190,6 +190,14 @@ class DemoDataset(torch.utils.data.Dataset):
         return self._file(s.episode)["keyframes/action"][s.keyframe].astype(np.float32)
 
     def __getitem__(self, item) -> dict:
+        try:
+            return self._item(item)
+        except OSError as e:  # a damaged chunk in a file the start-up check passed (pixels are decompressed only here)
+            path = self.files[self.samples[item[0]].episode]
+            raise EpisodeError(f"{path}: unreadable data ({' '.join(str(e).split())}); the file is corrupt: rebuild it "
+                               "(mg check-demos --deep finds every such file)") from None
+
+    def _item(self, item) -> dict:
         idx, vcur, vnext = item
         s = self.samples[idx]
         f = self._file(s.episode)

@@ -61,7 +61,8 @@ class EpisodeSpec:
 # ------------------------------------------------------------------------------------------------ test episodes
 
 
-def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True) -> list[EpisodeSpec]:
+def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True,
+                         config: str = "RUN/config.yaml") -> list[EpisodeSpec]:
     """(task, index, variation, seed) of the first ``episodes`` stored test episodes per task.
 
     When the test split is missing or short, it is produced first through the demo generation code (as
@@ -79,7 +80,7 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
                          f"not eval.seed={exp.eval.seed}; build that split elsewhere (mg generate-demos --split test --seed "
                          f"{exp.eval.seed} --out DIR) and train with data.root=DIR")
     if generate:  # a corrupt stored test episode is refused here, naming it and the command that rebuilds it
-        ensure_demos(exp, "test", tasks, episodes, refuse=f"mg generate-demos --config RUN/config.yaml --out {exp.data.root} "
+        ensure_demos(exp, "test", tasks, episodes, refuse=f"mg generate-demos --config {config} --out {exp.data.root} "
                      f"--split test --seed {exp.eval.seed}")
     files = find_episodes(exp.data.root, "test", tasks, episodes)
     specs = []
@@ -411,7 +412,7 @@ def evaluate(
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
         check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
-    specs = stored_test_episodes(exp, tasks, episodes)
+    specs = stored_test_episodes(exp, tasks, episodes, config=str(run_dir / "config.yaml"))
     records: list[dict] = []
     if batch_worlds:
         records = run_batched(policy, specs, max_steps, batch_worlds, video_dir, progress)
