@@ -217,6 +217,8 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "render.far": (0.0, INF, False, False),
     "render.background": (0.0, 1.0, True, True),
 }
+# Wording of the expected value where a bare range says too little.
+_EXPECT = {k: "0 (no batched worlds) or a positive number of worlds" for k in ("data.batch_worlds", "eval.batch_worlds")}
 # Input cameras beyond the front one (mgwarp.tasks.render.EXTRA_CAMERAS renders them; config stays free of task imports).
 INPUT_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 _LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}
@@ -391,7 +393,8 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
             if not ok:
                 k = f"{key}[{i}]" if isinstance(v, list) else key
                 rng = _range_text(lo, hi, lo_in, hi_in)
-                raise bad(k, f"{'a number' if isinstance(x, float) else 'an integer'}{'' if hi == INF else ' in'} {rng}", x)
+                kind = "a number" if isinstance(x, float) else "an integer"
+                raise bad(k, _EXPECT.get(key) or f"{kind}{'' if hi == INF else ' in'} {rng}", x)
     for key, n in _LENGTHS.items():
         if len(_get(exp, key)) != n:
             raise bad(key, f"a list of {n} numbers", _get(exp, key))
