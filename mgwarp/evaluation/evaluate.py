@@ -1,8 +1,9 @@
 """Closed-loop evaluation: reset each stored test episode, then observe -> predict the keyframe action -> execute it in Newton.
 
-An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged) or
-after ``max_steps`` keyframe steps (``--max-steps`` caps the episode only: the proprioception's time channel is always scaled
-by the run's own ``eval.max_steps``, the horizon the policy was trained with). Everything is deterministic: episodes reset from their stored (variation, seed), the
+An episode ends on success, on a planning failure (a failure, with its reason), on a physics error (a failure, logged), on
+a non-finite policy output (a failure with reason ``non-finite policy output``; warned once per process) or after
+``max_steps`` keyframe steps (``--max-steps`` caps the episode only: the proprioception's time channel is always scaled by
+the run's own ``eval.max_steps``, the horizon the policy was trained with). Everything is deterministic: episodes reset from their stored (variation, seed), the
 policy runs in eval mode, CPU physics is bit-for-bit repeatable, and worker processes only split the episode list.
 
 With ``batch_worlds`` K > 0 the episodes run in waves of K threads whose physics steps together as the worlds of
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
 import threading
 import time
 from dataclasses import dataclass
@@ -31,6 +31,24 @@ from ..io import atomic_write_text
 from . import tables
 
 CATEGORY_OF = {t: c for c, ts in tables.CATEGORIES.items() for t in ts}
+NON_FINITE = "non-finite policy output"
+
+
+class NonFinitePolicyOutput(ArithmeticError):
+    """The policy's logits held NaN or inf: the episode fails with reason NON_FINITE instead of acting on garbage."""
+
+
+_warned_non_finite = False
+
+
+def _warn_non_finite(where: str) -> None:
+    global _warned_non_finite
+    if not _warned_non_finite:
+        _warned_non_finite = True
+        import warnings
+
+        warnings.warn(f"{NON_FINITE} ({where}): the episode is marked failed with reason {NON_FINITE!r}; "
+                      "further occurrences are only recorded in episodes.jsonl", RuntimeWarning, stacklevel=2)
 
 
 @dataclass
@@ -44,7 +62,8 @@ class EpisodeSpec:
 # ------------------------------------------------------------------------------------------------ test episodes
 
 
-def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True) -> list[EpisodeSpec]:
+def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True,
+                         config: str = "RUN/config.yaml") -> list[EpisodeSpec]:
     """(task, index, variation, seed) of the first ``episodes`` stored test episodes per task.
 
     When the test split is missing or short, it is produced first through the demo generation code (as
@@ -61,8 +80,9 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
         raise ValueError(f"--seed: the test split under {Path(exp.data.root) / 'test'} was built with base seed {stored}, "
                          f"not eval.seed={exp.eval.seed}; build that split elsewhere (mg generate-demos --split test --seed "
                          f"{exp.eval.seed} --out DIR) and train with data.root=DIR")
-    if generate:
-        ensure_demos(exp, "test", tasks, episodes)
+    if generate:  # a corrupt stored test episode is refused here, naming it and the command that rebuilds it
+        ensure_demos(exp, "test", tasks, episodes, refuse=f"mg generate-demos --config {config} --out {exp.data.root} "
+                     f"--split test --seed {exp.eval.seed}")
     files = find_episodes(exp.data.root, "test", tasks, episodes)
     specs = []
     for t in tasks:
@@ -75,7 +95,8 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
 SPLITS = ("test", "train", "val")
 
 
-def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, split: str = "test") -> list[EpisodeSpec]:
+def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, split: str = "test",
+                    config: str = "RUN/config.yaml") -> list[EpisodeSpec]:
     """The episodes ``mg eval --split`` runs: ``test`` the stored test episodes (:func:`stored_test_episodes`); ``train`` the
     training demos' own (variation, seed), episodes 0 .. data.train_episodes-1 of the train split (can the policy do what it
     was shown?); ``val`` the held-out validation demos', the next data.val_episodes. ``episodes`` caps the count per task
@@ -87,7 +108,7 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     if split not in SPLITS:
         raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
     if split == "test":
-        return stored_test_episodes(exp, tasks, episodes if episodes is not None else exp.eval.episodes)
+        return stored_test_episodes(exp, tasks, episodes if episodes is not None else exp.eval.episodes, config=config)
     n, m = exp.data.train_episodes, exp.data.val_episodes
     lo, hi = (0, n) if split == "train" else (n, n + m)
     if hi == lo:
@@ -155,6 +176,9 @@ class Policy:
         pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
         vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)
         out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
+        bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
+        if bad:
+            raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
         rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
         return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
 
@@ -241,8 +265,14 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             t = tick("observe", t)
             # the time channel is scaled by the training horizon (the run's eval.max_steps), whatever cap this eval uses
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, exp.eval.max_steps)
-            action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
-            t = tick("policy", t)
+            try:
+                action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
+            except NonFinitePolicyOutput as e:
+                _warn_non_finite(f"{spec.task} episode {spec.index}, step {step}: {e}")
+                success, reason = False, NON_FINITE
+                break
+            finally:
+                t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:
             frames.append(_mark_target(rgb[0], action[:3], V, K))
@@ -430,11 +460,14 @@ def evaluate(
 
     check_worlds(batch_worlds)
     out_dir = run_dir / "eval" / (ckpt if split == "test" else f"{ckpt}-{split}")
+    from ..io import check_writable
+
+    check_writable(out_dir, "RUN")  # before any episode is run
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
         check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
-    specs = stored_episodes(exp, tasks, episodes, split)
+    specs = stored_episodes(exp, tasks, episodes, split, config=str(run_dir / "config.yaml"))
     records: list[dict] = []
     if batch_worlds:
         records = run_batched(policy, specs, max_steps, batch_worlds, video_dir, progress)
@@ -446,7 +479,9 @@ def evaluate(
     else:
         chunks = [[s.__dict__ for s in specs[w::workers]] for w in range(workers)]
         jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None) for c in chunks if c]
-        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+        from ..procs import worker_pool
+
+        with worker_pool(len(jobs)) as pool:
             for part in pool.imap_unordered(_worker, jobs):
                 records.extend(part)
                 if progress:
