@@ -366,9 +366,12 @@ def test_old_architecture_checkpoint_is_one_clear_line(tmp_path):
     old["model.policy.trans_head.weight"] = torch.zeros(1, 16, 3, 3, 3)
     old["model.encoder.out.0.weight"] = torch.zeros(8, 4, 1, 1, 1)
     save_file(old, tmp_path / "old.safetensors", metadata=meta)
-    with pytest.raises(ValueError, match=r"does not match the model .*missing \['encoder.out.weight'.*unexpected \['encoder.out.0.weight'") as e:
+    with pytest.raises(ValueError, match=r"does not match the model \(missing \['encoder.out.weight'") as e:
         load_checkpoint(tmp_path / "old.safetensors", ManiGaussianAgent(exp, 384))
-    assert "\n" not in str(e.value) and "older mgwarp" in str(e.value)
+    msg = str(e.value)
+    assert "\n" not in msg and "older mgwarp" in msg
+    unexpected = msg[msg.index("unexpected"):msg.index(", shape")]
+    assert all(k in unexpected for k in ("'encoder.out.0.weight'", "'policy.up.0.weight'", "'policy.trans_head.weight'"))
     wide = dict(tensors)
     wide["model.policy.final.weight"] = torch.zeros(8, 16, 1, 1, 1)  # same key, other shape: no size-mismatch traceback either
     save_file(wide, tmp_path / "wide.safetensors", metadata=meta)

@@ -20,7 +20,6 @@ initialised as PerAct's blocks (Kaiming for LeakyReLU layers, Xavier for linear 
 
 from __future__ import annotations
 
-import functools
 import math
 
 import torch
@@ -98,11 +97,10 @@ def patchify_tokens(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     return F.linear(cols, conv.weight.reshape(conv.out_channels, -1), conv.bias)
 
 
-@functools.lru_cache(maxsize=None)
 def _upsample_taps(p: int) -> tuple:
     """[p][p][3]: for output phase r (voxel p*i + r) and conv tap k (voxel p*i + r + k - p//2), the weights of tokens i-1, i, i+1
-    in PyTorch's trilinear x p upsampling (align_corners=False) of the replicate-extended token grid. Plain Python numbers: a
-    constant under torch.compile."""
+    in PyTorch's trilinear x p upsampling (align_corners=False) of the replicate-extended token grid. Plain Python numbers (2 p^2
+    of them, rebuilt per call): a constant under torch.compile."""
     P = p // 2
     taps = []
     for r in range(p):
