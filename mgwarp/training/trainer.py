@@ -5,8 +5,10 @@ an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])``
 supervision cameras; voxelization (Warp); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
 predictor stay off for the first ``train.dyna_warmup`` steps); the loss; backward; the optimizer and schedule step.
 
-Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps; TensorBoard events too when
-``tensorboard`` is importable), ``previews/step_XXXXXXX.png`` every ``train.preview_every`` steps (ground truth | current render |
+Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps of the losses and of the heads'
+accuracies on the training batches, :mod:`~mgwarp.training.metrics`; ``val_*`` columns from the validation pass every
+``train.val_every`` steps and at the end, :mod:`~mgwarp.training.validation`, which also writes ``checkpoints/best.safetensors``;
+TensorBoard events too when ``tensorboard`` is importable), ``previews/step_XXXXXXX.png`` every ``train.preview_every`` steps (ground truth | current render |
 predicted future render, all from one supervision view of the next keyframe), ``checkpoints/`` every ``train.checkpoint_every``
 steps and at the end. Ctrl-C finishes the current step, writes a checkpoint and stops (a second Ctrl-C aborts at once);
 ``--resume`` continues from ``checkpoints/last.safetensors`` and, on CPU, reproduces the uninterrupted run exactly.
