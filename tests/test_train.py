@@ -75,7 +75,7 @@ def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, mo
     monkeypatch.setattr(demos_lib, "generate", fake_generate)
     r = CliRunner().invoke(app, ["train", "quick", f"data.root={tmp_path}", f"run_root={tmp_path / 'runs'}"])
     assert len(calls) == 1 and calls[0]["split"] == "train" and calls[0]["tasks"] == ["open_drawer", "slide_block"]
-    assert calls[0]["episodes"] == 2 and str(calls[0]["root"]) == str(tmp_path) and calls[0]["seed"] == 0
+    assert calls[0]["episodes"] == 3 and str(calls[0]["root"]) == str(tmp_path) and calls[0]["seed"] == 0  # 2 training + 1 validation
     assert r.exit_code == 2 and "demos missing" in r.stderr and "generate-demos" in r.stderr
     assert not (tmp_path / "runs").exists()  # no run directory for a run that never started
 
