@@ -101,6 +101,7 @@ class TaskEnv:
         self.rng = episode_rng(self.task.name, variation, seed)
         self.handles = {}
         self.frames = []
+        self.last = None  # the latest physics frame, recorded or not
         self.frame_count = 0  # physics frames since reset (the settle frames excluded), with or without recording
         self.scene = Scene()
         self.robot = self.robot_factory()
@@ -119,25 +120,29 @@ class TaskEnv:
         return self.task.instruction(self.variation)
 
     # --------------------------------------------------------------------------------------------- stepping
-    def _frame(self) -> None:
+    def _frame(self, keep: bool = True) -> None:
         if self.frame_count >= MAX_FRAMES:
             raise PlanningError(f"episode exceeded {MAX_FRAMES} frames")
         self.frame_count += 1
         self.sim.step_frame()
         self.task.on_frame(self)
-        self._record()
+        self._record(keep)
 
-    def _record(self) -> None:
-        # Without ``record`` only the latest frame is kept, but it is still updated every frame: the motion layer's settle
-        # and gripper waits read its joint velocities, so both modes must follow the same physics.
+    def _record(self, keep: bool = True) -> None:
+        # Every physics frame becomes ``self.last`` (the motion layer's settle and gripper waits read its joint velocities,
+        # so recording or not, and kept or not, the physics is the same); ``keep`` frames are appended to the recording.
+        # Without ``record`` only the latest frame is kept.
         r, s = self.robot, self.sim
         q = r.joint_positions(s)
-        # Robot joint velocities as finite differences over the frame (what the keyframe heuristic thresholds).
-        qd = (q - self.frames[-1].joint_positions) / FRAME_DT if self.frames else np.zeros_like(q)
+        # Robot joint velocities as finite differences over one physics frame (what the keyframe heuristic thresholds).
+        qd = (q - self.last.joint_positions) / FRAME_DT if self.last is not None else np.zeros_like(q)
         f = Frame(
             body_q=s.body_q().copy(), tip_pose=r.tip_pose(s), gripper_open=float(self.open), finger_positions=r.finger_positions(s),
             joint_positions=q, joint_velocities=qd, ignore_collisions=float(self.ignore),
         )
+        self.last = f
+        if not keep:
+            return
         if self.record:
             self.frames.append(f)
         else:
@@ -160,20 +165,29 @@ class TaskEnv:
         self.robot.set_pose_target(self.sim, action.pose)
         if action.open != self.open:
             # As in RLBench, the gripper acts on arrival while the arm settles: the arrival and the gripper change are
-            # one keyframe for PerAct's heuristic (settling first, then acting, made it count three).
+            # one keyframe for PerAct's heuristic (settling first, then acting, made it count three). Also as in RLBench
+            # (record_gripper_closing=False), the frames while the fingers move are stepped but not recorded, only the
+            # one where they have stopped: recorded, the last of them was a stop, a second keyframe for the change.
             self.open = action.open
             self.robot.set_gripper_target(self.sim, action.open)
             for k in range(GRIPPER_FRAMES[1]):
-                self._frame()
-                v = np.abs(self.frames[-1].joint_velocities)
+                self._frame(keep=False)
+                v = np.abs(self.last.joint_velocities)
                 if k + 1 >= GRIPPER_FRAMES[0] and np.all(v < 0.05):  # fingers closed (within 0.1 mm) or open
                     break
+            self._record_last()
         else:
             for k in range(SETTLE_FRAMES[1]):
                 self._frame()
-                if k + 1 >= SETTLE_FRAMES[0] and np.all(np.abs(self.frames[-1].joint_velocities) < 0.05):
+                if k + 1 >= SETTLE_FRAMES[0] and np.all(np.abs(self.last.joint_velocities) < 0.05):
                     break
         return StepResult(True, "", self.frame_count - n0)
+
+    def _record_last(self) -> None:
+        if self.record:
+            self.frames.append(self.last)
+        else:
+            self.frames = [self.last]
 
     def run_expert(self, trim: bool = True) -> StepResult:
         """Run the task's expert to the end; a planning failure stops it.
@@ -188,7 +202,8 @@ class TaskEnv:
         if trim and self.record:
             last = len(self.frames) - 1
             k = last
-            while k > 1 and np.all(np.abs(self.frames[k - 1].joint_velocities) < 0.1):
+            # Never past a gripper change: its frame is the only one recorded with the new state.
+            while k > 1 and np.all(np.abs(self.frames[k - 1].joint_velocities) < 0.1) and self.frames[k - 1].gripper_open == self.frames[k].gripper_open:
                 k -= 1
             del self.frames[k + 1 :]
         return StepResult(True, "", len(self.frames))

@@ -91,3 +91,36 @@ def test_lift_over_when_the_straight_path_collides(drawer_env):
     inside = o + R @ np.array([0.0, 0.0, 0.2])
     with pytest.raises(PlanningError, match="collides"):
         plan(env.sim, env.robot, Action(inside, q, True, False))
+
+
+def test_a_grasp_is_one_keyframe_and_recording_does_not_change_the_physics():
+    """The fingers' frames are stepped, not recorded (RLBench's record_gripper_closing=False): a move that closes the
+    gripper on arrival is one keyframe, the recorded frame after the change has the fingers still on the block, and the
+    move after it starts without a stop. Recording or not follows the same physics."""
+    from mgwarp.tasks.keyframes import discover_keyframes
+    from mgwarp.tasks.stack_blocks import _grasp_yaw
+
+    ends = []
+    for record in (True, False):
+        env = TaskEnv(get_task("stack_blocks"), record=record)
+        env.reset(3, 41)
+        p = env.body_pose(env.handles["targets"][0])
+        q = down_quat(_grasp_yaw(p[3:]))
+        steps = [Action(p[:3] + (0, 0, 0.1), q, True, False), Action(p[:3] + (0, 0, 0.004), q, False, True),
+                 Action(p[:3] + (0, 0, 0.1), q, False, True)]
+        n = []
+        for a in steps:
+            assert env.step(a).ok
+            n.append(len(env.frames))
+        ends.append((env.sim.body_q().copy(), env.frame_count))
+        if record:
+            fr = env.frames
+            change = n[1] - 1  # the close's only recorded frame is the last of its move
+            assert fr[change].gripper_open == 0 and fr[change - 1].gripper_open == 1
+            assert env.frame_count > len(fr) - 1  # frames were stepped without being recorded
+            assert np.all(np.abs(fr[change].joint_velocities) < 0.1)  # arm and fingers still: the fingers have closed
+            kf = discover_keyframes([f.gripper_open for f in fr], np.stack([f.joint_velocities for f in fr]))
+            # above the block, the close, then only where the lift stops (its arrival and settle frames are its last)
+            assert kf[0] < n[0] and kf[1] == change and n[2] - 6 <= kf[2] and len(kf) <= 4, (kf, n)
+            assert env.body_pose(env.handles["targets"][0])[2] > p[2] + 0.08  # the grasp held: the block came up
+    assert np.array_equal(ends[0][0], ends[1][0]) and ends[0][1] == ends[1][1]
