@@ -24,7 +24,6 @@ PER_COLOR = 4
 class StackBlocks(Task):
     name = "stack_blocks"
     variation_count = len(palette.COLOR_NAMES) * len(COUNTS)
-    max_keyframes = 40
 
     def _split(self, variation):
         v = self.check_variation(variation)
@@ -54,21 +53,25 @@ class StackBlocks(Task):
         base = env.handles["base"]
         # Nearest target blocks to the base first (shortest carries).
         names = sorted(env.handles["targets"], key=lambda b: float(np.linalg.norm(env.body_pose(b)[:2] - base[:2])))
-        for level, name in enumerate(names[: env.handles["count"]]):
+        chosen = names[: env.handles["count"]]
+        for level, name in enumerate(chosen):
             p = env.body_pose(name)
             yaw = _grasp_yaw(p[3:])
             q = down_quat(yaw)
             top = p[:3] + (0, 0, BLOCK_HALF)
+            # Six keyframes a block, five for the last (RLBench's demos average 14.6 for 2-4 blocks): above it, down
+            # with the fingers closing on arrival, lift, above the stack, down with the fingers opening on arrival, up.
             yield pose_action(top + (0, 0, 0.08), q, True, False)
-            yield pose_action(p[:3] + (0, 0, 0.004), q, True, True)
             yield pose_action(p[:3] + (0, 0, 0.004), q, False, True)
             yield pose_action(p[:3] + (0, 0, 0.06 + (level + 1) * 2 * BLOCK_HALF), q, False, True)
             place = base + (0, 0, BLOCK_HALF + level * 2 * BLOCK_HALF + 0.006)
             qp = down_quat(0.0)
             yield pose_action(place + (0, 0, 0.06), qp, False, False)
-            yield pose_action(place, qp, False, True)
             yield pose_action(place, qp, True, True)
-            yield pose_action(place + (0, 0, 0.06), qp, True, True)
+            if level + 1 < len(chosen):
+                # Straight up off the stack before the next approach: the open fingers still straddle the block just
+                # released, which the planner counts as held (not an obstacle). After the last block the task is done.
+                yield pose_action(place + (0, 0, 0.06), qp, True, True)
 
     def success(self, env):
         base = env.handles["base"]
