@@ -31,7 +31,6 @@ class Task:
 
     name: str = ""
     variation_count: int = 1
-    max_keyframes: int = 25  # evaluation step budget
 
     def check_variation(self, variation: int) -> int:
         if not isinstance(variation, (int, np.integer)) or not 0 <= int(variation) < self.variation_count:

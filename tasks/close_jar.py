@@ -51,7 +51,6 @@ def _jar_parts(color):
 class CloseJar(Task):
     name = "close_jar"
     variation_count = len(palette.COLOR_NAMES)
-    max_keyframes = 15
 
     def instruction(self, variation: int) -> str:
         return f"close the {palette.COLOR_NAMES[self.check_variation(variation)]} jar"

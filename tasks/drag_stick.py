@@ -51,7 +51,6 @@ POCKET = np.array([HOOK_POS[0] - HOOK_HALF[0] - CUBE_HALF, STICK_HALF[1] + CUBE_
 class DragStick(Task):
     name = "drag_stick"
     variation_count = len(palette.COLOR_NAMES)
-    max_keyframes = 15
 
     def instruction(self, variation: int) -> str:
         return f"use the stick to drag the cube onto the {palette.COLOR_NAMES[self.check_variation(variation)]} target"

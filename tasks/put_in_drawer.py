@@ -29,7 +29,6 @@ DROP = 0.024  # item bottom above the drawer floor when released (the palm stays
 class PutInDrawer(Task):
     name = "put_in_drawer"
     variation_count = len(DRAWER_NAMES)
-    max_keyframes = 25
 
     def instruction(self, variation: int) -> str:
         return f"put the item in the {DRAWER_NAMES[self.check_variation(variation)]} drawer"

@@ -42,7 +42,6 @@ PAN_SIDE = 0.27  # dustpan centres at the cluster centre +- this along world y
 class SweepToDustpan(Task):
     name = "sweep_to_dustpan"
     variation_count = len(SIZES)
-    max_keyframes = 12
 
     def instruction(self, variation: int) -> str:
         return f"sweep dirt to the {SIZES[self.check_variation(variation)]} dustpan"

@@ -35,7 +35,6 @@ HANDLE_COLORS = {"left": (0.8, 0.15, 0.12), "right": (0.15, 0.3, 0.85)}  # hot a
 class TurnTap(Task):
     name = "turn_tap"
     variation_count = len(SIDES)
-    max_keyframes = 10
 
     def instruction(self, variation: int) -> str:
         return f"turn {SIDES[self.check_variation(variation)]} tap"
