@@ -2,7 +2,7 @@
 pick the named one and put it down on the table beside the grill (on its side of the grill).
 
 Success (strict): the named item rests on the table (its bottom within 1 cm of the table top, at rest) outside the grill's
-footprint, the gripper is open (let go of it), and the other item is still on the grill.
+footprint, the gripper has let go of it, and the other item is still on the grill.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 from .base import Task
 from .geometry import down_quat, yaw_quat, yawed_frame
-from .motion import pose_action
+from .motion import held_bodies, pose_action
 from .parts import add_compound, carry_yaw, grasp_yaw, quat_yaw
 from .scene import TABLE_TOP
 
@@ -36,7 +36,10 @@ PARTS = {
 }
 HALF_Z = {"chicken": 0.016, "steak": 0.01}
 MASS = {"chicken": 0.06, "steak": 0.08}
-FINGERTIP_CLEARANCE = 0.003  # fingertips above the item's bottom face
+# Fingertips above the item's bottom face (the grate, at a fixed height). A decoded grasp height is a 1 cm voxel's centre,
+# which puts the fingertips either on the grate or 1 cm above it: 1 cm above, the steak (2 cm thick) slipped out of the
+# fingers on the lift (seed 7001 with 8 mm). 4 mm decodes to on the grate and stays 4 mm clear of the rounding edge.
+FINGERTIP_CLEARANCE = 0.004
 
 
 class MeatOffGrill(Task):
@@ -86,7 +89,10 @@ class MeatOffGrill(Task):
         tip, now = env.tip_pose(), env.body_pose(f"obj_{item}")
         place = dest + (tip[:3] - now[:3])
         yield pose_action(place + (0, 0, 0.06), q, False, False)
-        yield pose_action(place, q, True, True)  # the fingers open on arrival: five keyframes, as RLBench's demos
+        yield pose_action(place, q, True, True)  # the fingers open on arrival
+        # The retreat gives the item time to settle: decoded, the release height is a voxel centre and the item can fall
+        # 8 mm (the grate-to-table height is 8.8 cm: grasp and release heights, both voxel centres, differ by whole cm).
+        yield pose_action(place + (0, 0, 0.08), q, True, True)
 
     def _on_table_off_grill(self, env, item) -> bool:
         o, R = env.handles["grill"]
@@ -100,10 +106,9 @@ class MeatOffGrill(Task):
     def success(self, env):
         item = env.handles["item"]
         other = ITEMS[1 - ITEMS.index(item)]
+        body = env.scene.bodies[f"obj_{item}"]
         on_grill = env.body_pose(f"obj_{other}")[2] > GRILL_TOP
-        # Released as RLBench's NothingGrasped: the gripper is open (an item at rest on the table between open fingers
-        # is not held; requiring the gripper to leave it cost a keyframe RLBench's demos do not have).
-        return bool(self._on_table_off_grill(env, item) and on_grill and env.open)
+        return bool(self._on_table_off_grill(env, item) and on_grill and env.open and body not in held_bodies(env.sim, env.robot))
 
     def debug(self, env):
         o, R = env.handles["grill"]
