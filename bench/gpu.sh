@@ -40,7 +40,7 @@ train_bench() {
   run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
     "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
 }
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -82,6 +82,11 @@ for s in $stages; do
              data.root=/tmp/mgwarp-ablate/data run_root=/tmp/mgwarp-ablate/runs "${extra[@]}"
              for f in /tmp/mgwarp-ablate/runs/*/ablate-*/table2.md /tmp/mgwarp-ablate/runs/*/ablate-*/table2.csv; do
                [ -f "$f" ] && cp "$f" "$out/"; done ;;
+    # issue #15's action-space ceiling on fresh seeds (CPU physics, one worker per core): REPLAY_TASKS (default all) on
+    # REPLAY_SEEDS (default 7000-7024), REPLAY_MODE (default both: raw and decoded; expert failures are counted too, so
+    # the reliability seeds of docs/tasks.md can run here); the table in replay.log, per-episode records in replay.json
+    replay) run replay ${REPLAY_LIMIT:-540} python -m mgwarp.cli replay --config manigaussian --tasks ${REPLAY_TASKS:-all} \
+             --seeds ${REPLAY_SEEDS:-7000-7024} --mode ${REPLAY_MODE:-both} --workers $(nproc) --out "$out/replay.json" ;;
     demos-bench) run demos_bench 300 python "$repo/bench/demos.py" --batch-worlds 40 --device cuda --episodes 4 --mixed ;;
     *) echo "unknown stage $s"; exit 2 ;;
   esac
