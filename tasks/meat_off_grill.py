@@ -36,13 +36,15 @@ PARTS = {
 }
 HALF_Z = {"chicken": 0.016, "steak": 0.01}
 MASS = {"chicken": 0.06, "steak": 0.08}
-FINGERTIP_CLEARANCE = 0.003  # fingertips above the item's bottom face
+# Fingertips above the item's bottom face (the grate, at a fixed height). A decoded grasp height is a 1 cm voxel's centre,
+# which puts the fingertips either on the grate or 1 cm above it: 1 cm above, the steak (2 cm thick) slipped out of the
+# fingers on the lift (seed 7001 with 8 mm). 4 mm decodes to on the grate and stays 4 mm clear of the rounding edge.
+FINGERTIP_CLEARANCE = 0.004
 
 
 class MeatOffGrill(Task):
     name = "meat_off_grill"
     variation_count = len(ITEMS)
-    max_keyframes = 12
 
     def instruction(self, variation: int) -> str:
         return f"take the {ITEMS[self.check_variation(variation)]} off the grill"
@@ -87,8 +89,9 @@ class MeatOffGrill(Task):
         tip, now = env.tip_pose(), env.body_pose(f"obj_{item}")
         place = dest + (tip[:3] - now[:3])
         yield pose_action(place + (0, 0, 0.06), q, False, False)
-        yield pose_action(place, q, False, True)
-        yield pose_action(place, q, True, True)
+        yield pose_action(place, q, True, True)  # the fingers open on arrival
+        # The retreat gives the item time to settle: decoded, the release height is a voxel centre and the item can fall
+        # 8 mm (the grate-to-table height is 8.8 cm: grasp and release heights, both voxel centres, differ by whole cm).
         yield pose_action(place + (0, 0, 0.08), q, True, True)
 
     def _on_table_off_grill(self, env, item) -> bool:
