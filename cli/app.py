@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import _common, demos, evaluate, info, train
+from . import _common, demos, evaluate, info, train, view
 
 app = typer.Typer(
     name="mg",
@@ -20,7 +20,7 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show full traceback
     _common.state["debug"] = debug
 
 
-for module in (info, demos, train, evaluate):
+for module in (info, demos, train, evaluate, view):
     module.register(app)
 
 

@@ -133,7 +133,7 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
         task=task_name, variation=int(variation), instruction=env.instruction, seed=int(seed), split=split, success=True, dt=FRAME_DT,
         gripper_pose=pose, gripper_open=open_, finger_positions=np.stack([f.finger_positions for f in frames]).astype(np.float32),
         joint_positions=np.stack([f.joint_positions for f in frames]).astype(np.float32), joint_velocities=vel, ignore_collisions=ign,
-        keyframes=kf, actions=actions.astype(np.float32), cameras=streams,
+        keyframes=kf, actions=actions.astype(np.float32), cameras=streams, body_q=np.stack([f.body_q for f in frames]).astype(np.float32),
         view_frames=view_frames if views > 0 else np.zeros(0, np.int64), view_rgb=vr, view_depth=vd,
         view_K=sK.astype(np.float32) if views > 0 else None, view_viewmat=sv.astype(np.float32) if views > 0 else None,
     )

@@ -9,6 +9,8 @@ Layout (``FORMAT_VERSION`` 1; T frames at ``dt`` seconds; K keyframes; F recorde
     /state/joint_positions     [T, J]  float32  robot joints (mount + fingers)
     /state/joint_velocities    [T, J]  float32  (for the keyframe heuristic)
     /state/ignore_collisions   [T]     float32  the motion layer's flag while moving towards the next keyframe
+    /state/body_q              [T, B, 7] float32  optional: every Newton body's pose (xyz + quat x, y, z, w) per frame, for
+                                        replay (``mg view``); files without it are replayed by re-running the expert
     /keyframes/index           [K]     int64    frame indices, increasing; the last is T - 1
     /keyframes/action          [K, 9]  float32  RLBench action at each keyframe: xyz, quat (x, y, z, w), open, ignore_collisions
     /cameras/<name>/rgb        [T, H, W, 3] uint8     per-frame input cameras (``front``; optional shoulders, wrist)
@@ -70,6 +72,7 @@ class Episode:
     view_depth: np.ndarray | None = None  # [F, V, H, W] float32 metres
     view_K: np.ndarray | None = None  # [V, 3, 3]
     view_viewmat: np.ndarray | None = None  # [V, 4, 4]
+    body_q: np.ndarray | None = None  # [T, B, 7] optional
 
     @property
     def num_frames(self) -> int:
@@ -111,6 +114,8 @@ def validate(ep: Episode) -> None:
         raise ValueError(f"episode.keyframes: expected increasing frame indices in [0, {T}), got {kf.tolist()}")
     if ep.actions.shape != (len(kf), 9):
         raise ValueError(f"episode.actions: expected shape ({len(kf)}, 9), got {ep.actions.shape}")
+    if ep.body_q is not None and (ep.body_q.ndim != 3 or ep.body_q.shape[0] != T or ep.body_q.shape[2] != 7):
+        raise ValueError(f"episode.body_q: expected shape [T={T}, B, 7], got {ep.body_q.shape}")
     for name, cam in ep.cameras.items():
         if cam.rgb.dtype != np.uint8 or cam.rgb.ndim != 4 or cam.rgb.shape[0] != T or cam.rgb.shape[-1] != 3:
             raise ValueError(f"episode.cameras.{name}.rgb: expected uint8 [T={T}, H, W, 3], got {cam.rgb.dtype} {cam.rgb.shape}")
@@ -149,6 +154,8 @@ def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf"
             s = f.create_group("state")
             for name in ("gripper_pose", "gripper_open", "finger_positions", "joint_positions", "joint_velocities", "ignore_collisions"):
                 s.create_dataset(name, data=np.asarray(getattr(ep, name), np.float32))
+            if ep.body_q is not None:
+                s.create_dataset("body_q", data=np.asarray(ep.body_q, np.float32), **kw)
             k = f.create_group("keyframes")
             k.create_dataset("index", data=np.asarray(ep.keyframes, np.int64))
             k.create_dataset("action", data=np.asarray(ep.actions, np.float32))
@@ -206,6 +213,7 @@ def read_episode(path: str | Path, images: bool = True) -> Episode:
             keyframes=f["keyframes/index"][()],
             actions=f["keyframes/action"][()],
             cameras=cams,
+            body_q=s["body_q"][()] if "body_q" in s else None,
         )
         if "views" in f:
             v = f["views"]
