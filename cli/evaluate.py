@@ -68,10 +68,8 @@ def ablate(
     address: str = typer.Option(None, "--address", help="Ray cluster address, e.g. auto (default: start a local Ray instance)."),
 ) -> None:
     from rich.console import Console
-    from rich.table import Table
 
     from mgwarp.evaluation import ablate as ab
-    from mgwarp.evaluation import tables
 
     loss_list, seed_list = ab.parse_losses(losses), ab.parse_seeds(seeds)
     console = Console()
@@ -81,6 +79,21 @@ def ablate(
     except KeyboardInterrupt as e:
         console.print(f"mg ablate: {str(e) or 'interrupted'}; run the same command again to resume")
         raise typer.Exit(130) from None
+    except ab.VariantsFailed as e:
+        _print_table2(console, e.rows, e.root, loss_list)
+        for job, err in e.failures:
+            console.print(f"mg ablate: variant {job.variant} seed {job.seed} failed: {err}", soft_wrap=True)
+        console.print(f"mg ablate: {len(e.failures)} variant(s) failed, the others finished; fix the cause and run the same command "
+                      "again (finished variants are not retrained)")
+        raise typer.Exit(1) from None
+    _print_table2(console, rows, root, loss_list)
+
+
+def _print_table2(console, rows, root, loss_list) -> None:
+    from rich.table import Table
+
+    from mgwarp.evaluation import tables
+
     table = Table(title=f"Table 2 — {root}")
     cols = ["variant", *loss_list, *tables.CATEGORIES, "Average"]
     for col in cols:

@@ -26,6 +26,7 @@ def view(
     export: Path = typer.Option(None, "--export", help="Write the replay as time-sampled USD (.usd/.usda/.usdc/.usdz) and exit."),
     screenshot: Path = typer.Option(None, "--screenshot", help="Save a PNG of the page (headless chromium) and exit."),
     frame: int = typer.Option(None, "--frame", help="Start at this frame (replays)."),
+    camera: str = typer.Option(None, "--camera", help="Show this camera's image from the start (front, view_00, ...; replays)."),
 ) -> None:
     from mgwarp.evaluation import view as v
 
@@ -68,6 +69,11 @@ def view(
             if not 0 <= frame < replay.num_frames:
                 raise ValueError(f"--frame: expected 0..{replay.num_frames - 1}, got {frame}")
             page.set_frame(frame)
+        if camera is not None:
+            names = [c.name for c in replay.cameras]
+            if camera not in names:
+                raise ValueError(f"--camera: expected one of {', '.join(names)}, got {camera!r}")
+            page.show_camera(camera)
     try:
         if screenshot is not None:
             from mgwarp.evaluation.viewer import screenshot as shoot

@@ -90,12 +90,14 @@ def _csv_rows(path, drop=("it_per_s", "wall_s")):
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
 
 
-def test_ray_backend_matches_local(tmp_path):
-    """--backend ray runs the local backend's code in Ray tasks: same run directories, metrics, episodes and table for the same
-    seeds; a rerun retrains nothing. Skipped where ray is not installed (pip install -e '.[ray]')."""
+def test_ray_backend_on_a_local_cluster(tmp_path):
+    """--backend ray on a real local Ray cluster (2 CPUs, 127.0.0.1): a variant whose task fails (a corrupt checkpoint to resume)
+    is reported and the other finishes; the rerun after the fix retrains nothing finished, and gives the local backend's run
+    directories, metrics, episodes and table. Skipped where ray is not installed (pip install -e '.[ray]')."""
     import math
+    import shutil
 
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
     from mgwarp.cli.app import app
 
     write_fixture_demos(tmp_path / "data", ["open_drawer"], episodes=1, image_size=16, views=2)
@@ -103,9 +105,27 @@ def test_ray_backend_matches_local(tmp_path):
     _, local = ab.run_sweep("quick", base + [f"run_root={tmp_path / 'local'}"], ["geo"], [0])  # also makes the test demos
     ov = base + [f"run_root={tmp_path / 'ray'}"]
     args = ["ablate", *ov, "--config", "quick", "--losses", "geo", "--seeds", "0", "--backend", "ray", "--workers", "2"]
-    r = CliRunner().invoke(app, args)
-    assert r.exit_code == 0, r.output + (r.stderr or "")
     root = tmp_path / "ray" / "quick" / "ablate-geo"
+    bad = root / "geo-s0" / "checkpoints" / "last.safetensors"
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"not a checkpoint")  # the geo variant's task fails when it tries to resume from it
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1")
+    try:
+        assert ray.cluster_resources()["CPU"] == 2
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 1, r.output
+        assert "variant geo seed 0 failed" in r.output and "1 variant(s) failed" in r.output
+        assert ab.summary_path(root / "none-s0").is_file() and not ab.summary_path(root / "geo-s0").exists()
+        partial = json.loads((root / "table2.json").read_text())
+        assert [x["seeds"] for x in partial] == [1, 0]
+        stamp = ab.summary_path(root / "none-s0").stat().st_mtime_ns
+
+        shutil.rmtree(root / "geo-s0")  # the fix; the rerun resumes the sweep
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 0, r.output + (r.stderr or "")
+    finally:
+        ray.shutdown()
+    assert ab.summary_path(root / "none-s0").stat().st_mtime_ns == stamp  # finished: read back, not retrained
     assert "Table 2" in r.output and (root / "table2.md").is_file() and (root / "table2.csv").is_file()
     assert (root / "table2.png").read_bytes()[:4] == b"\x89PNG"
     assert json.loads((root / "table2.json").read_text()) == json.loads((local / "table2.json").read_text())
@@ -121,10 +141,6 @@ def test_ray_backend_matches_local(tmp_path):
         episodes = [[{k: e[k] for k in e if k != "seconds"} for e in map(json.loads, p.read_text().splitlines())]
                     for p in (run / "eval" / "last" / "episodes.jsonl", ref / "eval" / "last" / "episodes.jsonl")]
         assert episodes[0] and episodes[0] == episodes[1]  # same actions, success and failure reasons
-    stamp = ab.summary_path(root / "geo-s0").stat().st_mtime_ns
-    r = CliRunner().invoke(app, args)  # finished: read back, nothing retrained (and no Ray instance needed)
-    assert r.exit_code == 0, r.output + (r.stderr or "")
-    assert ab.summary_path(root / "geo-s0").stat().st_mtime_ns == stamp
 
 
 def test_local_workers_match_sequential(tmp_path):

@@ -22,6 +22,14 @@ from . import tables
 LOSS_TERMS = ("geo", "sem", "dyna")
 
 
+class VariantsFailed(RuntimeError):
+    """Some variants raised (reported once every other variant has finished; their tables are written). ``failures``: (job, error)."""
+
+    def __init__(self, failures: list, rows: list[dict], root: Path):
+        self.failures, self.rows, self.root = failures, rows, root
+        super().__init__("; ".join(f"variant {j.variant} seed {j.seed} failed: {e}" for j, e in failures))
+
+
 @dataclass
 class VariantJob:
     config: str  # the experiment file or shipped name
@@ -171,6 +179,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
         if progress:
             progress(done, len(jobs), job)
 
+    failures: list[tuple[VariantJob, str]] = []
     todo = []
     for job in jobs:  # finished variants are read here, whatever the backend: nothing is started for them
         finished = summary_path(Path(job.run_dir))
@@ -179,7 +188,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
         else:
             todo.append(job)
     if todo and backend == "ray":
-        _run_ray(todo, workers, address, collect)
+        _run_ray(todo, workers, address, collect, failures)
     elif todo:
         prepare_demos(todo[0])
         if workers == 1:
@@ -200,6 +209,8 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
     by_seed = {v: [s for _, s in sorted(runs, key=lambda r: r[0])] for v, runs in results.items()}  # order-free table
     rows = tables.table2(by_seed, losses)
     write_tables(root, rows, losses, seeds)
+    if failures:
+        raise VariantsFailed(failures, rows, root)
     return rows, root
 
 
@@ -262,8 +273,11 @@ def ray_resources(device: str, workers: int, cluster: dict, node_cpus: list[floa
     return res
 
 
-def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect) -> None:
+def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect, failures: list | None = None) -> None:
     """Run ``jobs`` as Ray tasks, at most ``workers`` at a time, calling ``collect(job, summary)`` as each finishes.
+
+    A variant whose task raises is appended to ``failures`` as (job, "Type: message") and the others go on (a rerun retries
+    it); without ``failures`` the first such error is raised.
 
     Without ``address`` (and no RAY_ADDRESS), a local Ray instance is started for the sweep and shut down after it;
     ``address="auto"`` or ``"ray://host:10001"`` uses a running cluster, whose nodes must have mgwarp installed and see the
@@ -274,7 +288,9 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect)
     except ImportError:
         raise ValueError("--backend ray: the ray package is not installed (pip install -e '.[ray]', or pip install 'ray>=2.40')") from None
     started = not ray.is_initialized()
-    if started:
+    if started and address is None and not os.environ.get("RAY_ADDRESS"):
+        ray.init(_node_ip_address="127.0.0.1")  # the sweep's own instance: on the loopback interface only
+    elif started:
         ray.init(address=address)
     pending: dict = {}
     try:
@@ -293,7 +309,14 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect)
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 job = pending.pop(ref)
-                out = ray.get(ref)
+                try:
+                    out = ray.get(ref)
+                except ray.exceptions.RayError as e:  # the task raised, or its worker died (killed, out of memory)
+                    if failures is None:
+                        raise
+                    cause = getattr(e, "cause", None) or e
+                    failures.append((job, f"{type(cause).__name__}: {str(cause).strip().splitlines()[0] if str(cause).strip() else ''}"))
+                    continue
                 if "interrupted" in out:
                     raise KeyboardInterrupt(out["interrupted"])
                 collect(job, out["summary"])

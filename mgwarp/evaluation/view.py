@@ -113,11 +113,21 @@ def scene_boxes(model) -> tuple[list[str], list[Box]]:
     return [str(x) for x in labels], boxes
 
 
-def _reset_env(task: str, variation: int, seed: int):
+_SCENE: dict = {}  # the latest episode's TaskEnv, whose model (never its stepped state) later calls reuse
+
+
+def _reset_env(task: str, variation: int, seed: int, fresh: bool = True):
+    """The episode's TaskEnv just after reset. ``fresh=False`` may return the one built last for the same episode, for its
+    model only (building a Newton model and MuJoCo solver takes seconds)."""
     from mgwarp.tasks import TaskEnv, get_task
 
+    key = (task, int(variation), int(seed))
+    if not fresh and key in _SCENE:
+        return _SCENE[key]
     env = TaskEnv(get_task(task), record=True)
     env.reset(variation, seed)
+    _SCENE.clear()
+    _SCENE[key] = env
     return env
 
 
@@ -140,7 +150,7 @@ def load_demo(path: str | Path) -> Replay:
     if not path.is_file():
         raise FileNotFoundError(f"mg view: episode file not found: {path}")
     ep = read_episode(path)
-    env = _reset_env(ep.task, ep.variation, ep.seed)
+    env = _reset_env(ep.task, ep.variation, ep.seed, fresh=ep.body_q is None)  # a fresh one runs the expert
     names, boxes = scene_boxes(env.sim.model)
     if ep.body_q is not None:
         if ep.body_q.shape[1] != len(names):
@@ -250,7 +260,7 @@ def render_frame(replay: Replay, camera: Camera, t: int, _cache: dict = {}) -> n
 
     key = (replay.task, replay.variation, replay.seed, camera.size[0])
     if key not in _cache:
-        env = _reset_env(replay.task, replay.variation, replay.seed)
+        env = _reset_env(replay.task, replay.variation, replay.seed, fresh=False)
         _cache.clear()
         _cache[key] = (env, Renderer(env.sim.model, camera.size[0]), env.sim.model.state())
     env, renderer, state = _cache[key]
@@ -373,9 +383,9 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     rgbs = [front.rgb[nxt]] + [ep.view_rgb[t["next_view_row"], v] for v in range(ep.view_rgb.shape[1])]
     Ks = [front.K] + list(ep.view_K)
     vms = [vm_next] + list(ep.view_viewmat)
-    lt = lift_points(torch.as_tensor(np.stack(depths), dtype=torch.float32)[None], torch.as_tensor(np.stack(Ks), dtype=torch.float32)[None],
-                     torch.as_tensor(np.stack([invert_rigid(np.asarray(v, np.float64)) for v in vms]), dtype=torch.float32)[None],
-                     rgb=torch.as_tensor(np.stack(rgbs), dtype=torch.float32)[None] / 255.0)
+    lt = lift_points(torch.as_tensor(np.stack(depths), dtype=torch.float32), torch.as_tensor(np.stack(Ks), dtype=torch.float32),
+                     torch.as_tensor(np.stack([invert_rigid(np.asarray(v, np.float64)) for v in vms]), dtype=torch.float32),
+                     rgb=torch.as_tensor(np.stack(rgbs), dtype=torch.float32) / 255.0)
     pts = lt.points.reshape(-1, 3).numpy()
     cols = lt.colors.reshape(-1, 3).numpy()
     b = np.asarray(exp.data.bounds)
@@ -409,7 +419,7 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
     path = Path(path)
     if path.suffix not in (".usd", ".usda", ".usdc", ".usdz"):
         raise ValueError(f"--export: expected a .usd, .usda, .usdc or .usdz path, got {path}")
-    env = _reset_env(replay.task, replay.variation, replay.seed)
+    env = _reset_env(replay.task, replay.variation, replay.seed, fresh=False)
     model, state = env.sim.model, env.sim.model.state()
     fps = fps or 1.0 / replay.dt
     with atomic_path(path) as tmp:

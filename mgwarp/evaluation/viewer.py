@@ -44,7 +44,10 @@ def _c2w(viewmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _start(port: int):
-    import viser
+    try:
+        import viser
+    except ImportError:
+        raise ValueError("mg view: needs viser (pip install -e '.[view]', or pip install viser)") from None
 
     server = viser.ViserServer(host=HOST, port=port, verbose=False)
     server.scene.set_up_direction("+z")
@@ -98,6 +101,8 @@ class ReplayPage(_Page):
             self.parents = {k: s.add_frame(k, show_axes=False) for k in ("/targets", "/reached", "/cameras")}
             self._targets()
             self._cameras()
+        self._lock = threading.RLock()
+        self.frame = -1
         self._gui(gui)
         self.look_at((1.25, -0.75, 1.35), (0.2, 0.0, 0.85))
         self.set_frame(0)
@@ -154,7 +159,7 @@ class ReplayPage(_Page):
         marks = tuple((int(f), f"{'s' if r.outcome else 'kf'}{k}") for k, f in enumerate(r.keyframes))
         self.slider = gui.add_slider("frame", min=0, max=max(1, r.num_frames - 1), step=1, initial_value=0, marks=marks or None,
                                      disabled=r.num_frames < 2)
-        self.slider.on_update(lambda _: self.set_frame(int(self.slider.value)))
+        self.slider.on_update(lambda _: self.set_frame(int(self.slider.value), from_slider=True))
         self.play = gui.add_button("Play", icon=None)
         self.play.on_click(lambda _: self.toggle())
         self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1x")
@@ -180,9 +185,17 @@ class ReplayPage(_Page):
             self.parents[n].visible = on
 
     # ------------------------------------------------------------------------------------------ state
-    def set_frame(self, t: int) -> None:
+    def set_frame(self, t: int, from_slider: bool = False) -> None:
+        """Show frame ``t``. Callbacks run on viser's threads: one frame change at a time, and the slider's own updates are
+        never written back to it (a late callback must not drag the browser's slider to an older value)."""
+        with self._lock:
+            self._set_frame(t, from_slider)
+
+    def _set_frame(self, t: int, from_slider: bool) -> None:
         r = self.replay
         t = int(np.clip(t, 0, r.num_frames - 1))
+        if from_slider and t == self.frame:
+            return
         self.frame = t
         q = r.body_q[t]
         with self.server.atomic():
@@ -199,7 +212,7 @@ class ReplayPage(_Page):
         self.status.content = f"frame **{t}** / {r.num_frames - 1} — t = {t * r.dt:.2f} s — {past} of {len(r.keyframes)} {label}s reached"
         self.body_table.content = "| body | x | y | z |\n| --- | --- | --- | --- |\n" + "".join(
             f"| {name} | {q[i, 0]:.3f} | {q[i, 1]:.3f} | {q[i, 2]:.3f} |\n" for i, name in enumerate(r.body_names))
-        if int(self.slider.value) != t:
+        if not from_slider and int(self.slider.value) != t:
             self.slider.value = t
         if self.selected is not None:
             self.show_camera(self.selected)
@@ -349,6 +362,11 @@ def screenshot(url: str, path, size: tuple[int, int] = (1280, 800), settle_s: fl
         driver.get(url)
         wait_for_canvas(driver)
         time.sleep(settle_s)
+        from selenium.webdriver.common.by import By
+
+        for b in driver.find_elements(By.CSS_SELECTOR, ".mantine-Notification-closeButton"):  # "software WebGL" toasts
+            b.click()
+        time.sleep(0.5)
         driver.save_screenshot(str(path))
     finally:
         if own:
@@ -371,7 +389,11 @@ def chrome(size: tuple[int, int] = (1280, 800)):
     for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
               "--ignore-gpu-blocklist", f"--window-size={size[0]},{size[1]}", "--disable-extensions"):
         opts.add_argument(a)
-    return webdriver.Chrome(service=Service(drv), options=opts)
+    driver = webdriver.Chrome(service=Service(drv), options=opts)
+    # software WebGL on a busy machine: a screenshot may wait long for the renderer (chromedriver's default gives up at 10 s)
+    driver.set_page_load_timeout(300)
+    driver.set_script_timeout(300)
+    return driver
 
 
 def wait_for_canvas(driver, timeout: float = 60.0) -> None:
