@@ -25,7 +25,7 @@ def view(
     port: int = typer.Option(8080, "--port", help="Port on 127.0.0.1 (the next free one if taken)."),
     export: Path = typer.Option(None, "--export", help="Write the replay as time-sampled USD (.usd/.usda/.usdc/.usdz) and exit."),
     screenshot: Path = typer.Option(None, "--screenshot", help="Save a PNG of the page (headless chromium) and exit."),
-    frame: int = typer.Option(None, "--frame", help="Start at this frame (replays)."),
+    frame: int = typer.Option(None, "--frame", help="Start at this frame (replays; -1: the last)."),
     camera: str = typer.Option(None, "--camera", help="Show this camera's image from the start (front, view_00, ...; replays)."),
 ) -> None:
     from mgwarp.evaluation import view as v
@@ -66,9 +66,9 @@ def view(
 
         page = ReplayPage(replay, port=port)
         if frame is not None:
-            if not 0 <= frame < replay.num_frames:
-                raise ValueError(f"--frame: expected 0..{replay.num_frames - 1}, got {frame}")
-            page.set_frame(frame)
+            if not -replay.num_frames <= frame < replay.num_frames:
+                raise ValueError(f"--frame: expected {-replay.num_frames}..{replay.num_frames - 1} (negative: from the end), got {frame}")
+            page.set_frame(frame % replay.num_frames)
         if camera is not None:
             names = [c.name for c in replay.cameras]
             if camera not in names:
@@ -78,7 +78,7 @@ def view(
         if screenshot is not None:
             from mgwarp.evaluation.viewer import screenshot as shoot
 
-            shoot(page.url, screenshot)
+            shoot(page.url, screenshot, settle_s=15.0)  # software WebGL: let the scene and images arrive
             print(f"wrote {screenshot}")
             return
         print(f"mg view: serving {page.url}  (Ctrl-C to stop)", flush=True)

@@ -157,7 +157,7 @@ def _browser():
     pytest.importorskip("selenium", reason="selenium not installed")
     from mgwarp.evaluation.viewer import chrome
 
-    return chrome((900, 600))
+    return chrome((640, 420))
 
 
 def _canvas_png(driver) -> np.ndarray:
@@ -166,7 +166,9 @@ def _canvas_png(driver) -> np.ndarray:
     from PIL import Image
     from selenium.webdriver.common.by import By
 
-    png = driver.find_element(By.TAG_NAME, "canvas").screenshot_as_png
+    from mgwarp.evaluation.viewer import png as shot
+
+    png = shot(driver, driver.find_element(By.TAG_NAME, "canvas"))
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.float64)
 
 
@@ -189,7 +191,7 @@ def test_page_in_headless_chromium(demo):
         def rows(d):
             return [x.text.split() for x in d.find_elements(By.CSS_SELECTOR, "table tbody tr")]
 
-        WebDriverWait(driver, 60).until(lambda d: len(rows(d)) == len(r.body_names))  # every body listed by the page
+        WebDriverWait(driver, 300).until(lambda d: len(rows(d)) == len(r.body_names))  # every body listed by the page
         assert [x[0] for x in rows(driver)] == r.body_names
         assert len(page.server.get_clients()) == 1
         time.sleep(2.0)  # let the first frames render (software WebGL)
@@ -203,7 +205,7 @@ def test_page_in_headless_chromium(demo):
         slider = driver.find_element(By.CSS_SELECTOR, "[role=slider]")
         slider.click()
         slider.send_keys(Keys.END)  # in the browser: the slider to the last frame
-        WebDriverWait(driver, 30).until(lambda d: page.frame == last and rows(d)[palm][1:] == want)  # browser -> server -> browser
+        WebDriverWait(driver, 300).until(lambda d: page.frame == last and rows(d)[palm][1:] == want)  # browser -> server -> browser
         assert int(slider.get_attribute("aria-valuenow")) == last and np.allclose(page.body_nodes["gripper_palm"].position, r.body_q[last, palm, :3])
         time.sleep(2.0)
         after = _canvas_png(driver)

@@ -367,7 +367,9 @@ def screenshot(url: str, path, size: tuple[int, int] = (1280, 800), settle_s: fl
         for b in driver.find_elements(By.CSS_SELECTOR, ".mantine-Notification-closeButton"):  # "software WebGL" toasts
             b.click()
         time.sleep(0.5)
-        driver.save_screenshot(str(path))
+        from pathlib import Path
+
+        Path(path).write_bytes(png(driver))
     finally:
         if own:
             driver.quit()
@@ -394,6 +396,25 @@ def chrome(size: tuple[int, int] = (1280, 800)):
     driver.set_page_load_timeout(300)
     driver.set_script_timeout(300)
     return driver
+
+
+def png(driver, element=None, attempts: int = 6) -> bytes:
+    """A PNG of the page (or of ``element``). chromedriver gives a busy renderer 10 s per screenshot, which software WebGL on a
+    loaded machine can exceed: retried, then taken through the DevTools protocol directly."""
+    import base64
+
+    from selenium.common.exceptions import TimeoutException
+
+    for _ in range(attempts):
+        try:
+            return element.screenshot_as_png if element is not None else driver.get_screenshot_as_png()
+        except TimeoutException:
+            time.sleep(2.0)
+    args = {"format": "png"}
+    if element is not None:
+        r = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.x, r.y, r.width, r.height];", element)
+        args["clip"] = {"x": r[0], "y": r[1], "width": r[2], "height": r[3], "scale": 1}
+    return base64.b64decode(driver.execute_cdp_cmd("Page.captureScreenshot", args)["data"])
 
 
 def wait_for_canvas(driver, timeout: float = 60.0) -> None:
