@@ -9,6 +9,8 @@ Layout (``FORMAT_VERSION`` 1; T frames at ``dt`` seconds; K keyframes; F recorde
     /state/joint_positions     [T, J]  float32  robot joints (mount + fingers)
     /state/joint_velocities    [T, J]  float32  (for the keyframe heuristic)
     /state/ignore_collisions   [T]     float32  the motion layer's flag while moving towards the next keyframe
+    /state/body_q              [T, B, 7] float32  optional: every Newton body's pose (xyz + quat x, y, z, w) per frame, for
+                                        replay (``mg view``); files without it are replayed by re-running the expert
     /keyframes/index           [K]     int64    frame indices, increasing; the last is T - 1
     /keyframes/action          [K, 9]  float32  RLBench action at each keyframe: xyz, quat (x, y, z, w), open, ignore_collisions
     /cameras/<name>/rgb        [T, H, W, 3] uint8     per-frame input cameras (``front``; optional shoulders, wrist)
@@ -84,6 +86,7 @@ class Episode:
     view_depth: np.ndarray | None = None  # [F, V, H, W] float32 metres
     view_K: np.ndarray | None = None  # [V, 3, 3]
     view_viewmat: np.ndarray | None = None  # [V, 4, 4]
+    body_q: np.ndarray | None = None  # [T, B, 7] optional
 
     @property
     def num_frames(self) -> int:
@@ -135,11 +138,15 @@ def validate(ep: Episode, images: bool = True) -> None:
         raise ValueError(f"episode.keyframes: expected increasing frame indices in [0, {T}), got {kf.tolist()}")
     if ep.actions.shape != (len(kf), 9):
         raise ValueError(f"episode.actions: expected shape ({len(kf)}, 9), got {ep.actions.shape}")
+    if ep.body_q is not None and (ep.body_q.ndim != 3 or ep.body_q.shape[0] != T or ep.body_q.shape[2] != 7):
+        raise ValueError(f"episode.body_q: expected shape [T={T}, B, 7], got {ep.body_q.shape}")
     finite = [("gripper_pose", ep.gripper_pose), ("gripper_open", ep.gripper_open), ("finger_positions", ep.finger_positions),
               ("joint_positions", ep.joint_positions), ("joint_velocities", ep.joint_velocities),
               ("ignore_collisions", ep.ignore_collisions), ("actions", ep.actions)]
     finite += [(f"cameras.{n}.{k}", getattr(c, k)) for n, c in ep.cameras.items() for k in ("K", "viewmat")]
     finite += [(k, getattr(ep, k)) for k in ("view_K", "view_viewmat") if getattr(ep, k) is not None]
+    if ep.body_q is not None:
+        finite.append(("body_q", ep.body_q))
     for name, arr in finite:
         _check_finite(name, arr)
     for name, arr in (("gripper_pose", ep.gripper_pose), ("actions", ep.actions)):
@@ -205,6 +212,8 @@ def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf"
             s = f.create_group("state")
             for name in ("gripper_pose", "gripper_open", "finger_positions", "joint_positions", "joint_velocities", "ignore_collisions"):
                 s.create_dataset(name, data=np.asarray(getattr(ep, name), np.float32))
+            if ep.body_q is not None:
+                s.create_dataset("body_q", data=np.asarray(ep.body_q, np.float32), **kw)
             k = f.create_group("keyframes")
             k.create_dataset("index", data=np.asarray(ep.keyframes, np.int64))
             k.create_dataset("action", data=np.asarray(ep.actions, np.float32))
@@ -306,6 +315,7 @@ def read_episode(path: str | Path, images: bool = True) -> Episode:
             keyframes=ds("keyframes/index"),
             actions=ds("keyframes/action"),
             cameras=cams,
+            body_q=s["body_q"][()] if "body_q" in s else None,
         )
         if "views" in f:
             ep.view_frames = ds("views/frame_index")
