@@ -32,8 +32,12 @@ CUBE_HALF = 0.025
 CUBE_COLOR = (0.85, 0.72, 0.5)
 TARGET_HALF = 0.04
 MAX_DRAGS = 3
-GAP = 0.001  # between the lowered hook's faces and the cube: the drag starts in contact (an impact at speed kicks the cube away)
-HOVER = 0.002  # stick bottom above the table while dragging: a low push does not tip the cube over its leading edge
+# Between the lowered shaft's and hook's faces and the cube's. A policy's decoded targets are off by up to 5 mm per axis
+# and 2.5 degrees of yaw (7 mm at the pocket, 17 cm from the grasp), and its grasp lands up to 7 mm off the expert's; with
+# a 1 mm gap the lowered hook came down on the cube. Wider, the pocket still closes on the cube: a drag direction between
+# the two face normals slides the cube along the shaft into the hook (or carries it on the shaft's face).
+GAP = 0.012
+HOVER = 0.004  # stick bottom above the table while dragging (a decoded target 5 mm lower still clears it; low: no tipping)
 
 
 def _face_yaw(quat) -> float:
@@ -119,7 +123,7 @@ class DragStick(Task):
             dyaw = heading + rel_yaw
             dyaw += 2 * math.pi * round((quat_yaw(tip[3:]) - dyaw) / (2 * math.pi))
             qd = down_quat(dyaw)
-            start = np.array([xy[0], xy[1], TABLE_TOP + HOVER + 2 * STICK_HALF[2] + 0.002])
+            start = np.array([xy[0], xy[1], TABLE_TOP + HOVER + STICK_HALF[2] + tip[2] - now[2]])
             # The motion layer does not know the stick is held (its body origin is not between the fingers) and would take
             # it for an obstacle, so the carry at 10 cm (above everything but the held stick) ignores collisions.
             yield pose_action(start + (0, 0, 0.1), qd, False, True)
@@ -128,10 +132,8 @@ class DragStick(Task):
             end[:2] += goal - pocket
             yield pose_action(end, qd, False, True)
             if self.success(env):
-                break
+                break  # as RLBench's drag_stick, the demo ends with the drag (success does not ask for a release)
             yield pose_action(end + (0, 0, 0.1), qd, False, True)
-        yield pose_action(end, qd, True, True)
-        yield pose_action(end + (0, 0, 0.08), qd, True, True)
 
     def success(self, env):
         p = env.body_pose("obj_cube")[:3]
