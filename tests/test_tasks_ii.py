@@ -66,7 +66,7 @@ def test_expert_solves(name, variation, seed):
     env, trace = _run(name, variation, seed)
     assert trace[-1], f"{name} variation {variation} seed {seed}: expert finished but success is false"
     # Success comes only with the last actions (the final push / the release and retreat), never along the way.
-    last = 3 if name == "drag_stick" else 2  # drag, release, lift
+    last = 1 if name == "drag_stick" else 2  # the drag; the release and lift (close_jar: the turn and release)
     assert not any(trace[: len(trace) - last]), trace
 
 
@@ -81,10 +81,11 @@ def test_close_jar_is_strict():
     states = []
     for a in actions:
         assert env.step(a).ok
-        states.append((env.task._seated(env, h["target"]), h["turn"]))
-    assert states[-1][0] and states[-1][1] < -math.radians(60)  # it did seat and screw the lid on that jar
-    seated_before_turn = [s for s in states if s[0]][0]
-    assert abs(seated_before_turn[1]) < math.radians(5)
+        states.append((env.task._seated(env, h["target"]), env.task._engaged(env, h["target"]), h["turn"]))
+    assert states[-1][0] and states[-1][2] < -math.radians(60)  # it did seat and screw the lid on that jar
+    engaged_before_turn = [s for s in states if s[1]][0]  # the plug went into the mouth before the lid turned
+    assert not engaged_before_turn[0] or engaged_before_turn == states[-1]
+    assert abs(engaged_before_turn[2]) < math.radians(5)
     h["target"], h["distractor"] = h["distractor"], h["target"]
     h["turn"] = -math.pi  # even with a (fake) full turn recorded, the named jar has no lid on it
     assert not env.success()
