@@ -37,7 +37,10 @@ MAX_DRAGS = 3
 # a 1 mm gap the lowered hook came down on the cube. Wider, the pocket still closes on the cube: a drag direction between
 # the two face normals slides the cube along the shaft into the hook (or carries it on the shaft's face).
 GAP = 0.012
-HOVER = 0.004  # stick bottom above the table while dragging (a decoded target 5 mm lower still clears it; low: no tipping)
+# Stick bottom above the table while dragging (as measured in the hand before the carry; a decoded target 5 mm lower
+# still clears it). Low, so the push does not tip the cube: one from 11-23 mm up rolled it over (a decoded target 3 mm
+# higher plus the stick's ~2 degree tilt in the fingers). At 0 the expert's stick rubbed on the table and needed strokes.
+HOVER = 0.004
 
 
 def _face_yaw(quat) -> float:
