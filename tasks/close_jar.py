@@ -51,9 +51,9 @@ ENGAGED_TILT = math.radians(20.0)
 TURN_NEEDED = math.radians(60.0)
 GRASP_ABOVE = 0.005  # fingertips above the plate (a decoded target 5 mm lower still clears it; a tilting lid meets them)
 FINGERTIP = 0.015  # fingertips below the tip frame (tasks.robot: FINGER_Z + FINGER_HALF[2])
-# The lid is turned held this far above its resting height (plug engaged in the mouth, 9 mm of its 18 mm at the nominal),
-# then dropped by the release: pressed onto the rim (a decoded target lower than the expert's), the rim's friction turns
-# the jar with the lid or the knob in the fingers. The turn counts while the plug is engaged (see _engaged).
+# The lid is lowered to this far above its resting height (plug engaged in the mouth), then turned coming down to the rim:
+# turned pressed onto the rim (a decoded target lower than the expert's), the rim's friction turned the jar with the lid.
+# The turn counts while the plug is engaged (see _engaged).
 TURN_ABOVE = 0.006
 
 
@@ -147,8 +147,10 @@ class CloseJar(Task):
             seat = np.array([jar[0], jar[1], jar[2] + JAR_H / 2 + 2 * LID_PLATE[2] + TURN_ABOVE]) + tip[:3] - lid[:3]
             yield pose_action(seat, q, False, True) if last else pose_action(seat + (0, 0, 0.05), q, False, False)
         turned = down_quat(yaw - math.pi / 2)  # a clockwise quarter turn seen from above
-        # The turn lets go on arrival (the gripper acts while the arm settles: one keyframe), and the lid drops onto the rim.
-        yield pose_action(seat, turned, True, True)
+        # The turn comes down onto the rim as it goes (the lid touches it only at the end), so the release on arrival (the
+        # gripper acts while the arm settles: one keyframe) does not drop it: a lid let go 6 mm up bounced, met the opening
+        # fingertips and spun back 60 degrees.
+        yield pose_action(seat - (0, 0, TURN_ABOVE), turned, True, True)
 
     def success(self, env):
         h = env.handles
