@@ -91,7 +91,7 @@ class PushButtons(Task):
             top = env.handles["buttons"][name]
             yield pose_action(top + (0, 0, 0.08), q, False, False)
             yield pose_action(top + (0, 0, tip - TRAVEL + 0.001), q, False, True)
-        yield pose_action(top + (0, 0, 0.08), q, False, True)
+        # The demonstration ends on the last press (it completes the sequence): a lift after it was one more keyframe.
 
     def success(self, env):
         return list(env.handles["presses"]) == list(env.handles["sequence"])

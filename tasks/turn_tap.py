@@ -81,8 +81,9 @@ class TurnTap(Task):
         yaw = env.handles["yaw"] + sign * env.joint_position(f"tap_{side}")  # the bar's heading now
         grip = p + (0, 0, BAR_HALF[2] - 0.002)  # fingertips 3 mm above the post
         q = down_quat(yaw)
-        yield pose_action(grip + (0, 0, 0.08), q, True, False)
-        yield pose_action(grip, q, False, True)
+        # One move to the grasp, collisions checked: the motion layer lifts over and comes straight down onto the bar when the
+        # direct path is blocked (a separate approach pose above the bar was one more keyframe); the fingers close on arrival.
+        yield pose_action(grip, q, False, False)
         turned = down_quat(yaw + sign * math.pi / 2)
         yield pose_action(grip, turned, False, True)  # as in RLBench, the demonstration ends holding the turned handle
 
