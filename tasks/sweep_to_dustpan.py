@@ -27,8 +27,6 @@ DIRT_COLOR = (0.22, 0.16, 0.1)
 DIRT_MASS = 0.01
 CLUSTER = (0.03, 0.045)  # dirt within +- these of the cluster centre (x: across the sweep, y: along it)
 HEAD_HALF = (0.015, 0.085, 0.0125)  # bristle block: x across the sweep, y along its width
-GUARD_HALF = (0.035, 0.005)  # end guards: plates at both ends of the head, 2 cm past both its faces, so piled-up dirt
-# cannot slide round the head's ends (a flat head lost a particle that way; symmetric, so either face can sweep)
 HANDLE_HALF = (0.02, 0.008, 0.06)  # a short flat handle: the broom creeps a few degrees in the grasp while it moves
 HEAD_COLOR = (0.85, 0.7, 0.3)
 HANDLE_COLOR = (0.45, 0.3, 0.15)
@@ -37,7 +35,7 @@ PAN_IN = (0.05, 0.1)  # inner half depth (along the sweep) and half width
 PAN_WALL = 0.008
 PAN_WALL_H = 0.04
 PAN_COLOR = {"short": (0.3, 0.45, 0.35), "tall": (0.3, 0.45, 0.35)}
-HOVER = 0.002  # broom head above the table while sweeping (decoded labels put it up to ~1 cm higher: a grasp and a sweep height each off by <= 5 mm)
+HOVER = 0.004  # broom head above the table while sweeping
 PAN_SIDE = 0.27  # dustpan centres at the cluster centre +- this along world y
 
 
@@ -70,8 +68,6 @@ class SweepToDustpan(Task):
         add_compound(scene, "obj_broom", (bp[0], bp[1], top), yaw_quat(byaw), [
             ("broom_handle", (0, 0, -HANDLE_HALF[2]), HANDLE_HALF, HANDLE_COLOR),
             ("broom_head", (0, 0, -2 * HANDLE_HALF[2] - HEAD_HALF[2]), HEAD_HALF, HEAD_COLOR),
-            *[(f"broom_guard{'lr'[s < 0]}", (0, s * (HEAD_HALF[1] - GUARD_HALF[1]), -2 * HANDLE_HALF[2] - HEAD_HALF[2]),
-               (GUARD_HALF[0], GUARD_HALF[1], HEAD_HALF[2]), HEAD_COLOR) for s in (1, -1)],
         ], 0.12, mu=0.5)
         env.handles.update(size=SIZES[variation], pans=pans, cluster=c)
 
@@ -114,6 +110,7 @@ class SweepToDustpan(Task):
         grip = b[:3] - (0, 0, GRASP_BELOW_TOP)
         yield pose_action(grip + (0, 0, 0.08), q, True, False)
         yield pose_action(grip, q, False, True)
+        yield pose_action(grip + (0, 0, 0.05), q, False, True)
         # Turn the broom so its head lies across the sweep direction; place the head behind the dirt.
         tip, now = env.tip_pose(), env.body_pose("obj_broom")
         head_now = now[:3] - np.array([0, 0, 2 * HANDLE_HALF[2] + HEAD_HALF[2]])
@@ -125,19 +122,13 @@ class SweepToDustpan(Task):
         dz = tip[2] - head_now[2]
         c = env.handles["cluster"]
         reach = CLUSTER[0] * abs(s[0]) + CLUSTER[1] * abs(s[1])  # the dirt rectangle's half extent along s
-        start_head = c - s * (reach + DIRT_HALF * 1.5 + GUARD_HALF[0] + 0.02)
+        start_head = c - s * (reach + DIRT_HALF * 1.5 + HEAD_HALF[0] + 0.02)
         back_inner = centre + s * PAN_IN[0]
         end_head = back_inner - s * (0.04 + HEAD_HALF[0])
         z = TABLE_TOP + HOVER + HEAD_HALF[2] + dz
         qs = down_quat(syaw)
         at = lambda hxy: np.array([*(hxy + rot2(want) @ in_hand), z])
-        # One move lifts, turns and carries the head to the start's line (the line through the start across the sweep),
-        # level with the broom's position (so its far end stays short of the dirt); the next slides it down along that
-        # line to the start, which stays clear of the dirt: two keyframes where lift, carry and descent were three.
-        across = np.array([-s[1], s[0]])
-        across *= -1.0 if across @ (c - b[:2]) > 0 else 1.0  # pointing back from the dirt towards the broom
-        beside = start_head + across * max(0.0, float((c - b[:2]) @ -across))
-        yield pose_action(at(beside) + (0, 0, 0.05), qs, False, True)
+        yield pose_action(at(start_head) + (0, 0, 0.05), qs, False, True)
         yield pose_action(at(start_head), qs, False, True)
         yield pose_action(at(end_head), qs, False, True)
 
