@@ -23,7 +23,7 @@ model:
 optim:
   warmup_steps: 20
 train:
-  steps: 120                  # ~0.3 it/s on 2 CPU cores: the whole quickstart fits in about 10 minutes
+  steps: 120                  # 0.08-0.13 it/s measured on 2 shared CPU cores at load average ~20 (whole quickstart: 37 min there)
   batch_size: 2
   dyna_warmup: 40
   checkpoint_every: 40
