@@ -361,6 +361,7 @@ def test_old_architecture_checkpoint_is_one_clear_line(tmp_path):
     path = save_checkpoint(tmp_path, 0, model, opt, make_scheduler(opt, exp.optim, 10), keep=1)
     tensors = load_file(path)
     meta = safe_open(path, "pt").metadata()
+    meta.pop("tensors_sha256")  # checkpoints of the old heads predate the tensor checksum
     old = {k: v for k, v in tensors.items() if not k.startswith(("model.policy.up0.", "model.policy.trans_decoder.", "model.encoder.out."))}
     old["model.policy.up.0.weight"] = torch.zeros(16, 8, 5, 5, 5)
     old["model.policy.trans_head.weight"] = torch.zeros(1, 16, 3, 3, 3)
