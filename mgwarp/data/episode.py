@@ -315,7 +315,7 @@ def read_episode(path: str | Path, images: bool = True) -> Episode:
             keyframes=ds("keyframes/index"),
             actions=ds("keyframes/action"),
             cameras=cams,
-            body_q=s["body_q"][()] if "body_q" in s else None,
+            body_q=ds("state/body_q") if "state" in f and "body_q" in f["state"] else None,
         )
         if "views" in f:
             ep.view_frames = ds("views/frame_index")
