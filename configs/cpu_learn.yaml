@@ -1,17 +1,19 @@
-# A policy that learns on 2 CPU cores (issue 16 §3): one task, a few demos, sizes measured for 2 cores.
-# Keys not given here keep the paper's values (configs/manigaussian.yaml). Results: docs/results.md.
+# A policy that learns on 2 CPU cores (issue 16 §3): open_drawer, 3 demos (one per drawer) + 1 held out for validation,
+# the quick.yaml sizes, and the settings that the measurements in docs/results.md ("A policy that learns on 2 CPU cores")
+# found to learn fastest per CPU second. Keys not given here keep the paper's values (configs/manigaussian.yaml), so
+# `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a config-level switch.
 name: cpu_learn
 device: cpu
 tasks: [open_drawer]
 data:
   root: data/cpu_learn
-  train_episodes: 3
-  val_episodes: 1
+  train_episodes: 3          # episode_0000-0002: one per variation (top, middle, bottom drawer), 54 samples at sample_every 10
+  val_episodes: 1            # episode_0003: validation only (keyframe walk from frame 0), picks the `best` checkpoint
   test_episodes: 10
   image_size: 64
   supervision_views: 4
 model:
-  voxel_size: 40
+  voxel_size: 40             # 2.5 cm voxels; `mg replay` ceiling on open_drawer at 40^3: 10/10 decoded (seeds 100-109)
   encoder_channels: [8, 8, 16, 16]
   feature_dim: 16
   patch_size: 5
@@ -21,17 +23,26 @@ model:
   attention_heads: 2
   regressor_width: 64
   regressor_blocks: 2
+loss:                        # the Gaussian world model off: same L_act at step 25 with it, about 1.5x the CPU per step
+  geo: 0.0
+  sem: 0.0
+  dyna: 0.0
 optim:
+  name: adam                 # LAMB at 5e-4 (the paper's) left L_act at 25.4 after 25 steps; Adam at 1e-3 14.6
+  lr: 1.0e-3
   warmup_steps: 20
+  schedule: cosine
 train:
-  steps: 1500
+  steps: 1800                # 30 minutes at <= 1.0 CPU-s per step (single thread; measured under load, see docs/results.md)
   batch_size: 2
   dyna_warmup: 40
-  checkpoint_every: 250
+  checkpoint_every: 200
   log_every: 25
-  val_every: 250
-  preview_every: 500
+  val_every: 200
+  preview_every: 1000
   workers: 0
+  augment:
+    enabled: false           # memorising 3 demos: L_act 5.2 at step 50 without, 11.3-11.5 with (mild or the paper's)
 eval:
   episodes: 10
   max_steps: 10

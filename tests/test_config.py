@@ -42,6 +42,13 @@ def test_quick_config_is_smaller_and_valid():
     assert q.model.voxel_size % q.model.patch_size == 0
 
 
+def test_cpu_learn_config_loads_by_name_and_keeps_a_held_out_demo():
+    c = load_experiment("cpu_learn")
+    assert c.tasks == ["open_drawer"] and c.model.voxel_size % c.model.patch_size == 0
+    assert c.data.val_episodes >= 1 and c.train.val_every >= 1  # the `best` checkpoint is chosen on a demo never trained on
+    assert c.optim.name == "adam" and (c.loss.geo, c.loss.sem, c.loss.dyna) == (0.0, 0.0, 0.0)
+
+
 def test_overrides_parse_with_yaml():
     exp = load_experiment("quick", ["optim.lr=1e-4", "tasks=[open_drawer,slide_block]", "train.augment.enabled=false", "eval.video=true"])
     assert exp.optim.lr == 1e-4 and exp.tasks == ["open_drawer", "slide_block"]
