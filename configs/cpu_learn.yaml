@@ -1,4 +1,4 @@
-# A policy that learns on 2 CPU cores (issue 16 §3): open_drawer, 3 demos (one per drawer) + 1 held out for validation,
+# A policy that learns on 2 CPU cores (issue 16 §3): open_drawer, 7 demos (all 3 drawers) + 1 held out for validation,
 # the quick.yaml sizes, and the settings that the measurements in docs/results.md ("A policy that learns on 2 CPU cores")
 # found to learn fastest per CPU second. Keys not given here keep the paper's values (configs/manigaussian.yaml), so
 # `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a config-level switch.
@@ -7,8 +7,9 @@ device: cpu
 tasks: [open_drawer]
 data:
   root: data/cpu_learn
-  train_episodes: 3          # episode_0000-0002: one per variation (top, middle, bottom drawer), 54 samples at sample_every 10
-  val_episodes: 1            # episode_0003: validation only (keyframe walk from frame 0), picks the `best` checkpoint
+  train_episodes: 7          # at data.seed 0 demos 0-2 are drawers 2, 2, 1: the first top-drawer demo is episode_0006 (the runs in
+                             # docs/results.md used data.train_episodes=3, 54 samples; 7 is not yet measured)
+  val_episodes: 1            # episode_0007: validation only (keyframe walk from frame 0), picks the `best` checkpoint
   test_episodes: 10
   image_size: 64
   supervision_views: 4
@@ -42,7 +43,8 @@ train:
   preview_every: 1000
   workers: 0
   augment:
-    enabled: false           # memorising 3 demos: L_act 5.2 at step 50 without, 11.3-11.5 with (mild or the paper's)
+    enabled: false           # memorising 3 demos: L_act 5.2 at step 50 without, 11.3-11.5 with (mild or the paper's range);
+                             # without it the rotation did not generalise to a held-out cabinet yaw (docs/results.md)
 eval:
   episodes: 10
   max_steps: 10
