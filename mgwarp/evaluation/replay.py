@@ -126,7 +126,10 @@ def expert_actions(task: str, variation: int, seed: int) -> tuple[np.ndarray | N
 
 
 def _fresh_job(job: dict) -> dict:
-    actions, why = expert_actions(job["task"], job["variation"], job["seed"])
+    try:
+        actions, why = expert_actions(job["task"], job["variation"], job["seed"])
+    except Exception as e:  # a scene that cannot be built, or physics that blows up, is that seed's expert failure
+        actions, why = None, f"{type(e).__name__}: {e}"
     if actions is None:
         return {k: job[k] for k in ("task", "index", "variation", "seed", "source")} | {"expert_failure": why}
     return replay_episode({**job, "actions": actions.tolist()})
