@@ -169,7 +169,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "data.test_episodes": (1, INF, True, False),
     "data.val_episodes": (0, INF, True, False),
     "data.image_size": (8, 4096, True, True),
-    "data.supervision_views": (1, 1000, True, True),
+    "data.supervision_views": (0, 1000, True, True),  # 0: no supervision views (only with the render losses off, below)
     "data.sample_every": (1, INF, True, False),
     "data.seed": (0, 2**31 - 1, True, True),
     "data.workers": (1, 1024, True, True),
@@ -444,6 +444,8 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
     teacher = exp.model.semantic_teacher
     if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
         raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
+    if exp.data.supervision_views == 0 and (exp.loss.geo > 0 or exp.loss.sem > 0 or exp.loss.dyna > 0):
+        raise bad("data.supervision_views", ">= 1 while loss.geo, loss.sem or loss.dyna is on (they render those views)", 0)
     if exp.render.far <= exp.render.near:
         raise bad("render.far", f"a distance > render.near={exp.render.near:g}", exp.render.far)
 

@@ -119,7 +119,7 @@ def test_run_dir_records_config_and_never_overwrites(tmp_path):
 BAD_VALUES = {
     "name": "a/b", "run_root": "' '", "device": "gpu", "tasks": "[]",
     "data.root": "''", "data.train_episodes": "-1", "data.test_episodes": "0", "data.image_size": "0",
-    "data.input_cameras": "[front,top]", "data.supervision_views": "0", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
+    "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
     "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
     "model.language_tokens": "0", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",

@@ -36,7 +36,8 @@ TASKS = ["open_drawer", "slide_block"]
 TINY = [
     "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
     "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
-    "model.regressor_blocks=1", "data.image_size=16", "data.supervision_views=3", "data.train_episodes=1", "train.workers=0",
+    "model.regressor_blocks=1", "data.image_size=16", "data.supervision_views=3", "data.train_episodes=1", "data.val_episodes=0",
+    "train.workers=0",
     "tasks=[open_drawer,slide_block]",
 ]
 COMMON = ["train.steps=6", "train.log_every=1", "train.checkpoint_every=3", "train.preview_every=3", "train.dyna_warmup=2",
