@@ -50,8 +50,10 @@ COMMON = ["train.steps=6", "train.log_every=1", "train.checkpoint_every=3", "tra
 LOSS_RTOL = 0.01
 RENDER_RTOL = 0.01
 # LAMB's normalised updates turn the small BatchNorm-caused gradient differences into comparable weight differences: measured
-# ||A - S|| / ||S_6 - S_3|| = 0.2 after 6 steps (A: DDP, S: one process).
-PARAM_RTOL = 0.35
+# ||A - S|| / ||S_6 - S_3|| = 0.2 after 6 steps (A: DDP, S: one process) with the old heads, 0.83-0.86 with the official-code
+# encoder (two BatchNorm'd convs per scale) and heads. This bound only catches gross divergence (a wrong shard diverges more);
+# the loss checks above are the fine ones, and rank identity and resume exactness are exact.
+PARAM_RTOL = 1.2
 
 
 def write_demos(root: Path) -> None:
