@@ -30,7 +30,8 @@ class OpenDrawer(Task):
         h = handle_position(cab, k)
         out = cab["R"][:, 0]
         yield pose_action(h + 0.1 * out, q, True, False)
-        yield pose_action(h, q, False, True)  # close on arrival (a stop, then a close at the same pose, is two keyframes)
+        yield pose_action(h, q, True, True)
+        yield pose_action(h, q, False, True)
         yield pose_action(h + 0.17 * out, q, False, True)
 
     def success(self, env):

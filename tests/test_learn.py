@@ -39,7 +39,7 @@ LEARN = [
     "model.regressor_width=16", "model.regressor_blocks=1",
     "loss.geo=0", "loss.sem=0", "loss.dyna=0", "train.augment.enabled=false",
     "optim.lr=3e-3", "optim.schedule=constant", "optim.warmup_steps=1", "train.batch_size=4", "train.workers=0",
-    "train.steps=250", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
+    "train.steps=500", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
     "eval.max_steps=6", "eval.workers=1",
 ]
 
