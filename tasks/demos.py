@@ -97,16 +97,24 @@ def run_expert_episode(task_name: str, variation: int, seed: int, sim_factory=No
     return env, None
 
 
+def _trajectory(frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame gripper open [T], joint velocities [T, J], tip pose [T, 7] and ignore_collisions [T] (float32)."""
+    return (np.array([f.gripper_open for f in frames], np.float32),
+            np.stack([f.joint_velocities for f in frames]).astype(np.float32),
+            np.stack([f.tip_pose for f in frames]).astype(np.float32),
+            np.array([f.ignore_collisions for f in frames], np.float32))
+
+
+def _keyframe_actions(open_, vel, pose, ign) -> tuple[np.ndarray, np.ndarray]:
+    kf = discover_keyframes(open_, vel)
+    actions = np.concatenate([pose[kf], open_[kf, None], ign[np.maximum(kf - 1, 0), None]], 1)
+    return kf, actions.astype(np.float32)
+
+
 def keyframe_actions(frames) -> tuple[np.ndarray, np.ndarray]:
     """Keyframe indices [K] and their RLBench actions [K, 9] (float32) of recorded frames: the tip pose and gripper state at
     the keyframe, ignore_collisions from the frame before it (what the motion layer used while moving there)."""
-    open_ = np.array([f.gripper_open for f in frames], np.float32)
-    vel = np.stack([f.joint_velocities for f in frames]).astype(np.float32)
-    kf = discover_keyframes(open_, vel)
-    pose = np.stack([f.tip_pose for f in frames]).astype(np.float32)
-    ign = np.array([f.ignore_collisions for f in frames], np.float32)
-    actions = np.concatenate([pose[kf], open_[kf, None], ign[np.maximum(kf - 1, 0), None]], 1)
-    return kf, actions.astype(np.float32)
+    return _keyframe_actions(*_trajectory(frames))
 
 
 def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, cameras, sample_every: int, timing: Timing) -> Episode:
@@ -114,11 +122,8 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
     task_name, variation, seed = env.task.name, env.variation, env.seed
     frames = env.frames
     T = len(frames)
-    kf, actions = keyframe_actions(frames)
-    open_ = np.array([f.gripper_open for f in frames], np.float32)
-    vel = np.stack([f.joint_velocities for f in frames]).astype(np.float32)
-    pose = np.stack([f.tip_pose for f in frames]).astype(np.float32)
-    ign = np.array([f.ignore_collisions for f in frames], np.float32)
+    open_, vel, pose, ign = _trajectory(frames)
+    kf, actions = _keyframe_actions(open_, vel, pose, ign)
 
     t1 = time.perf_counter()
     renderer = Renderer(env.sim.model, image_size)
