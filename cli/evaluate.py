@@ -31,7 +31,7 @@ def evaluate(
     video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),
     device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
     batch_worlds: int = typer.Option(None, "--batch-worlds", help="0: episodes one by one on CPU MuJoCo (--workers processes "
-                                     "when the policy is on the CPU). K > 0: waves of K episodes whose physics steps as K "
+                                     "on any device). K > 0: waves of K episodes whose physics steps as K "
                                      "batched mujoco_warp worlds on the policy's device (default: eval.batch_worlds)."),
 ) -> None:
     from rich.console import Console

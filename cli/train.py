@@ -122,5 +122,8 @@ def train(
                   + (f" --gpus {info.world_size}" if info.enabled else ""),
                   file=sys.stderr)
         raise typer.Exit(130)
+    if info.is_main and summary["status"].startswith("time budget"):
+        print(f"mg train: {summary['status']} at step {summary['step']} of {exp.train.steps}; checkpoint written. "
+              f"Continue with: mg train {experiment} --resume {run}", file=sys.stderr)
     if info.is_main:
         print(f"mg train: finished {summary['step']} steps; checkpoints in {run / 'checkpoints'}, logs in {run / 'metrics.csv'}")

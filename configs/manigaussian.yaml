@@ -50,6 +50,7 @@ optim:
 train:
   seed: 0
   steps: 100000
+  max_minutes: 0              # wall-clock budget of the training (0: none); with one, the LR schedule ends when it does
   batch_size: 2
   dyna_warmup: 3000
   checkpoint_every: 10000

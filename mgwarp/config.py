@@ -110,6 +110,7 @@ class AugmentConfig:
 class TrainConfig:
     seed: int = 0  # initialisation, sample order and augmentation (demos use data.seed); mg ablate --seeds sets it
     steps: int = 100000
+    max_minutes: float = 0.0  # wall-clock budget of this process's training (0: none); the LR schedule's horizon follows it
     batch_size: int = 2
     dyna_warmup: int = 3000  # deformation predictor frozen (L_dyna off) for these iterations
     checkpoint_every: int = 10000
@@ -204,6 +205,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "train.augment.tries": (1, 10000, True, True),
     "train.seed": (0, 2**31 - 1, True, True),
     "train.steps": (1, INF, True, False),
+    "train.max_minutes": (0.0, INF, True, False),
     "train.batch_size": (1, INF, True, False),
     "train.dyna_warmup": (0, INF, True, False),
     "train.checkpoint_every": (1, INF, True, False),
@@ -224,6 +226,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
 # Wording of the expected value where a bare range says too little.
 _EXPECT = {k: "0 (no batched worlds) or a positive number of worlds" for k in ("data.batch_worlds", "eval.batch_worlds")}
 _EXPECT.update({k: "0 (no validation) or a positive integer" for k in ("data.val_episodes", "train.val_every")})
+_EXPECT["train.max_minutes"] = "0 (no time budget) or a positive number of minutes"
 # Input cameras beyond the front one (mgwarp.tasks.render.EXTRA_CAMERAS renders them; config stays free of task imports).
 INPUT_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 _LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}

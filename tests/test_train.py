@@ -283,3 +283,33 @@ def test_interrupted_and_resumed_run_matches_uninterrupted(demos, tmp_path):
     for x, y in zip(ra, rb):
         assert all(x[k] == y[k] for k in ("loss", "act", "geo", "sem", "dyna", "lr")), (x, y)
     assert ra[0]["dyna"] == "" and ra[2]["dyna"] != ""  # L_dyna off during the deformation warm-up
+
+
+def test_time_budget_stops_checkpoints_and_ends_the_schedule(demos, tmp_path, monkeypatch):
+    """train.max_minutes=1 with a clock that moves 10 s per training step: the run stops after step 6 (of 100), writes its
+    checkpoint there, and the cosine schedule's horizon is the budget's end (step 6), so the last logged LR is 0."""
+    import time as _time
+
+    from mgwarp.training import trainer as tr
+    from mgwarp.training.checkpoint import load_checkpoint
+
+    clock = [1000.0]
+    real_step = tr.Trainer.train_step
+
+    def timed_step(self, batch, step):
+        clock[0] += 10.0
+        return real_step(self, batch, step)
+
+    monkeypatch.setattr(tr.Trainer, "train_step", timed_step)
+    monkeypatch.setattr(_time, "perf_counter", lambda: clock[0])
+    exp = exp_for(demos, tmp_path, "train.steps=100", "train.max_minutes=1", "train.log_every=1", "optim.warmup_steps=0",
+                  "optim.schedule=cosine", "train.checkpoint_every=1000", "train.preview_every=1000")
+    run = create_run_dir(exp, ["test"])
+    t = tr.Trainer(exp, run)
+    summary = t.run()
+    assert summary["status"].startswith("time budget") and summary["step"] == 6
+    assert t.scheduler.lr_lambdas[0].total == 6
+    lrs = [float(r["lr"]) for r in _rows(run) if r.get("lr")]
+    assert len(lrs) == 6 and lrs[-1] == pytest.approx(0.0, abs=1e-12) and all(a > b for a, b in zip(lrs[1:], lrs[2:])), lrs
+    fresh = tr.Trainer(exp, create_run_dir(exp, ["test"]))
+    assert load_checkpoint(run / "checkpoints" / "last.safetensors", fresh.model, fresh.optimizer, fresh.scheduler) == 6

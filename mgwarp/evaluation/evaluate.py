@@ -342,9 +342,9 @@ def _write_gif(path: Path, frames: list[np.ndarray]) -> Path:
 
 
 def _worker(args) -> list[dict]:
-    run_dir, ckpt, specs, max_steps, video_dir = args
+    run_dir, ckpt, specs, max_steps, video_dir, device = args
     torch.set_num_threads(1)
-    policy = Policy(Path(run_dir), ckpt, "cpu")
+    policy = Policy(Path(run_dir), ckpt, device)
     return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
 
 
@@ -441,8 +441,8 @@ def evaluate(
     after each episode (batched: each wave). ``split``: which episodes (:func:`stored_episodes`); ``episodes`` (default
     eval.episodes for test, every training/validation demo for train/val) caps them per task.
 
-    ``batch_worlds`` (default ``eval.batch_worlds``) 0: episodes one after another (CPU MuJoCo; ``workers`` processes when
-    the policy is on the CPU); K > 0: waves of K episodes as batched mujoco_warp worlds on the policy's device
+    ``batch_worlds`` (default ``eval.batch_worlds``) 0: episodes on CPU MuJoCo, split over ``workers`` processes (each with
+    its own copy of the policy on the policy's device, a GPU included); K > 0: waves of K episodes as batched mujoco_warp worlds on the policy's device
     (:func:`run_batched`; ``workers`` unused)."""
     run_dir = Path(run_dir)
     exp = load_experiment(run_dir / "config.yaml", [f"eval.seed={seed}"] if seed is not None else [])
@@ -471,14 +471,16 @@ def evaluate(
     records: list[dict] = []
     if batch_worlds:
         records = run_batched(policy, specs, max_steps, batch_worlds, video_dir, progress)
-    elif workers == 1 or policy.device.type == "cuda":
+    elif workers == 1:
         for s in specs:
             records.append(run_episode(policy, s, max_steps, video_dir))
             if progress:
                 progress(len(records), len(specs))
     else:
         chunks = [[s.__dict__ for s in specs[w::workers]] for w in range(workers)]
-        jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None) for c in chunks if c]
+        # each worker loads its own copy of the policy on the policy's device (on a GPU: N copies on the one card; physics,
+        # which dominates an episode's time, runs on the workers' CPU cores)
+        jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None, str(policy.device)) for c in chunks if c]
         from ..procs import worker_pool
 
         with worker_pool(len(jobs)) as pool:

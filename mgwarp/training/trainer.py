@@ -414,6 +414,8 @@ class Trainer:
         interval: dict[str, list[float]] = {}
         t_interval = t_start = time.perf_counter()
         it_s = float("nan")
+        budget = 60.0 * t.max_minutes  # seconds of this process's training, validation included
+        factor = self.scheduler.lr_lambdas[0]
         status = "finished"
         old = signal.signal(signal.SIGINT, self._on_sigint) if _main_thread() else None
         progress = Progress(
@@ -438,22 +440,30 @@ class Trainer:
                     pending.append((step, self.train_step(batch, step)))
                     done = step + 1
                     self.step = done
-                    saving = main and (done % t.checkpoint_every == 0 or done == total)
-                    if done % t.log_every == 0 or done == total or saving or self._stop:
+                    out_of_time = budget > 0 and time.perf_counter() - t_start >= budget
+                    if budget > 0 and info.enabled:  # every rank stops at the same step
+                        out_of_time = distributed.any_across(out_of_time, info, self.device)
+                    last = done == total or out_of_time
+                    saving = main and (done % t.checkpoint_every == 0 or last)
+                    if done % t.log_every == 0 or last or saving or self._stop:
                         drain()  # before any checkpoint: none is written after a non-finite loss
                     val = None
-                    if self.validator is not None and (done % t.val_every == 0 or done == total):
+                    if self.validator is not None and (done % t.val_every == 0 or last):
                         t_val = time.perf_counter()
                         val = self.validate(done, progress.console)
                         t_interval += time.perf_counter() - t_val  # it/s counts training steps only
                         val = {f"val_{k}": f"{val[k]:.6g}" for k in VAL_COLUMNS}
-                    if done % t.log_every == 0 or done == total:
+                    if done % t.log_every == 0 or last:
                         now = time.perf_counter()
                         n = len(interval["loss"])
                         it_s = n / max(now - t_interval, 1e-9)
                         means = {k: np.mean(v) for k, v in interval.items()}
+                        if budget > 0:  # the schedule's horizon: the step the budget is projected to end at (wall rate so far)
+                            means["_horizon"] = done + (done - start) / max(now - t_start, 1e-9) * max(budget - (now - t_start), 0.0)
                         if info.enabled:  # every rank reaches the same log steps with the same terms
                             means = distributed.mean_across({k: float(v) for k, v in means.items()}, info, self.device)
+                        if budget > 0:
+                            factor.total = int(min(total, max(done, round(means.pop("_horizon")))))
                         if main:
                             row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{it_s:.4f}", "wall_s": f"{now - t_start:.3f}"}  # since this process began training
                             row.update({k: f"{v:.6g}" for k, v in means.items()})
@@ -473,9 +483,12 @@ class Trainer:
                         hook(self, done)
                     if info.enabled:
                         self._stop = distributed.any_across(self._stop, info, self.device)  # all ranks stop at one step
+                    if out_of_time and not self._stop:
+                        status = f"time budget ({t.max_minutes:g} min) reached"
+                        break
                     if self._stop:
                         drain()  # (under DDP the stop may have come from another rank just now)
-                        if main and done % t.checkpoint_every and done != total:
+                        if main and done % t.checkpoint_every and not last:
                             save_checkpoint(self.run_dir, done, self.model, self.optimizer, self.scheduler, t.keep_checkpoints)
                         status = "interrupted"
                         break

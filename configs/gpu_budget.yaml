@@ -1,0 +1,47 @@
+# Issue #20: the paper's model and losses, trained within 20 minutes of wall time on one H100 (demos included when they are
+# missing), evaluated closed-loop on 25 test episodes per task. Keys not given here keep configs/manigaussian.yaml's (the
+# paper's) values; what differs is the budget and what makes a short run learn (docs/results.md, "The paper's model in 20
+# minutes of one H100"):
+# - tasks: open_drawer, meat_off_grill, turn_tap, the three tasks the paper reports ManiGaussian's 64 % on (one each of the
+#   Occlusion, Long and Motion categories), so the number compares directly;
+# - Adam instead of LAMB: LAMB at the paper's 5e-4 left L_act at its initial value after 25 steps on the CPU, Adam 1e-3 took it
+#   to 14.6 (docs/results.md, issue 16 runs B/C); lr 5e-4 for the batch of 8 at the paper's width;
+# - batch 8 (the paper's 2 is a 24 GB-card limit), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
+# - no augmentation: in a run of a few thousand steps it slows memorisation 2-4x (docs/results.md), and 20 demos per task already
+#   span each task's variation range;
+# - train.max_minutes: 16 of training (validation passes included) after about 2 minutes of demos; the cosine schedule ends
+#   when the budget does (train.steps only caps it).
+name: gpu_budget
+device: auto
+tasks: [open_drawer, meat_off_grill, turn_tap]
+data:
+  root: data/gpu_budget
+  train_episodes: 20
+  val_episodes: 2
+  test_episodes: 25
+  workers: 14                # demo generation: one CPU MuJoCo process per core of the lent host (16)
+model:
+  language_encoder: all-minilm-l6-v2
+optim:
+  name: adam
+  lr: 5.0e-4
+  warmup_steps: 100
+  schedule: cosine
+train:
+  steps: 20000               # a cap: the time budget ends the run and the schedule first
+  max_minutes: 16
+  batch_size: 8
+  precision: bf16
+  dyna_warmup: 300
+  checkpoint_every: 500
+  keep_checkpoints: 2
+  log_every: 50
+  val_every: 250
+  preview_every: 100000
+  workers: 6
+  augment:
+    enabled: false
+eval:
+  episodes: 25
+  max_steps: 25
+  workers: 8
