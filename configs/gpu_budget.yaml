@@ -5,7 +5,7 @@
 # - tasks: open_drawer, meat_off_grill, turn_tap, the three tasks the paper reports ManiGaussian's 64 % on (one each of the
 #   Occlusion, Long and Motion categories), so the number compares directly;
 # - Adam instead of LAMB: LAMB at the paper's 5e-4 left L_act at its initial value after 25 steps on the CPU, Adam 1e-3 took it
-#   to 14.6 (docs/results.md, issue 16 runs B/C); lr 5e-4 for the batch of 8 at the paper's width;
+#   to 14.6 (docs/results.md, issue 16 runs B/C); lr 3e-4 (not 1e-3) at the paper's width, where no run has yet shown Adam stable;
 # - batch 8 (the paper's 2 is a 24 GB-card limit), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
 # - no augmentation: in a run of a few thousand steps it slows memorisation 2-4x (docs/results.md), and 20 demos per task already
 #   span each task's variation range;
@@ -24,7 +24,7 @@ model:
   language_encoder: all-minilm-l6-v2
 optim:
   name: adam
-  lr: 5.0e-4
+  lr: 3.0e-4
   warmup_steps: 100
   schedule: cosine
 train:
