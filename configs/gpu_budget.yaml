@@ -7,8 +7,8 @@
 # - Adam instead of LAMB: LAMB at the paper's 5e-4 left L_act at its initial value after 25 steps on the CPU, Adam 1e-3 took it
 #   to 14.6 (docs/results.md, issue 16 runs B/C); lr 3e-4 (not 1e-3) at the paper's width, where no run has yet shown Adam stable;
 # - batch 8 (the paper's 2 is a 24 GB-card limit), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
-# - no augmentation: in a run of a few thousand steps it slows memorisation 2-4x (docs/results.md), and 20 demos per task already
-#   span each task's variation range;
+# - the paper's augmentation (±12.5 cm, ±45° yaw), kept although it slows memorisation 2-4x: without it a 7-demo CPU run
+#   memorised its demos (96 % batch action accuracy) and got 0 % of a held-out demo's keyframes (docs/results.md);
 # - train.max_minutes: 16 of training (validation passes included) after about 2 minutes of demos; the cosine schedule ends
 #   when the budget does (train.steps only caps it).
 name: gpu_budget
@@ -39,8 +39,6 @@ train:
   val_every: 250
   preview_every: 100000
   workers: 6
-  augment:
-    enabled: false
 eval:
   episodes: 25
   max_steps: 25
