@@ -35,7 +35,7 @@ pipeline() {
   wait "$test_pid"
   mg eval "$run" --ckpt best --workers 8 > "$work/eval_test.log" 2>&1
   stamp "eval test rc=$?"
-  mg eval "$run" --ckpt best --split train --episodes 10 --workers 8 > "$work/eval_train.log" 2>&1
+  mg eval "$run" --ckpt best --split train --episodes ${GB_TRAIN_EPISODES:-10} --workers 8 > "$work/eval_train.log" 2>&1
   stamp "eval train rc=$?"
   stamp "done"
 }
@@ -44,7 +44,7 @@ case ${1:-} in
   start)
     rm -f "$work/timeline.txt"
     export -f pipeline mg
-    export work cfg repo
+    export work cfg repo GB_TRAIN_EPISODES
     setsid nohup bash -c "$(declare -f pipeline mg); common=(${common[*]}); pipeline" > "$work/pipeline.log" 2>&1 < /dev/null &
     sleep 5; cat "$work/timeline.txt" 2>/dev/null; echo "started" ;;
   poll)
