@@ -4,7 +4,9 @@
 feature channels + depth, C = 1 and C = 4 views; forward and forward+backward; median after warm-up (CUDA events on
 GPU). CPU: ours against the dense torch reference. GPU: ours, gsplat 1.5.3 and gswarp 1.1.0 when importable.
 
-    python bench/splat.py [--device cpu|cuda] [--reps N] [--ref-reps N] [--no-ref]
+    python bench/splat.py [--device cpu|cuda] [--reps N] [--ref-reps N] [--no-ref] [--gaussians N] [--size S]
+
+--gaussians / --size shrink the workload (a smoke run on a CPU: ``--gaussians 512 --size 32``); tables quote the default.
 """
 
 from __future__ import annotations
@@ -29,10 +31,9 @@ LO = np.array([-0.3, -0.5, 0.6])
 HI = np.array([0.7, 0.5, 1.6])
 
 
-def scene(device, C, seed=0):
+def scene(device, C, seed=0, n=N_GAUSS, size=SIZE):
     """Random Gaussians in the workspace, the ManiGaussian front camera and views orbiting the vertical axis."""
     g = torch.Generator().manual_seed(seed)
-    n = N_GAUSS
     lo, hi = torch.tensor(LO, dtype=torch.float32), torch.tensor(HI, dtype=torch.float32)
     means = lo + (hi - lo) * torch.rand(n, 3, generator=g)
     quats = torch.randn(n, 4, generator=g)
@@ -52,7 +53,7 @@ def scene(device, C, seed=0):
         eye = centre + np.array([r * math.cos(t), r * math.sin(t), h])
         vms.append(look_at(eye, centre))
     viewmats = torch.tensor(np.stack(vms), dtype=torch.float32)
-    Ks = torch.tensor(intrinsics_from_fov(45.0, SIZE, SIZE), dtype=torch.float32)[None].repeat(C, 1, 1)
+    Ks = torch.tensor(intrinsics_from_fov(45.0, size, size), dtype=torch.float32)[None].repeat(C, 1, 1)
     t = [means, quats, scales, opac, sh, feats, viewmats, Ks]
     return [x.to(device) for x in t]
 
@@ -89,44 +90,44 @@ def timer(device):
     return run
 
 
-def ours_fns(data, grads):
+def ours_fns(data, grads, size=SIZE):
     means, quats, scales, opac, sh, feats, viewmats, Ks = data
     leaves = [x.clone().requires_grad_(True) for x in (means, quats, scales, opac, sh, feats)]
 
     def fwd():
         with torch.no_grad():
-            return rasterize(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=SIZE, height=SIZE)
+            return rasterize(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=size, height=size)
 
     def fwd_bwd():
         for p in leaves:
             p.grad = None
         m, q, s, o, c, f = leaves
-        out = rasterize(m, q, s, o, sh=c, features=f, viewmats=viewmats, Ks=Ks, width=SIZE, height=SIZE)
+        out = rasterize(m, q, s, o, sh=c, features=f, viewmats=viewmats, Ks=Ks, width=size, height=size)
         torch.autograd.backward(list(out), list(grads))
 
     return fwd, fwd_bwd
 
 
-def ref_fns(data, grads):
+def ref_fns(data, grads, size=SIZE):
     means, quats, scales, opac, sh, feats, viewmats, Ks = data
     leaves = [x.clone().requires_grad_(True) for x in (means, quats, scales, opac, sh, feats)]
 
     def fwd():
         with torch.no_grad():
-            return rasterize_ref(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=SIZE, height=SIZE)
+            return rasterize_ref(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=size, height=size)
 
     def fwd_bwd():
         # One view at a time: views are independent, and the dense graph of one view already holds ~16 GB.
         m, q, s, o, c, f = leaves
         for v in range(viewmats.shape[0]):
             out = rasterize_ref(m, q, s, o, sh=c, features=f, viewmats=viewmats[v : v + 1], Ks=Ks[v : v + 1],
-                                width=SIZE, height=SIZE)
+                                width=size, height=size)
             torch.autograd.backward(list(out), [g_[v : v + 1] for g_ in grads])
 
     return fwd, fwd_bwd
 
 
-def gsplat_fns(data, grads):
+def gsplat_fns(data, grads, size=SIZE):
     from gsplat import rasterization, spherical_harmonics
 
     means, quats, scales, opac, sh, feats, viewmats, Ks = data
@@ -139,7 +140,7 @@ def gsplat_fns(data, grads):
         dirs = m[None] - campos[:, None]
         rgb = torch.clamp_min(spherical_harmonics(1, dirs, c[None].expand(C, -1, -1, -1)) + 0.5, 0.0)
         colors = torch.cat([rgb, f[None].expand(C, -1, -1)], -1)
-        img, alpha, _ = rasterization(m, q, s, o, colors, viewmats, Ks, SIZE, SIZE, near_plane=0.1, far_plane=4.0,
+        img, alpha, _ = rasterization(m, q, s, o, colors, viewmats, Ks, size, size, near_plane=0.1, far_plane=4.0,
                                       render_mode="RGB+ED")
         return img, alpha
 
@@ -156,7 +157,7 @@ def gsplat_fns(data, grads):
     return fwd, fwd_bwd
 
 
-def gswarp_fns(data, grads, view):
+def gswarp_fns(data, grads, view, size=SIZE):
     """gswarp (INRIA API: RGB only, one view per call)."""
     from gswarp import GaussianRasterizationSettings, GaussianRasterizer
 
@@ -164,7 +165,7 @@ def gswarp_fns(data, grads, view):
     dev = means.device
     n, f = 0.1, 4.0
     K = Ks[view]
-    tanx, tany = SIZE / (2 * K[0, 0].item()), SIZE / (2 * K[1, 1].item())
+    tanx, tany = size / (2 * K[0, 0].item()), size / (2 * K[1, 1].item())
     P = torch.zeros(4, 4, device=dev)
     P[0, 0], P[1, 1] = 1 / tanx, 1 / tany
     P[3, 2], P[2, 2], P[2, 3] = 1.0, f / (f - n), -(f * n) / (f - n)
@@ -172,7 +173,7 @@ def gswarp_fns(data, grads, view):
     full = (wv @ P.T).contiguous()
     campos = torch.linalg.inv(viewmats[view])[:3, 3].contiguous()
     settings = GaussianRasterizationSettings(
-        image_height=SIZE, image_width=SIZE, tanfovx=tanx, tanfovy=tany, bg=torch.zeros(3, device=dev),
+        image_height=size, image_width=size, tanfovx=tanx, tanfovy=tany, bg=torch.zeros(3, device=dev),
         scale_modifier=1.0, viewmatrix=wv, projmatrix=full, sh_degree=1, campos=campos, prefiltered=False,
         debug=False, auto_tune_verbose=False,
     )
@@ -197,12 +198,12 @@ def gswarp_fns(data, grads, view):
     return fwd, fwd_bwd
 
 
-def stage_breakdown(data, grads, run, reps, warm):
+def stage_breakdown(data, grads, run, reps, warm, size=SIZE):
     """Per-stage medians of our pipeline (ms), each stage launched eagerly on a plan: project, bin/sort, blend fwd,
     blend bwd, project bwd. With graphs the stages of one direction run as one replay, so their sum is an upper bound."""
     means, quats, scales, opac, sh, feats, viewmats, Ks = data
     C = viewmats.shape[0]
-    geo = kr.make_geometry(C, means.shape[0], C, SIZE, SIZE, 0.1, 4.0)
+    geo = kr.make_geometry(C, means.shape[0], C, size, size, 0.1, 4.0)
     fp = kr.feature_width(3)
     plan = kr.Plan(geo, torch.float32, means.device, sh.shape[1], 1, fp, capture=False)
     plan.load(means, quats, scales, opac, sh, feats, None, viewmats, Ks)
@@ -234,6 +235,8 @@ def main(argv=None):
     ap.add_argument("--no-ref", action="store_true", help="skip the dense reference")
     ap.add_argument("--views", default="1,4")
     ap.add_argument("--skip", default="", help="comma-separated baselines to leave out on GPU: gsplat,gswarp")
+    ap.add_argument("--gaussians", type=int, default=N_GAUSS, help=f"Gaussians (default {N_GAUSS}, the workload)")
+    ap.add_argument("--size", type=int, default=SIZE, help=f"image side in pixels (default {SIZE})")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     gpu = device.type == "cuda"
@@ -242,20 +245,23 @@ def main(argv=None):
     run = timer(device)
     torch.manual_seed(0)
     name = torch.cuda.get_device_name(device) if gpu else f"CPU ({torch.get_num_threads()} torch threads)"
-    print(f"# bench/splat.py on {name}: N={N_GAUSS}, {SIZE}x{SIZE}, SH1 + 3 features + depth, median of {reps}")
+    n, size = args.gaussians, args.size
+    if n < 1 or size < 1:
+        ap.error(f"--gaussians/--size: expected positive values, got {n} / {size}")
+    print(f"# bench/splat.py on {name}: N={n}, {size}x{size}, SH1 + 3 features + depth, median of {reps}")
     rows = []
     for C in [int(c) for c in args.views.split(",")]:
-        data = scene(device, C)
+        data = scene(device, C, n=n, size=size)
         g = torch.Generator().manual_seed(1)
-        grads = [torch.randn(C, SIZE, SIZE, k, generator=g).to(device) for k in (3, 3, 1, 1)]
-        impls = [("ours (mgwarp)", lambda: ours_fns(data, grads), reps, warm)]
+        grads = [torch.randn(C, size, size, k, generator=g).to(device) for k in (3, 3, 1, 1)]
+        impls = [("ours (mgwarp)", lambda: ours_fns(data, grads, size), reps, warm)]
         if not gpu and not args.no_ref:
-            impls.append(("dense torch ref", lambda: ref_fns(data, grads), args.ref_reps, 1))
+            impls.append(("dense torch ref", lambda: ref_fns(data, grads, size), args.ref_reps, 1))
         skip = set(filter(None, args.skip.split(",")))
         if gpu and "gsplat" not in skip:
-            impls.append(("gsplat 1.5.3", lambda: gsplat_fns(data, grads), reps, warm))
+            impls.append(("gsplat 1.5.3", lambda: gsplat_fns(data, grads, size), reps, warm))
         if gpu and "gswarp" not in skip:
-            impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v) for v in range(C)], reps, warm))
+            impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v, size) for v in range(C)], reps, warm))
         res = {}
         for label, make, r, w in impls:
             try:
@@ -271,7 +277,7 @@ def main(argv=None):
                 rows.append((C, label, tf, tb))
             except Exception as e:  # a missing or broken baseline is reported, not fatal
                 print(f"  skip {label} (C={C}): {type(e).__name__}: {str(e).splitlines()[0][:160]}")
-        st, total = stage_breakdown(data, grads, run, reps, warm)
+        st, total = stage_breakdown(data, grads, run, reps, warm, size)
         cap = st.pop("capacity")
         print(f"C={C}: {total} tile intersections (capacity {cap}); eager stages (ms): "
               + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))

@@ -58,8 +58,86 @@ def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
     return torch.cat([mean, index, occ], 1).reshape(B, 10, D, D, D)
 
 
-def _sh_to_color_ref(sh, deg, dirs):
-    """3DGS spherical-harmonics colour (before +0.5 and the clamp): sh [N,K,3], unit dirs [N,3]."""
+# ---------------------------------------------------------------- the rasterizer's pieces (kernels/rasterize.pieces)
+
+
+def pixel_of_thread_ref(tid, tiles_x, tiles_per_view, width, height):
+    """Torch version of :func:`mgwarp.kernels.rasterize.pixel_of_thread`: (tv, v, i, j, pix) of int64 thread ids, pix -1
+    outside the image."""
+    from .rasterize import TILE, TILE_PIXELS
+
+    tv, lp = tid // TILE_PIXELS, tid % TILE_PIXELS
+    v, tile = tv // tiles_per_view, tv % tiles_per_view
+    i = (tile % tiles_x) * TILE + lp % TILE
+    j = (tile // tiles_x) * TILE + lp // TILE
+    pix = torch.where((i < width) & (j < height), (v * height + j) * width + i, torch.full_like(tid, -1))
+    return tv, v, i, j, pix
+
+
+def splat_alpha_ref(px, py, xy, conic, radius, opac):
+    """Torch version of ``pieces(F).splat_alpha`` (broadcasting): (alpha, G) of splats with 2D means xy [..., 2], conics
+    [..., 3], box half-sizes and opacities at pixel centres (px, py); alpha is 0 where the splat is skipped (outside its
+    box, or below ALPHA_MIN), G is 0 outside the box."""
+    from . import rasterize as kr
+
+    dx, dy = px - xy[..., 0], py - xy[..., 1]
+    box = (dx.abs() <= radius) & (dy.abs() <= radius)
+    G = torch.exp(-0.5 * (conic[..., 0] * dx * dx + conic[..., 2] * dy * dy) - conic[..., 1] * dx * dy)
+    alpha = torch.clamp_max(opac * G, kr.ALPHA_MAX)
+    keep = box & (alpha >= kr.ALPHA_MIN)
+    return torch.where(keep, alpha, torch.zeros_like(alpha)), torch.where(box, G, torch.zeros_like(G))
+
+
+def covariance_ref(quats, scales):
+    """Torch version of ``pieces(F).covariance``: world covariances (R S)(R S)^T [N, 3, 3] of quaternions (w, x, y, z),
+    normalized here, and linear scales."""
+    from .rasterize import QUAT_EPS2
+
+    q = quats / torch.sqrt(torch.clamp_min((quats * quats).sum(-1, keepdim=True), QUAT_EPS2))
+    qw, qx, qy, qz = q.unbind(-1)
+    Rq = torch.stack(
+        [
+            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
+        ],
+        -1,
+    ).reshape(-1, 3, 3)
+    M = Rq * scales[:, None, :]
+    return M @ M.transpose(1, 2)
+
+
+def ewa_covariance_ref(Sigma, p, R, fx, fy, cx, cy, width, height):
+    """Torch version of ``pieces(F).ewa_covariance``: blurred 2D covariances (a, b, c) [N, 3] of world covariances Sigma
+    [N, 3, 3] at camera-frame means p [N, 3] seen by a camera with rotation R [3, 3] and pinhole (fx, fy, cx, cy)."""
+    from . import rasterize as kr
+
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    mx = kr.CLAMP_MARGIN * width / (2 * fx)
+    my = kr.CLAMP_MARGIN * height / (2 * fy)
+    tx = z * torch.clamp(x / z, -(cx / fx + mx), (width - cx) / fx + mx)
+    ty = z * torch.clamp(y / z, -(cy / fy + my), (height - cy) / fy + my)
+    zero = torch.zeros_like(z)
+    J = torch.stack([fx / z, zero, -fx * tx / (z * z), zero, fy / z, -fy * ty / (z * z)], -1).reshape(-1, 2, 3)
+    Tm = J @ R
+    cov = Tm @ Sigma @ Tm.transpose(1, 2)
+    return torch.stack([cov[:, 0, 0] + kr.COV_BLUR, cov[:, 0, 1], cov[:, 1, 1] + kr.COV_BLUR], -1)
+
+
+def conic_radius_ref(cov2):
+    """Torch version of ``pieces(F).conic_radius``: (conics [N, 3], radii [N]) of 2D covariances (a, b, c) [N, 3]."""
+    from . import rasterize as kr
+
+    a, b, c = cov2.unbind(-1)
+    det = a * c - b * b
+    d = (a - c) * 0.5
+    r = kr.SIGMA_EXTENT * torch.sqrt((a + c) * 0.5 + torch.sqrt(d * d + b * b + kr.DISC_EPS))
+    return torch.stack([c / det, -b / det, a / det], -1), r
+
+
+def sh_colour_ref(sh, deg, dirs):
+    """Torch version of ``pieces(F).sh_colour``: 3DGS colour max(SH(dirs) + 0.5, 0) [N, 3] of sh [N, K, 3], unit dirs
+    [N, 3]."""
     from .rasterize import SH_C0, SH_C1, SH_C2, SH_C3
 
     x, y, z = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
@@ -85,7 +163,7 @@ def _sh_to_color_ref(sh, deg, dirs):
             + SH_C3[5] * z * (xx - yy) * sh[:, 14]
             + SH_C3[6] * x * (xx - 3 * yy) * sh[:, 15]
         )
-    return col
+    return torch.clamp_min(col + 0.5, 0.0)
 
 
 def rasterize_ref(
@@ -123,62 +201,37 @@ def rasterize_ref(
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         u = fx * x / z + cx
         v = fy * y / z + cy
-        q = quats[keep]
-        q = q / torch.sqrt(torch.clamp_min((q * q).sum(-1, keepdim=True), kr.QUAT_EPS2))
-        qw, qx, qy, qz = q.unbind(-1)
-        Rq = torch.stack(
-            [
-                1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
-                2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
-                2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
-            ],
-            -1,
-        ).reshape(-1, 3, 3)
-        M = Rq * scales[keep][:, None, :]
-        Sig = M @ M.transpose(1, 2)
-        mx = kr.CLAMP_MARGIN * W / (2 * fx)
-        my = kr.CLAMP_MARGIN * H / (2 * fy)
-        tx = z * torch.clamp(x / z, -(cx / fx + mx), (W - cx) / fx + mx)
-        ty = z * torch.clamp(y / z, -(cy / fy + my), (H - cy) / fy + my)
-        zero = torch.zeros_like(z)
-        J = torch.stack([fx / z, zero, -fx * tx / (z * z), zero, fy / z, -fy * ty / (z * z)], -1).reshape(-1, 2, 3)
-        Tm = J @ R
-        cov = Tm @ Sig @ Tm.transpose(1, 2)
-        a = cov[:, 0, 0] + kr.COV_BLUR
-        b = cov[:, 0, 1]
-        cc = cov[:, 1, 1] + kr.COV_BLUR
+        Sig = covariance_ref(quats[keep], scales[keep])
+        cov2 = ewa_covariance_ref(Sig, p, R, fx, fy, cx, cy, W, H)
+        a, b, cc = cov2.unbind(-1)
         det = a * cc - b * b
         ok = (det > 0) & torch.isfinite(det) & torch.isfinite(a) & torch.isfinite(cc) & torch.isfinite(u) & torch.isfinite(v)
         sel = torch.nonzero(ok).squeeze(1)
         idx = keep[sel]
-        u, v, z, a, b, cc, det = u[sel], v[sel], z[sel], a[sel], b[sel], cc[sel], det[sel]
-        ca, cb, cc2 = cc / det, -b / det, a / det
-        d = (a - cc) * 0.5
-        r = kr.SIGMA_EXTENT * torch.sqrt((a + cc) * 0.5 + torch.sqrt(d * d + b * b + kr.DISC_EPS))
+        u, v, z = u[sel], v[sel], z[sel]
+        cn, r = conic_radius_ref(cov2[sel])
+        ca, cb, cc2 = cn.unbind(-1)
         if deg < 0:
             col = shc[idx, 0]
         else:
             campos = -R.T @ t
             dirs = means[idx] - campos
             dirs = dirs / dirs.norm(dim=-1, keepdim=True)
-            col = torch.clamp_min(_sh_to_color_ref(shc[idx], deg, dirs) + 0.5, 0.0)
+            col = sh_colour_ref(shc[idx], deg, dirs)
         order = torch.argsort(z, stable=True)
         u, v, z, r, ca, cb, cc2, col = (t_[order] for t_ in (u, v, z, r, ca, cb, cc2, col))
         o = opacities[idx[order]]
+        mean2d, conic = torch.stack([u, v], -1), torch.stack([ca, cb, cc2], -1)
         f = feats[idx[order]]
         rgbs, fs, zs, As = [], [], [], []
         bgc = background[c].to(dt) if background is not None else torch.zeros(3, dtype=dt, device=dev)
         for s0 in range(0, H * W, chunk):
             X, Y = px[s0 : s0 + chunk], py[s0 : s0 + chunk]
-            dx, dy = X - u[None], Y - v[None]
-            box = (dx.abs() <= r[None]) & (dy.abs() <= r[None])
-            power = -0.5 * (ca[None] * dx * dx + cc2[None] * dy * dy) - cb[None] * dx * dy
-            alpha = torch.clamp_max(o[None] * torch.exp(power), kr.ALPHA_MAX)
-            pas = box & (alpha >= kr.ALPHA_MIN)
-            am = torch.where(pas, alpha, torch.zeros_like(alpha))
+            am, _ = splat_alpha_ref(X, Y, mean2d[None], conic[None], r[None], o[None])
+            pas = am > 0
             after = torch.cumprod(1 - am, dim=1)
             incl = pas & (after >= kr.T_MIN)
-            e = torch.where(incl, alpha, torch.zeros_like(alpha))
+            e = torch.where(incl, am, torch.zeros_like(am))
             Tc = torch.cumprod(1 - e, dim=1)
             Tb = torch.cat([torch.ones_like(Tc[:, :1]), Tc[:, :-1]], 1)
             w = e * Tb

@@ -30,8 +30,8 @@ _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 @wp.func
 def unproject_pixel(i: int, j: int, z: float, fx: float, fy: float, cx: float, cy: float):
     """Camera-frame point seen at pixel (i, j) with forward depth z."""
-    u = float(i) + 0.5
-    v = float(j) + 0.5
+    u = float(i) + PIXEL_CENTER
+    v = float(j) + PIXEL_CENTER
     return wp.vec3((u - cx) / fx * z, (v - cy) / fy * z, z)
 
 

@@ -12,26 +12,32 @@ them; the public, autograd-aware entry point is :func:`mgwarp.render.rasterize`,
 3. ``stage_blend`` / ``stage_blend_backward`` - one thread per pixel walking its tile's list front to back (and back
    to front for the hand-written backward, which recovers T by division and accumulates with atomics).
 
+The rules both directions must agree on are named ``@wp.func`` pieces (:func:`pieces`): the pixel of a blend thread, the
+alpha of a splat at a pixel with its cut-offs, the 3D covariance, the EWA projection to a 2D conic, the SH colour. Each
+has a torch twin in ``kernels/_torch_ref.py`` (which ``rasterize_ref`` is built from) and a test against it.
+
 The forward (1-3) and the backward each run eagerly once per plan, then as one captured graph (CUDA graph, or Warp's
 CPU operation stream). The intersection count is read back at the end of the forward; an overflow grows the capacity.
 
 Views are flattened: view ``v`` of a batch of B scenes with C views each belongs to scene ``v // C``; Gaussian ``n`` of
 that scene is row ``(v // C) * N + n`` of the parameter arrays and row ``v * N + n`` of the per-view arrays.
 
-Kernels are built per float type (float32 for use, float64 for gradcheck) and, for blending, per padded feature width,
-by closures compiled as their own Warp modules; they are cached here.
+Kernels and pieces are built per float type (float32 for use, float64 for gradcheck) and, for blending, per padded
+feature width, by closures compiled as their own Warp modules; they are cached here.
 """
 
 # No `from __future__ import annotations`: closure kernels need their annotations evaluated eagerly.
 
 import contextlib
 import warnings
+from types import SimpleNamespace
 from typing import NamedTuple
 
 import torch
 import warp as wp
 
 from . import _bridge
+from .camera import PIXEL_CENTER
 
 TILE = 16  # tile side in pixels; one tile = 256 pixels = one CUDA block of the blending kernels
 TILE_PIXELS = TILE * TILE
@@ -45,6 +51,9 @@ QUAT_EPS2 = 1e-30  # |q|^2 floor of the quaternion normalization (zero quaternio
 DISC_EPS = 1e-12  # keeps the eigenvalue square root differentiable for isotropic splats (its adjoint is 0 * finite)
 DEPTH_EPS = 1e-10  # depth = sum(w z) / max(alpha, DEPTH_EPS)
 DEPTH_KEY_LEVELS = 2147483647.0  # depth quantised into 31 bits of the sort key, between near and far
+# Sort key = (view * tiles_per_view + tile) * TILE_KEY_SHIFT + depth key: the tile index sits above the depth's 32 bits.
+TILE_KEY_BITS = 32
+TILE_KEY_SHIFT = 1 << TILE_KEY_BITS
 
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
@@ -63,13 +72,184 @@ SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4 = SH_C2
 SH_C3_0, SH_C3_1, SH_C3_2, SH_C3_3, SH_C3_4, SH_C3_5, SH_C3_6 = SH_C3
 
 
-
-
 def feature_width(F: int) -> int:
     """Feature channels as compiled: at least 1, rounded up to a multiple of 4 (fewer kernel variants to build)."""
     return max(4, (F + 3) // 4 * 4)
 
 
+# ------------------------------------------------------------------------------------------- the named pieces
+# Integer pieces (one version for every float type).
+
+
+@wp.func(module="unique", inline=True)
+def pixel_of_thread(tid: int, tiles_x: int, tiles_per_view: int, width: int, height: int):
+    """(tile of all views tv, view v, column i, row j, flat pixel index) of blend thread ``tid``; the index is -1 for a
+    thread of a partial tile that lies outside the image. Threads are laid out tile-major (TILE_PIXELS consecutive
+    threads = one tile, row-major inside it), so each CUDA warp walks one tile's list."""
+    tv = tid // TILE_PIXELS
+    lp = tid - tv * TILE_PIXELS
+    v = tv // tiles_per_view
+    tile = tv - v * tiles_per_view
+    tyi = tile // tiles_x
+    i = (tile - tyi * tiles_x) * TILE + lp % TILE
+    j = tyi * TILE + lp // TILE
+    pix = -1
+    if i < width and j < height:
+        pix = (v * height + j) * width + i
+    return tv, v, i, j, pix
+
+
+@wp.func(module="unique", inline=True)
+def tile_key(tile: wp.int64, depth_key: wp.int64):
+    """The 64-bit sort key of one (view-tile, depth) intersection."""
+    return tile * wp.int64(TILE_KEY_SHIFT) + depth_key
+
+
+@wp.func(module="unique", inline=True)
+def tile_of_key(key: wp.int64):
+    return int(key // wp.int64(TILE_KEY_SHIFT))
+
+
+_pieces_cache: dict = {}
+
+
+def pieces(F) -> SimpleNamespace:
+    """The float-typed ``@wp.func`` pieces for float type F (wp.float32 / wp.float64), shared by the kernels:
+
+    - ``splat_alpha(xy, conic, radius, opac, g, o_row, px, py) -> (alpha, G, dx, dy)``: splat ``g`` at pixel centre
+      (px, py); alpha = min(ALPHA_MAX, opac * G), G = exp(-d^T conic d / 2), d = pixel - mean. alpha is 0 where the
+      splat is skipped: outside its 3-sigma box (then G is 0 too) or alpha < ALPHA_MIN.
+    - ``covariance(q, s) -> mat33``: world covariance (R S)(R S)^T of the normalized quaternion (w, x, y, z) and scales.
+    - ``ewa_covariance(Sigma, pcx, pcy, pcz, VM, fx, fy, cx, cy, width, height) -> vec3``: the blurred 2D covariance
+      (a, b, c) = J W Sigma W^T J^T + COV_BLUR I of a camera-frame mean, J taken at x/z, y/z clamped to the widened frustum.
+    - ``conic_radius(cov2, det) -> (conic vec3, radius)``: inverse 2D covariance and the SIGMA_EXTENT box half-size.
+    - ``sh_colour(sh, row, degree, dir) -> vec3``: 3DGS colour max(SH(dir) + 0.5, 0) for a unit view direction.
+    """
+    if F in _pieces_cache:
+        return _pieces_cache[F]
+    vec2 = wp.types.vector(2, F)
+    vec3 = wp.types.vector(3, F)
+    vec4 = wp.types.vector(4, F)
+    mat33 = wp.types.matrix((3, 3), F)
+    mat44 = wp.types.matrix((4, 4), F)
+
+    @wp.func(module="unique", inline=True)
+    def splat_alpha(
+        xy: wp.array(dtype=vec2),
+        conic: wp.array(dtype=vec3),
+        radius: wp.array(dtype=F),
+        opac: wp.array(dtype=F),
+        g: int,
+        o_row: int,
+        px: F,
+        py: F,
+    ):
+        m = xy[g]
+        dx = px - m[0]
+        dy = py - m[1]
+        r = radius[g]
+        if wp.abs(dx) > r or wp.abs(dy) > r:
+            return F(0.0), F(0.0), dx, dy
+        cn = conic[g]
+        power = F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy
+        G = wp.exp(power)
+        alpha = wp.min(F(ALPHA_MAX), opac[o_row] * G)
+        if alpha < F(ALPHA_MIN):
+            return F(0.0), G, dx, dy
+        return alpha, G, dx, dy
+
+    @wp.func(module="unique", inline=True)
+    def covariance(q: vec4, s: vec3):
+        qn = q / wp.sqrt(wp.max(wp.dot(q, q), F(QUAT_EPS2)))
+        qw = qn[0]
+        qx = qn[1]
+        qy = qn[2]
+        qz = qn[3]
+        one = F(1.0)
+        two = F(2.0)
+        M = mat33(
+            (one - two * (qy * qy + qz * qz)) * s[0],
+            two * (qx * qy - qw * qz) * s[1],
+            two * (qx * qz + qw * qy) * s[2],
+            two * (qx * qy + qw * qz) * s[0],
+            (one - two * (qx * qx + qz * qz)) * s[1],
+            two * (qy * qz - qw * qx) * s[2],
+            two * (qx * qz - qw * qy) * s[0],
+            two * (qy * qz + qw * qx) * s[1],
+            (one - two * (qx * qx + qy * qy)) * s[2],
+        )
+        return M * wp.transpose(M)
+
+    @wp.func(module="unique", inline=True)
+    def ewa_covariance(
+        Sigma: mat33, pcx: F, pcy: F, pcz: F, VM: mat44, fx: F, fy: F, cx: F, cy: F, width: int, height: int
+    ):
+        one = F(1.0)
+        two = F(2.0)
+        zero = F(0.0)
+        Wf = F(width)
+        Hf = F(height)
+        mx = F(CLAMP_MARGIN) * Wf / (two * fx)
+        my = F(CLAMP_MARGIN) * Hf / (two * fy)
+        tx = pcz * wp.clamp(pcx / pcz, -(cx / fx + mx), (Wf - cx) / fx + mx)
+        ty = pcz * wp.clamp(pcy / pcz, -(cy / fy + my), (Hf - cy) / fy + my)
+        iz = one / pcz
+        J = mat33(fx * iz, zero, -fx * tx * iz * iz, zero, fy * iz, -fy * ty * iz * iz, zero, zero, zero)
+        Rv = mat33(VM[0, 0], VM[0, 1], VM[0, 2], VM[1, 0], VM[1, 1], VM[1, 2], VM[2, 0], VM[2, 1], VM[2, 2])
+        T = J * Rv
+        cov = T * Sigma * wp.transpose(T)
+        return vec3(cov[0, 0] + F(COV_BLUR), cov[0, 1], cov[1, 1] + F(COV_BLUR))
+
+    @wp.func(module="unique", inline=True)
+    def conic_radius(cov2: vec3, det: F):
+        a = cov2[0]
+        b = cov2[1]
+        c = cov2[2]
+        half = F(0.5)
+        d = (a - c) * half
+        lam = (a + c) * half + wp.sqrt(d * d + b * b + F(DISC_EPS))
+        return vec3(c / det, -b / det, a / det), F(SIGMA_EXTENT) * wp.sqrt(lam)
+
+    @wp.func(module="unique", inline=True)
+    def sh_colour(sh: wp.array2d(dtype=vec3), row: int, degree: int, dv: vec3):
+        x = dv[0]
+        y = dv[1]
+        z = dv[2]
+        two = F(2.0)
+        col = F(SH_C0) * sh[row, 0]
+        if degree > 0:
+            col = col + F(SH_C1) * (-y * sh[row, 1] + z * sh[row, 2] - x * sh[row, 3])
+            if degree > 1:
+                xx = x * x
+                yy = y * y
+                zz = z * z
+                col = col + (
+                    F(SH_C2_0) * (x * y) * sh[row, 4]
+                    + F(SH_C2_1) * (y * z) * sh[row, 5]
+                    + F(SH_C2_2) * (two * zz - xx - yy) * sh[row, 6]
+                    + F(SH_C2_3) * (x * z) * sh[row, 7]
+                    + F(SH_C2_4) * (xx - yy) * sh[row, 8]
+                )
+                if degree > 2:
+                    col = col + (
+                        F(SH_C3_0) * y * (F(3.0) * xx - yy) * sh[row, 9]
+                        + F(SH_C3_1) * (x * y) * z * sh[row, 10]
+                        + F(SH_C3_2) * y * (F(4.0) * zz - xx - yy) * sh[row, 11]
+                        + F(SH_C3_3) * z * (two * zz - F(3.0) * xx - F(3.0) * yy) * sh[row, 12]
+                        + F(SH_C3_4) * x * (F(4.0) * zz - xx - yy) * sh[row, 13]
+                        + F(SH_C3_5) * z * (xx - yy) * sh[row, 14]
+                        + F(SH_C3_6) * x * (xx - F(3.0) * yy) * sh[row, 15]
+                    )
+        half = F(0.5)
+        zero = F(0.0)
+        return vec3(wp.max(col[0] + half, zero), wp.max(col[1] + half, zero), wp.max(col[2] + half, zero))
+
+    _pieces_cache[F] = SimpleNamespace(splat_alpha=splat_alpha, covariance=covariance, ewa_covariance=ewa_covariance,
+                                       conic_radius=conic_radius, sh_colour=sh_colour)
+    return _pieces_cache[F]
+
+
+# ------------------------------------------------------------------------------------------- kernels
 _project_cache: dict = {}
 _blend_cache: dict = {}
 
@@ -84,6 +264,8 @@ def _project_kernels(F):
     mat33 = wp.types.matrix((3, 3), F)
     mat44 = wp.types.matrix((4, 4), F)
     TS = F(float(TILE))
+    P = pieces(F)
+    covariance, ewa_covariance, conic_radius, sh_colour = P.covariance, P.ewa_covariance, P.conic_radius, P.sh_colour
 
     @wp.kernel(module="unique")
     def project_kernel(
@@ -138,53 +320,18 @@ def _project_kernels(F):
         if not (wp.isfinite(u) and wp.isfinite(vv)):
             return
 
-        # World covariance from the normalized quaternion (w, x, y, z) and linear scales: Sigma = (R S)(R S)^T.
-        q = quats[src]
-        q = q / wp.sqrt(wp.max(wp.dot(q, q), F(QUAT_EPS2)))
-        qw = q[0]
-        qx = q[1]
-        qy = q[2]
-        qz = q[3]
-        one = F(1.0)
-        two = F(2.0)
-        s = scales[src]
-        M = mat33(
-            (one - two * (qy * qy + qz * qz)) * s[0],
-            two * (qx * qy - qw * qz) * s[1],
-            two * (qx * qz + qw * qy) * s[2],
-            two * (qx * qy + qw * qz) * s[0],
-            (one - two * (qx * qx + qz * qz)) * s[1],
-            two * (qy * qz - qw * qx) * s[2],
-            two * (qx * qz - qw * qy) * s[0],
-            two * (qy * qz + qw * qx) * s[1],
-            (one - two * (qx * qx + qy * qy)) * s[2],
-        )
-        Sigma = M * wp.transpose(M)
-
-        # EWA: Jacobian of the perspective map at the point clamped to the (widened) frustum.
-        Wf = F(width)
-        Hf = F(height)
-        mx = F(CLAMP_MARGIN) * Wf / (two * fx)
-        my = F(CLAMP_MARGIN) * Hf / (two * fy)
-        tx = pcz * wp.clamp(pcx / pcz, -(cx / fx + mx), (Wf - cx) / fx + mx)
-        ty = pcz * wp.clamp(pcy / pcz, -(cy / fy + my), (Hf - cy) / fy + my)
-        zero = F(0.0)
-        iz = one / pcz
-        J = mat33(fx * iz, zero, -fx * tx * iz * iz, zero, fy * iz, -fy * ty * iz * iz, zero, zero, zero)
-        Rv = mat33(VM[0, 0], VM[0, 1], VM[0, 2], VM[1, 0], VM[1, 1], VM[1, 2], VM[2, 0], VM[2, 1], VM[2, 2])
-        T = J * Rv
-        cov = T * Sigma * wp.transpose(T)
-        a = cov[0, 0] + F(COV_BLUR)
-        b = cov[0, 1]
-        c = cov[1, 1] + F(COV_BLUR)
+        Sigma = covariance(quats[src], scales[src])
+        cov2 = ewa_covariance(Sigma, pcx, pcy, pcz, VM, fx, fy, cx, cy, width, height)
+        a = cov2[0]
+        b = cov2[1]
+        c = cov2[2]
         det = a * c - b * b
+        zero = F(0.0)
         if not (det > zero and wp.isfinite(det) and wp.isfinite(a) and wp.isfinite(c)):
             return
-        half = F(0.5)
-        d = (a - c) * half
-        lam = (a + c) * half + wp.sqrt(d * d + b * b + F(DISC_EPS))
-        r = F(SIGMA_EXTENT) * wp.sqrt(lam)
+        cn, r = conic_radius(cov2, det)
         # Tile rectangle [x0, x1) x [y0, y1) of the 3-sigma box; clamped in floating point before the int cast.
+        one = F(1.0)
         x0 = int(wp.clamp(wp.floor((u - r) / TS), zero, F(tiles_x)))
         x1 = int(wp.clamp(wp.floor((u + r) / TS) + one, zero, F(tiles_x)))
         y0 = int(wp.clamp(wp.floor((vv - r) / TS), zero, F(tiles_y)))
@@ -200,38 +347,10 @@ def _project_kernels(F):
             ccy = -(VM[0, 1] * VM[0, 3] + VM[1, 1] * VM[1, 3] + VM[2, 1] * VM[2, 3])
             ccz = -(VM[0, 2] * VM[0, 3] + VM[1, 2] * VM[1, 3] + VM[2, 2] * VM[2, 3])
             dv = vec3(mu[0] - ccx, mu[1] - ccy, mu[2] - ccz)
-            dv = dv / wp.length(dv)
-            x = dv[0]
-            y = dv[1]
-            z = dv[2]
-            col = F(SH_C0) * sh[src, 0]
-            if sh_degree > 0:
-                col = col + F(SH_C1) * (-y * sh[src, 1] + z * sh[src, 2] - x * sh[src, 3])
-                if sh_degree > 1:
-                    xx = x * x
-                    yy = y * y
-                    zz = z * z
-                    col = col + (
-                        F(SH_C2_0) * (x * y) * sh[src, 4]
-                        + F(SH_C2_1) * (y * z) * sh[src, 5]
-                        + F(SH_C2_2) * (two * zz - xx - yy) * sh[src, 6]
-                        + F(SH_C2_3) * (x * z) * sh[src, 7]
-                        + F(SH_C2_4) * (xx - yy) * sh[src, 8]
-                    )
-                    if sh_degree > 2:
-                        col = col + (
-                            F(SH_C3_0) * y * (F(3.0) * xx - yy) * sh[src, 9]
-                            + F(SH_C3_1) * (x * y) * z * sh[src, 10]
-                            + F(SH_C3_2) * y * (F(4.0) * zz - xx - yy) * sh[src, 11]
-                            + F(SH_C3_3) * z * (two * zz - F(3.0) * xx - F(3.0) * yy) * sh[src, 12]
-                            + F(SH_C3_4) * x * (F(4.0) * zz - xx - yy) * sh[src, 13]
-                            + F(SH_C3_5) * z * (xx - yy) * sh[src, 14]
-                            + F(SH_C3_6) * x * (xx - F(3.0) * yy) * sh[src, 15]
-                        )
-            col = vec3(wp.max(col[0] + half, zero), wp.max(col[1] + half, zero), wp.max(col[2] + half, zero))
+            col = sh_colour(sh, src, sh_degree, dv / wp.length(dv))
 
         xy[g] = vec2(u, vv)
-        conic[g] = vec3(c / det, -b / det, a / det)
+        conic[g] = cn
         rgbz[g] = vec4(col[0], col[1], col[2], pcz)
         radius[g] = r
         rect[g] = wp.vec4i(x0, y0, x1, y1)
@@ -265,8 +384,7 @@ def _project_kernels(F):
         for ty in range(rc[1], rc[3]):
             for tx in range(rc[0], rc[2]):
                 if k < capacity:
-                    tile = wp.int64(v * tiles_per_view + ty * tiles_x + tx)
-                    keys[k] = tile * wp.int64(4294967296) + dkey
+                    keys[k] = tile_key(wp.int64(v * tiles_per_view + ty * tiles_x + tx), dkey)
                     vals[k] = g
                 k += 1
 
@@ -297,16 +415,16 @@ def _tile_ranges_kernel(
     keys: wp.array(dtype=wp.int64), n: int, tiles: int, start: wp.array(dtype=wp.int32), end: wp.array(dtype=wp.int32)
 ):
     i = wp.tid()
-    t = int(keys[i] // wp.int64(4294967296))
+    t = tile_of_key(keys[i])
     if t >= tiles:  # sentinel
         return
     if i == 0:
         start[t] = i
-    elif int(keys[i - 1] // wp.int64(4294967296)) != t:
+    elif tile_of_key(keys[i - 1]) != t:
         start[t] = i
     if i == n - 1:
         end[t] = i + 1
-    elif int(keys[i + 1] // wp.int64(4294967296)) != t:
+    elif tile_of_key(keys[i + 1]) != t:
         end[t] = i + 1
 
 
@@ -319,8 +437,8 @@ def _blend_kernels(F, FP: int):
     vec3 = wp.types.vector(3, F)
     vec4 = wp.types.vector(4, F)
     vecf = wp.types.vector(FP, F)
+    splat_alpha = pieces(F).splat_alpha
 
-    # Threads are laid out tile-major (256 consecutive threads = one 16x16 tile), so each CUDA warp walks one list.
     @wp.kernel(module="unique", enable_backward=False)
     def blend_fwd(
         start: wp.array(dtype=wp.int32),
@@ -346,19 +464,11 @@ def _blend_kernels(F, FP: int):
         out_T: wp.array(dtype=F),
         out_last: wp.array(dtype=wp.int32),
     ):
-        tid = wp.tid()
-        tv = tid // 256
-        lp = tid - tv * 256
-        v = tv // tiles_per_view
-        tile = tv - v * tiles_per_view
-        tyi = tile // tiles_x
-        i = (tile - tyi * tiles_x) * 16 + lp % 16
-        j = tyi * 16 + lp // 16
-        if i >= width or j >= height:
+        tv, v, i, j, pix = pixel_of_thread(wp.tid(), tiles_x, tiles_per_view, width, height)
+        if pix < 0:
             return
-        pix = (v * height + j) * width + i
-        px = F(i) + F(0.5)
-        py = F(j) + F(0.5)
+        px = F(i) + F(PIXEL_CENTER)
+        py = F(j) + F(PIXEL_CENTER)
         src_shift = (v // views_per_scene) * N - v * N
         s = start[tv]
         e = end[tv]
@@ -370,16 +480,8 @@ def _blend_kernels(F, FP: int):
         last = s
         for k in range(s, e):
             g = vals[k]
-            m = xy[g]
-            dx = px - m[0]
-            dy = py - m[1]
-            r = radius[g]
-            if wp.abs(dx) > r or wp.abs(dy) > r:
-                continue
-            cn = conic[g]
-            power = F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy
-            alpha = wp.min(F(ALPHA_MAX), opac[g + src_shift] * wp.exp(power))
-            if alpha < F(ALPHA_MIN):
+            alpha, G, dx, dy = splat_alpha(xy, conic, radius, opac, g, g + src_shift, px, py)
+            if alpha == F(0.0):
                 continue
             Tn = T * (F(1.0) - alpha)
             if Tn < F(T_MIN):
@@ -430,19 +532,11 @@ def _blend_kernels(F, FP: int):
         d_opac: wp.array(dtype=F),
         d_feat: wp.array(dtype=vecf),
     ):
-        tid = wp.tid()
-        tv = tid // 256
-        lp = tid - tv * 256
-        v = tv // tiles_per_view
-        tile = tv - v * tiles_per_view
-        tyi = tile // tiles_x
-        i = (tile - tyi * tiles_x) * 16 + lp % 16
-        j = tyi * 16 + lp // 16
-        if i >= width or j >= height:
+        tv, v, i, j, pix = pixel_of_thread(wp.tid(), tiles_x, tiles_per_view, width, height)
+        if pix < 0:
             return
-        pix = (v * height + j) * width + i
-        px = F(i) + F(0.5)
-        py = F(j) + F(0.5)
+        px = F(i) + F(PIXEL_CENTER)
+        py = F(j) + F(PIXEL_CENTER)
         src_shift = (v // views_per_scene) * N - v * N
         s = start[tv]
         last = out_last[pix]
@@ -465,19 +559,8 @@ def _blend_kernels(F, FP: int):
         for kk in range(last - s):
             k = last - 1 - kk
             g = vals[k]
-            m = xy[g]
-            dx = px - m[0]
-            dy = py - m[1]
-            r = radius[g]
-            if wp.abs(dx) > r or wp.abs(dy) > r:
-                continue
-            cn = conic[g]
-            power = F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy
-            G = wp.exp(power)
-            o = opac[g + src_shift]
-            ag = o * G
-            alpha = wp.min(F(ALPHA_MAX), ag)
-            if alpha < F(ALPHA_MIN):
+            alpha, G, dx, dy = splat_alpha(xy, conic, radius, opac, g, g + src_shift, px, py)
+            if alpha == F(0.0):
                 continue
             T = T / (one - alpha)  # transmittance in front of this splat
             w = alpha * T
@@ -491,9 +574,11 @@ def _blend_kernels(F, FP: int):
             S_f = alpha * f + (one - alpha) * S_f
             S_z = alpha * cz[3] + (one - alpha) * S_z
             S_a = alpha + (one - alpha) * S_a
-            if ag < F(ALPHA_MAX):  # alpha not clamped: it depends on o and the Gaussian
+            o = opac[g + src_shift]
+            if o * G < F(ALPHA_MAX):  # alpha not clamped: it depends on o and the Gaussian
                 wp.atomic_add(d_opac, g + src_shift, dalpha * G)
                 dp = dalpha * o * G
+                cn = conic[g]
                 wp.atomic_add(d_conic, g, vec3(F(-0.5) * dx * dx * dp, -dx * dy * dp, F(-0.5) * dy * dy * dp))
                 # d = pixel - mean, so d/dmean = -d/dd
                 wp.atomic_add(d_xy, g, vec2(dp * (cn[0] * dx + cn[1] * dy), dp * (cn[1] * dx + cn[2] * dy)))
@@ -636,8 +721,8 @@ class Plan:
         self.keys = torch.empty(2 * self.capacity, dtype=torch.int64, device=self.device)
         self.vals = torch.empty(2 * self.capacity, dtype=torch.int32, device=self.device)
         self.w_keys, self.w_vals = _bridge.to_wp(self.keys), _bridge.to_wp(self.vals)
-        # Sort only the bits in use: 32 of depth and enough for the (view, tile) index up to the sentinel.
-        self.end_bit = min(32 + max(1, self.VT.bit_length()), 63)
+        # Sort only the bits in use: the depth's and enough for the (view, tile) index up to the sentinel.
+        self.end_bit = min(TILE_KEY_BITS + max(1, self.VT.bit_length()), 63)
         self.graphs, self.warm = {}, set()
 
     # ------------------------------------------------------------------ stages (launched on the current Warp stream)
@@ -656,7 +741,7 @@ class Plan:
         wp.utils.array_scan(self.w_count, self.w_offsets, inclusive=False)
         self._launch(emit_kernel, VN, [self.proj_out[4], self.w_count, self.w_offsets, self.proj_out[2], geo.N, geo.near,
                                        geo.far, geo.tiles_per_view, geo.tiles_x, self.capacity], [self.w_keys, self.w_vals])
-        sentinel = self.VT * 4294967296
+        sentinel = self.VT * TILE_KEY_SHIFT
         self._launch(_pad_kernel, self.capacity, [self.w_offsets, self.w_count, VN - 1, sentinel], [self.w_keys, self.w_stats])
         wp.utils.radix_sort_pairs(self.w_keys, self.w_vals, self.capacity, 0, self.end_bit)
         self._launch(_tile_ranges_kernel, self.capacity, [self.w_keys, self.capacity, self.VT], [self.w_start, self.w_end])
@@ -671,8 +756,7 @@ class Plan:
             a.zero_()
         bwd = _blend_kernels(self.F, self.FP)[1]
         n = self.geo.V * self.geo.tiles_per_view * TILE_PIXELS
-        # Per-pixel atomics. A block-reduced variant (wp.tile_sum per splat before one atomic) was slower on an H100
-        # (3.47 against 2.55 ms forward+backward at the ManiGaussian workload, docs/benchmarks.md) and was removed.
+        # Per-pixel atomics (docs/benchmarks.md: a block-reduced backward measured slower).
         self._launch(bwd, n, [self.w_start, self.w_vals] + self.blend_geom + self.bwd_in, self.bwd_out)
 
     def stage_project_backward(self):

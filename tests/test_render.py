@@ -129,6 +129,31 @@ def test_gradients_match_dense_reference(device, dense):
         assert rel_err(a.grad, b.grad) <= 1e-3, (name, rel_err(a.grad, b.grad))
 
 
+@pytest.mark.parametrize("dense", [False, True])
+def test_gradients_float64_match_dense_reference_to_rounding(dense):
+    """In float64 the hand-written blend backward and the generated projection adjoint equal autograd through the dense
+    reference to rounding (1e-15 measured): pins every gradient rule, which the float32 test above bounds only to 1e-3."""
+    kw = dict(opacity=(0.6, 1.5), scale=(0.03, 0.1), spread=0.6) if dense else {}
+    means, quats, scales, opac, sh, feats = gaussians(120, seed=4, **kw)
+    sh = sh[:, :4].contiguous()
+    vm, K = cameras(2)
+    bg = torch.tensor([[0.3, 0.1, 0.7], [0.0, 0.8, 0.2]], dtype=torch.float64)
+    base = (means, quats, scales, opac, sh, feats, bg)
+    ours_in, ref_in = ([t.clone().requires_grad_(True) for t in base] for _ in range(2))
+    o = rasterize(*ours_in[:4], sh=ours_in[4], features=ours_in[5], viewmats=vm, Ks=K, width=W, height=H,
+                  background=ours_in[6])
+    r = rasterize_ref(*ref_in[:4], sh=ref_in[4], features=ref_in[5], viewmats=vm, Ks=K, width=W, height=H,
+                      background=ref_in[6])
+    if dense:
+        assert (1 - r[3]).min() < 1e-3  # the early stop on T is exercised
+    ups = _upstream(r)
+    torch.autograd.backward(list(o), ups)
+    torch.autograd.backward(list(r), ups)
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "sh", "features", "background"), ours_in, ref_in):
+        assert b.grad.abs().max() > 0, name
+        assert rel_err(a.grad, b.grad) <= 1e-11, (name, rel_err(a.grad, b.grad))
+
+
 def _margins(means, quats, scales, opac, sh, vm, K):
     """Smallest distances of the tiny gradcheck scene to the forward's thresholds (so finite differences are valid)."""
     geo = kr.make_geometry(vm.shape[0], means.shape[0], vm.shape[0], W, H, 0.1, 4.0)
