@@ -224,11 +224,16 @@ def test_compiled_training_matches_eager(tmp_path):
     common = TINY_MODEL + ["data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "train.workers=0",
                            "tasks=[open_drawer]", f"data.root={tmp_path / 'd'}", f"run_root={tmp_path / 'runs'}", "train.steps=3",
                            "model.dropout=0.0", "train.preview_every=1000"]
+    from torch._inductor import config as inductor_config
+
     states = []
     for flag in ("false", "true"):
         exp = load_experiment("quick", common + [f"train.compile={flag}"])
         tr = Trainer(exp, create_run_dir(exp, ["test"]))
-        assert tr.run()["status"] == "finished"
+        # One C++ module per compiled graph instead of one per fused kernel (the same generated kernels): on a cold
+        # inductor cache, as on a fresh CI machine, the compiled run takes 62 CPU-seconds instead of 118 (docs/benchmarks.md).
+        with inductor_config.patch(cpp_wrapper=True):
+            assert tr.run()["status"] == "finished"
         states.append(_final_state(tr))
     eager, compiled = states
     assert eager.keys() == compiled.keys()
