@@ -6,7 +6,9 @@
 #   Occlusion, Long and Motion categories), so the number compares directly;
 # - Adam instead of LAMB: LAMB at the paper's 5e-4 left L_act at its initial value after 25 steps on the CPU, Adam 1e-3 took it
 #   to 14.6 (docs/results.md, issue 16 runs B/C); lr 3e-4 (not 1e-3) at the paper's width, where no run has yet shown Adam stable;
-# - batch 8 (the paper's 2 is a 24 GB-card limit), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
+# - batch 4 (the paper's 2 is a 24 GB-card limit; batch 8 stopped at the first backward on the H100 with "output gradient
+#   tensor must fit into 32-bit index math", probably the replicate-padded input of the decoder's final 3^3 conv:
+#   8 x 256 x 102^3 > 2^31 elements; batch 4 ran at 24.6 GB), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
 # - the paper's augmentation (±12.5 cm, ±45° yaw), kept although it slows memorisation 2-4x: without it a 7-demo CPU run
 #   memorised its demos (96 % batch action accuracy) and got 0 % of a held-out demo's keyframes (docs/results.md);
 # - train.max_minutes: 16 of training (validation passes included) after about 2 minutes of demos; the cosine schedule ends
@@ -30,7 +32,7 @@ optim:
 train:
   steps: 20000               # a cap: the time budget ends the run and the schedule first
   max_minutes: 16
-  batch_size: 8
+  batch_size: 4
   precision: bf16
   dyna_warmup: 300
   checkpoint_every: 500
