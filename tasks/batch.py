@@ -158,6 +158,13 @@ class WorldView(Sim):
 
 
 @wp.kernel
+def _ramp(prev: wp.array(dtype=wp.float32), target: wp.array(dtype=wp.float32), a: wp.float32, out: wp.array(dtype=wp.float32)):
+    # scene.ramp_target on the device: substep targets linear from the last frame's to this one's (a = (substep + 1) / SUBSTEPS)
+    i = wp.tid()
+    out[i] = prev[i] + a * (target[i] - prev[i])
+
+
+@wp.kernel
 def _or_flags(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
     i = wp.tid()
     dst[i] = dst[i] | src[i]
@@ -212,6 +219,10 @@ class _Group:
         # side by side on the GPU instead of one after another on the default stream.
         self.stream = wp.Stream(m.device) if m.device.is_cuda else None
         self.running = len(views)
+        # The ramp's end points (device arrays, so a captured frame replays with each frame's targets); start: as bound.
+        bound = np.concatenate([v.target for v in views]).astype(np.float32)
+        self._prev_target = wp.array(bound, dtype=wp.float32, device=m.device)
+        self._target = wp.array(bound, dtype=wp.float32, device=m.device)
         self.refresh()
 
     def _on_stream(self):
@@ -227,12 +238,15 @@ class _Group:
         h = FRAME_DT / SUBSTEPS
         overflow = self.solver.mjw_data.overflow
         self._overflow.zero_()
-        for _ in range(SUBSTEPS):  # an even count: the frame ends in the buffer it started from (a graph can replay it)
+        for i in range(SUBSTEPS):  # an even count: the frame ends in the buffer it started from (a graph can replay it)
+            wp.launch(_ramp, dim=self._target.shape[0], inputs=[self._prev_target, self._target, (i + 1) / SUBSTEPS],
+                      outputs=[self.control.joint_target_q], device=self.model.device)
             self.state.clear_forces()
             self.solver.step(self.state, self._next, self.control, None, h)
             self.state, self._next = self._next, self.state
             # Newton clears the flags before each substep: OR them up on the device (no host sync per substep).
             wp.launch(_or_flags, dim=overflow.shape[0], inputs=[overflow], outputs=[self._overflow], device=self.model.device)
+        wp.copy(self._prev_target, self._target)
 
     def launch(self) -> None:
         """Queue one frame on this model's stream: the episodes' targets, then SUBSTEPS solver steps (with ``graph`` one
@@ -241,7 +255,8 @@ class _Group:
             self._launch()
 
     def _launch(self) -> None:
-        self.control.joint_target_q.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
+        # This frame's targets; the substeps ramp to them from the last frame's (scene.ramp_target), as Sim.step_frame does.
+        self._target.assign(np.concatenate([v.target for v in self.views]).astype(np.float32))
         if not self.graph:
             self._substeps()
             return

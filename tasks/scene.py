@@ -107,6 +107,17 @@ class Scene:
         return Sim(self, robot)
 
 
+def ramp_target(prev: np.ndarray, target: np.ndarray, substep: int) -> np.ndarray:
+    """The joint targets of substep ``substep`` (0-based) of a frame: linear from the last frame's targets to this one's.
+
+    Given the whole frame's step at its first substep, the PD mount lurched: at a 0.3 m/s cruise its speed went from
+    0.58 m/s at the start of every frame to 0.05 at its end, so a push kicked the block ahead of the fingers (flat blocks
+    ran 8-18 cm past the target) and lifts and drags shook a held steak or a dragged cube loose. Ramped, the mount moves
+    at the path's speed (0.30 m/s throughout; issue #15, docs/tasks.md).
+    """
+    return prev + (substep + 1) / SUBSTEPS * (target - prev)
+
+
 class Sim:
     """A finalized scene: Newton model, MuJoCo solver, double-buffered state, frame stepping."""
 
@@ -131,6 +142,7 @@ class Sim:
         self.target = self.control.joint_target_q.numpy().copy()
         self.time = 0.0
         robot.bind(self)
+        self._prev_target = self.target.copy()  # the home pose, as bound
 
     # joint coordinate / dof index of joint j's first axis
     def q_index(self, joint: int) -> int:
@@ -152,13 +164,14 @@ class Sim:
         return self.state.body_qd.numpy()
 
     def step_frame(self) -> None:
-        """Advance one recorded frame (FRAME_DT) with the current joint targets."""
-        self.control.joint_target_q.assign(self.target.astype(np.float32))
+        """Advance one recorded frame (FRAME_DT), the joint targets ramped from the last frame's to the current ones."""
         h = FRAME_DT / SUBSTEPS
-        for _ in range(SUBSTEPS):
+        for i in range(SUBSTEPS):
+            self.control.joint_target_q.assign(ramp_target(self._prev_target, self.target, i).astype(np.float32))
             self.state.clear_forces()
             self.solver.step(self.state, self._next, self.control, None, h)
             self.state, self._next = self._next, self.state
+        self._prev_target = self.target.copy()
         self.time += FRAME_DT
 
     def world_boxes(self, include_robot: bool = False, bq: np.ndarray | None = None):

@@ -124,3 +124,38 @@ def test_a_grasp_is_one_keyframe_and_recording_does_not_change_the_physics():
             assert kf[0] < n[0] and kf[1] == change and n[2] - 6 <= kf[2] and len(kf) <= 4, (kf, n)
             assert env.body_pose(env.handles["targets"][0])[2] > p[2] + 0.08  # the grasp held: the block came up
     assert np.array_equal(ends[0][0], ends[1][0]) and ends[0][1] == ends[1][1]
+
+
+def test_joint_targets_ramp_across_a_frames_substeps():
+    """Each substep's joint targets lie on the line from the last frame's targets to this frame's (the batch kernel and
+    the CPU Sim alike), so the mount moves at the path's speed: given the whole step at the first substep it lurched
+    (0.05-0.58 m/s within every frame of a 0.3 m/s cruise) and kicked pushed blocks ahead of the fingers."""
+    import warp as wp
+
+    from mgwarp.tasks.batch import _ramp
+    from mgwarp.tasks.motion import LINEAR_SPEED
+    from mgwarp.tasks.scene import SUBSTEPS, ramp_target
+
+    rng = np.random.default_rng(0)
+    prev, target = rng.normal(size=13), rng.normal(size=13)
+    steps = np.stack([ramp_target(prev, target, i) for i in range(SUBSTEPS)])
+    assert np.allclose(steps[-1], target) and np.allclose(np.diff(steps, axis=0), (target - prev) / SUBSTEPS)
+    out = wp.zeros(13, dtype=wp.float32, device="cpu")
+    p32, t32 = (wp.array(x.astype(np.float32), dtype=wp.float32, device="cpu") for x in (prev, target))
+    for i in range(SUBSTEPS):
+        wp.launch(_ramp, dim=13, inputs=[p32, t32, (i + 1) / SUBSTEPS], outputs=[out], device="cpu")
+        assert np.allclose(out.numpy(), steps[i], atol=1e-6)
+
+    env = TaskEnv(get_task("slide_block"), record=False)
+    env.reset(0, 7000)
+    speeds, step = [], env.sim.solver.step
+
+    def traced(*a, **k):
+        step(*a, **k)
+        speeds.append(float(np.linalg.norm(a[1].body_qd.numpy()[env.robot.palm][:3])))
+
+    env.sim.solver.step = traced
+    tip = env.tip_pose()
+    assert env.step(np.concatenate([tip[:3] + (0.0, 0.2, 0.0), tip[3:], [1, 1]])).ok
+    cruise = np.array(speeds[4 * SUBSTEPS : -6 * SUBSTEPS])  # past the acceleration, before the end of the path
+    assert len(cruise) >= 5 * SUBSTEPS and np.all(np.abs(cruise - LINEAR_SPEED) < 0.1 * LINEAR_SPEED), cruise.round(3)
