@@ -35,6 +35,7 @@ model:
   regressor_width: 512
   regressor_blocks: 5
   max_scale: 0.05
+  translation_offset: false  # not in the paper: a sub-voxel offset head (decoded target = voxel centre + offset)
 loss:
   geo: 0.01
   sem: 0.0001

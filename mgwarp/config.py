@@ -72,6 +72,9 @@ class ModelConfig:
     attention_heads: int = 8
     dropout: float = 0.1
     rotation_resolution: float = 5.0  # degrees per Euler bin (72 bins per axis)
+    # not in the paper: a head that places the translation inside its voxel (decoded target = centre + offset), so a coarse
+    # grid does not move every target by up to half a voxel; false is PerAct's and ManiGaussian's voxel-centre decoding
+    translation_offset: bool = False
     sh_degree: int = 1
     semantic_channels: int = 3
     regressor_width: int = 512

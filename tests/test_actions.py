@@ -112,3 +112,28 @@ def test_encode_decode_action_round_trip():
         assert np.all(np.abs(back[:3] - xyz) <= 0.005 + 1e-6)  # within half a 1 cm voxel per axis
         assert rotation_angle_deg(q, back[3:7]) <= 7.5  # three half-bin Euler errors; the per-angle bound is tested above
         assert back[7] == 1 and back[8] == 0
+
+
+@pytest.mark.parametrize("D", [40, 100])
+def test_translation_offset_label_decodes_the_exact_point(D):
+    """model.translation_offset: the label's offset inside its voxel, decoded at that voxel, gives the point back exactly;
+    every offset lies within half a voxel; without an offset the decode is the centre (within half a voxel)."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        xyz = rng.uniform(BOUNDS[:3], BOUNDS[3:])
+        lab = encode_action(np.array([*xyz, 0, 0, 0, 1, 1.0, 0.0]), BOUNDS, D, 5.0)
+        assert np.all(np.abs(lab["trans_offset"]) <= 0.5) and lab["trans_offset"].dtype == np.float32
+        trans = torch.zeros(D**3)
+        trans[int(lab["trans"])] = 1
+        rg = torch.zeros(3 * 72 + 2)
+        offset = torch.zeros(3, D**3)
+        offset[:, int(lab["trans"])] = torch.as_tensor(lab["trans_offset"])
+        exact = decode_action(trans, rg, torch.tensor([1.0, 0.0]), BOUNDS, 5.0, offset)
+        centre = decode_action(trans, rg, torch.tensor([1.0, 0.0]), BOUNDS, 5.0)
+        assert np.abs(exact[:3] - xyz).max() < 1e-5  # float32 offsets
+        assert np.abs(centre[:3] - xyz).max() <= 0.5 / D + 1e-6 and np.abs(centre[:3] - xyz).max() > 1e-5
+    offset[:, int(lab["trans"])] = 3.0  # an unclamped head's output: decoding stays inside the voxel
+    far = decode_action(trans, rg, torch.tensor([1.0, 0.0]), BOUNDS, 5.0, offset)
+    assert np.allclose(far[:3], centre[:3] + 0.5 * (np.array(BOUNDS[3:]) - BOUNDS[:3]) / D, atol=1e-6)
+    with pytest.raises(ValueError, match="trans_offset: expected"):
+        decode_action(trans, rg, torch.tensor([1.0, 0.0]), BOUNDS, 5.0, torch.zeros(3, 10))

@@ -46,6 +46,7 @@ def test_policy_shapes():
     out = pol(torch.randn(2, 8, 10, 10, 10), torch.randn(2, 4), torch.randn(2, 77, 384))
     assert out["trans"].shape == (2, 1000) and out["rot"].shape == (2, 3, 72)
     assert out["grip"].shape == (2, 2) and out["collide"].shape == (2, 2)
+    assert "trans_offset" not in out  # PerAct's decoding unless model.translation_offset
     with pytest.raises(ValueError, match="lang: expected"):
         pol(torch.randn(2, 8, 10, 10, 10), torch.randn(2, 4), torch.randn(2, 70, 384))
     with pytest.raises(ValueError, match="model.patch_size"):
@@ -423,3 +424,25 @@ def test_patch_matmul_matches_convolution():
     ref_grads = torch.autograd.grad((ref * w).sum(), [x, conv.weight, conv.bias])
     for a, b in zip(grads, ref_grads):
         torch.testing.assert_close(a, b)
+
+
+def test_translation_offset_head_starts_at_the_centres_and_learns():
+    """model.translation_offset: [B, 3, D^3], exactly 0 at initialisation (voxel-centre decoding), and its L1 term in L_act
+    reaches the head (a few Adam steps bring two samples' offsets near their labels)."""
+    from mgwarp.training.losses import action_loss
+
+    torch.manual_seed(0)
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, translation_offset=True)
+    x, pr, lang = torch.randn(2, 8, 10, 10, 10), torch.randn(2, 4), torch.randn(2, 77, 384)
+    out = pol(x, pr, lang)
+    assert out["trans_offset"].shape == (2, 3, 1000) and float(out["trans_offset"].abs().max()) == 0.0
+    labels = {"trans": torch.tensor([5, 917]), "trans_offset": torch.tensor([[0.3, -0.2, 0.1], [-0.4, 0.0, 0.45]]),
+              "rot": torch.zeros(2, 3, dtype=torch.long), "grip": torch.zeros(2, dtype=torch.long), "collide": torch.zeros(2, dtype=torch.long)}
+    first = action_loss(out, labels)
+    assert float(first["offset"]) == pytest.approx((0.6 + 0.85) / 2)
+    opt = torch.optim.Adam(pol.offset_decoder.parameters(), lr=0.01)
+    for _ in range(100):
+        opt.zero_grad()
+        action_loss(pol(x, pr, lang), labels)["offset"].backward()
+        opt.step()
+    assert float(action_loss(pol(x, pr, lang), labels)["offset"]) < 0.5 * float(first["offset"])

@@ -23,8 +23,11 @@ def test_quantize_is_the_labels_decoded():
         assert np.all(np.abs(d[:3] - a[:3]) <= 0.005 + 1e-6)
         assert d[7] == a[7] and d[8] == a[8]
         lab, back = encode_action(a, SPACE.bounds, 100, 5.0), encode_action(d, SPACE.bounds, 100, 5.0)
-        assert all(np.array_equal(lab[k], back[k]) for k in lab)  # decoded actions carry the same labels
+        assert all(np.array_equal(lab[k], back[k]) for k in lab if k != "trans_offset")  # decoded actions: the same classes
+        assert np.abs(back["trans_offset"]).max() < 1e-4  # ... at their voxels' centres
         assert np.array_equal(quantize(d, SPACE), d)
+        exact = quantize(a, ActionSpace(SPACE.bounds, 100, 5.0, translation_offset=True))  # the offset head's labels decoded
+        assert np.abs(exact[:3] - a[:3]).max() < 1e-5 and np.array_equal(exact[3:], d[3:])
 
 
 def test_divergence():

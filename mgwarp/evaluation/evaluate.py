@@ -180,7 +180,8 @@ class Policy:
         if bad:
             raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
         rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
-        return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
+        offset = out["trans_offset"][0] if "trans_offset" in out else None
+        return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution, offset)
 
 
 def checkpoint_path(run_dir: Path, ckpt: str, validated: bool = True) -> Path:

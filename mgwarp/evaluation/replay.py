@@ -35,10 +35,12 @@ class ActionSpace:
     bounds: tuple
     voxel_size: int
     rotation_resolution: float
+    translation_offset: bool = False  # model.translation_offset: the exact offset inside the voxel is decoded too
 
     @classmethod
     def of(cls, exp: Experiment) -> "ActionSpace":
-        return cls(tuple(exp.data.bounds), int(exp.model.voxel_size), float(exp.model.rotation_resolution))
+        return cls(tuple(exp.data.bounds), int(exp.model.voxel_size), float(exp.model.rotation_resolution),
+                   bool(exp.model.translation_offset))
 
 
 def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
@@ -53,7 +55,11 @@ def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
     rot_grip[3 * n + int(lab["grip"])] = 1.0
     collide = torch.zeros(2)
     collide[int(lab["collide"])] = 1.0
-    return decode_action(trans, rot_grip, collide, space.bounds, space.rotation_resolution)
+    offset = None
+    if space.translation_offset:
+        offset = torch.zeros(3, space.voxel_size**3, dtype=torch.float64)
+        offset[:, int(lab["trans"])] = torch.as_tensor(lab["trans_offset"], dtype=torch.float64)
+    return decode_action(trans, rot_grip, collide, space.bounds, space.rotation_resolution, offset)
 
 
 def _object_positions(env) -> np.ndarray:

@@ -178,6 +178,7 @@ class PerceiverIOPolicy(nn.Module):
         dropout: float,
         rotation_bins: int,
         proprio_dim: int = 4,
+        translation_offset: bool = False,
     ):
         super().__init__()
         if voxel_size % patch_size or patch_size % 2 == 0:
@@ -207,6 +208,12 @@ class PerceiverIOPolicy(nn.Module):
         self.up0 = UpsampleConv(tok, C, patch_size)
         self.final = nn.Conv3d(2 * C, C, 3, padding=1, padding_mode="replicate")
         self.trans_decoder = nn.Conv3d(C, 1, 3, padding=1, padding_mode="replicate")
+        # model.translation_offset: where in each voxel the target lies (3 channels, linear: a tanh saturated and stopped
+        # learning; decoding clamps to +-half a voxel); zero-initialised, so an untrained head decodes voxel centres as PerAct
+        self.offset_decoder = nn.Conv3d(C, 3, 3, padding=1, padding_mode="replicate") if translation_offset else None
+        if self.offset_decoder is not None:
+            nn.init.zeros_(self.offset_decoder.weight)
+            nn.init.zeros_(self.offset_decoder.bias)
         pooled = 4 * C + 4 * tok + 4 * C
         self.rot_mlp = nn.Sequential(
             nn.Linear(pooled, 256), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(256, 128), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(128, 3 * rotation_bins + 4)
@@ -238,4 +245,7 @@ class PerceiverIOPolicy(nn.Module):
         trans = self.trans_decoder(final).flatten(1)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
-        return {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+        out = {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+        if self.offset_decoder is not None:
+            out["trans_offset"] = self.offset_decoder(final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
+        return out

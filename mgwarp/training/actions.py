@@ -163,14 +163,19 @@ def discrete_euler_to_quat(bins: np.ndarray, resolution: float) -> np.ndarray:
 
 
 def encode_action(action: np.ndarray, bounds, voxel_size: int, rotation_resolution: float) -> dict[str, np.ndarray]:
-    """An RLBench action [9] -> integer labels: trans (class in D^3), trans_index [3], rot [3], grip, collide."""
+    """An RLBench action [9] -> labels: trans (class in D^3), trans_index [3], trans_offset [3] (float, voxels from the
+    voxel's centre), rot [3], grip, collide."""
     a = np.asarray(action, np.float64)
     if a.shape != (9,):
         raise ValueError(f"action: expected [x, y, z, qx, qy, qz, qw, open, ignore_collisions] (9 values), got shape {a.shape}")
     idx = point_to_voxel(a[:3], bounds, voxel_size)
+    b = check_bounds(bounds)
+    cell = (a[:3] - b[:3]) / (b[3:] - b[:3]) * voxel_size  # the point in voxel units
     return {
         "trans": np.int64((idx[0] * voxel_size + idx[1]) * voxel_size + idx[2]),
         "trans_index": idx,
+        # where in its voxel the point lies, in voxels from the centre ([-0.5, 0.5]; the model.translation_offset head's label)
+        "trans_offset": np.clip(cell - (idx + 0.5), -0.5, 0.5).astype(np.float32),
         "rot": quat_to_discrete_euler(a[3:7], rotation_resolution),
         "grip": np.int64(a[7] > 0.5),
         "collide": np.int64(a[8] > 0.5),
@@ -178,9 +183,12 @@ def encode_action(action: np.ndarray, bounds, voxel_size: int, rotation_resoluti
 
 
 def decode_action(
-    trans_logits: torch.Tensor, rot_grip_logits: torch.Tensor, collide_logits: torch.Tensor, bounds, rotation_resolution: float
+    trans_logits: torch.Tensor, rot_grip_logits: torch.Tensor, collide_logits: torch.Tensor, bounds, rotation_resolution: float,
+    trans_offset: torch.Tensor | None = None,
 ) -> np.ndarray:
-    """Logits of one sample (trans [D^3], rot+grip [3*bins + 2], collide [2]) -> RLBench action [9]."""
+    """Logits of one sample (trans [D^3], rot+grip [3*bins + 2], collide [2]) -> RLBench action [9]. ``trans_offset`` [3, D^3]
+    (a model.translation_offset head's output, voxels from each centre): the translation is the argmax voxel's centre moved
+    by its offset; without it, the centre (PerAct's decoding)."""
     D = round(trans_logits.numel() ** (1 / 3))
     if D**3 != trans_logits.numel():
         raise ValueError(f"trans_logits: expected D^3 values, got {trans_logits.numel()}")
@@ -190,6 +198,11 @@ def decode_action(
     k = int(trans_logits.reshape(-1).argmax())
     idx = np.array([k // (D * D), (k // D) % D, k % D])
     xyz = voxel_center(idx, bounds, D)
+    if trans_offset is not None:
+        if trans_offset.shape != (3, D**3):
+            raise ValueError(f"trans_offset: expected [3, {D**3}], got {list(trans_offset.shape)}")
+        b = check_bounds(bounds)
+        xyz = xyz + np.clip(trans_offset[:, k].detach().double().cpu().numpy(), -0.5, 0.5) * (b[3:] - b[:3]) / D
     rg = rot_grip_logits.reshape(-1).detach().float().cpu()
     bins = np.array([int(rg[i * n : (i + 1) * n].argmax()) for i in range(3)])
     quat = discrete_euler_to_quat(bins, rotation_resolution)

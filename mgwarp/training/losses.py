@@ -1,7 +1,8 @@
 """ManiGaussian's objective (paper §3.4): L = L_act + λ_geo L_geo + λ_sem L_sem + λ_dyna L_dyna.
 
 - L_act: cross-entropy over the D^3 translation classes + each of the 3 Euler-bin heads + gripper open + ignore collisions, each
-  with weight 1 (summed, batch-mean).
+  with weight 1 (summed, batch-mean); with model.translation_offset (not in the paper) also the L1 error, in voxels, of the
+  predicted offset within the label's voxel.
 - L_geo: MSE between the render of the current Gaussians into a random supervision view and that view's image (RGB in [0, 1]).
 - L_sem: 1 - cosine similarity, per pixel, between the rendered semantic map and the teacher's PCA-reduced map of that view.
 - L_dyna: MSE between the render of the deformed Gaussians into a random view of the next keyframe and that image.
@@ -21,7 +22,12 @@ def action_loss(out: dict, labels: dict) -> dict[str, torch.Tensor]:
     rot = sum(F.cross_entropy(out["rot"][:, i].float(), labels["rot"][:, i]) for i in range(3))
     grip = F.cross_entropy(out["grip"].float(), labels["grip"])
     collide = F.cross_entropy(out["collide"].float(), labels["collide"])
-    return {"act": trans + rot + grip + collide, "trans": trans, "rot": rot, "grip": grip, "collide": collide}
+    terms = {"act": trans + rot + grip + collide, "trans": trans, "rot": rot, "grip": grip, "collide": collide}
+    if "trans_offset" in out:  # model.translation_offset: L1 (voxels, summed over x/y/z) of the offset at the label's voxel
+        at = labels["trans"][:, None, None].expand(-1, 3, 1)
+        terms["offset"] = (out["trans_offset"].float().gather(2, at)[..., 0] - labels["trans_offset"]).abs().sum(1).mean()
+        terms["act"] = terms["act"] + terms["offset"]
+    return terms
 
 
 def _masked_mean(per_sample: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

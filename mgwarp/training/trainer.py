@@ -69,7 +69,7 @@ from .optim import make_optimizer, make_scheduler
 from .timing import NO_TIMER, StageTimer
 from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
-LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna", *ACCURACY_TERMS]
+LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "offset", "geo", "sem", "dyna", *ACCURACY_TERMS]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -150,7 +150,7 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
         else:
             voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
-        labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "rot", "grip", "collide")}
+        labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")}
         act = np.stack(actions)
         f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
         inputs = {
