@@ -1,14 +1,14 @@
 # A policy that learns on 2 CPU cores (issue 16 §3): open_drawer, 7 demos (all 3 drawers) + 1 held out for validation,
-# the quick.yaml sizes, and the settings that the measurements in docs/results.md ("A policy that learns on 2 CPU cores")
-# found to learn fastest per CPU second. Keys not given here keep the paper's values (configs/manigaussian.yaml), so
-# `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a config-level switch.
+# the quick.yaml sizes, a 30-minute wall-clock budget, and the settings that the measurements in docs/results.md ("A policy
+# that learns on 2 CPU cores") found to learn fastest per CPU second. Keys not given here keep the paper's values
+# (configs/manigaussian.yaml), so `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a
+# config-level switch. Measured (session 7, run A): 3,062 steps in 30 min at load 5-6, 6/7 training seeds, 2/10 test episodes.
 name: cpu_learn
 device: cpu
 tasks: [open_drawer]
 data:
   root: data/cpu_learn
-  train_episodes: 7          # at data.seed 0 demos 0-2 are drawers 2, 2, 1: the first top-drawer demo is episode_0006 (the runs in
-                             # docs/results.md used data.train_episodes=3, 54 samples; 7 is not yet measured)
+  train_episodes: 7          # 126 samples; 20 demos (run C) did not raise test success in the same 30 minutes (docs/results.md)
   val_episodes: 1            # episode_0007: validation only (keyframe walk from frame 0), picks the `best` checkpoint
   test_episodes: 10
   image_size: 64
@@ -24,6 +24,8 @@ model:
   attention_heads: 2
   regressor_width: 64
   regressor_blocks: 2
+  translation_offset: true   # not in the paper: without it the policy reaches the handle's voxel centre (1-2 cm off the demo's
+                             # pose) and never closes the gripper there (0/7 training seeds at 1,800 steps; 6/7 with it)
 loss:                        # the Gaussian world model off: same L_act at step 25 with it, about 1.5x the CPU per step
   geo: 0.0
   sem: 0.0
@@ -34,17 +36,19 @@ optim:
   warmup_steps: 20
   schedule: cosine
 train:
-  steps: 1800                # 30 minutes at <= 1.0 CPU-s per step (single thread; measured under load, see docs/results.md)
+  steps: 6000                # a cap: the 30-minute budget ends the run (about 3,000 steps at 1.7 it/s, one thread, load 5-6)
+  max_minutes: 30            # wall clock of the training, validation passes included; the cosine schedule ends with it
   batch_size: 2
   dyna_warmup: 40
-  checkpoint_every: 200
+  checkpoint_every: 300
+  keep_checkpoints: 11       # every 300-step checkpoint of the run stays, for the success-against-minutes curve
   log_every: 25
-  val_every: 200
+  val_every: 300
   preview_every: 1000
   workers: 0
   augment:
-    enabled: false           # memorising 3 demos: L_act 5.2 at step 50 without, 11.3-11.5 with (mild or the paper's range);
-                             # without it the rotation did not generalise to a held-out cabinet yaw (docs/results.md)
+    enabled: false           # mild augmentation (±6 cm, ±20°) halved training-seed success in 30 min (3/7 vs 6/7) for the
+                             # same 2/10 test episodes (docs/results.md, runs A/B)
 eval:
   episodes: 10
   max_steps: 10
