@@ -73,7 +73,7 @@ def ablate(
 ) -> None:
     from rich.console import Console
 
-    from mgwarp.evaluation import ablate as ab
+    from mgwarp import ablate as ab
 
     loss_list, seed_list = ab.parse_losses(losses), ab.parse_seeds(seeds)
     console = Console()

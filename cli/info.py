@@ -60,7 +60,7 @@ def quickstart(
     from mgwarp.io import check_writable
     from mgwarp.runs import create_run_dir, latest_run
     from mgwarp.tasks.demos import ensure_demos
-    from mgwarp.training.checkpoint import read_checkpoint, resume_checkpoint
+    from mgwarp.checkpoint import read_checkpoint, resume_checkpoint
     from mgwarp.training.trainer import Trainer
 
     console = Console()

@@ -65,7 +65,7 @@ def train(
     if gpus is not None and info.enabled and gpus != info.world_size:
         raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
 
-    from mgwarp.training.checkpoint import checkpoint_candidates
+    from mgwarp.checkpoint import checkpoint_candidates
 
     if resume is not None:
         run = open_run_dir(resume)

@@ -22,6 +22,8 @@ from typing import Any
 
 import yaml
 
+from mgwarp.device import DEVICE_NAMES, is_device_name
+
 # RLBench tasks of the paper (supplementary table); the Newton versions live in mgwarp.tasks.
 PAPER_TASKS = [
     "close_jar",
@@ -413,9 +415,8 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
             raise bad(key, "a non-empty " + ("name" if key == "name" else "path"), v)
     if "/" in exp.name or "\\" in exp.name or exp.name in (".", ".."):
         raise bad("name", "a plain name (it becomes the directory run_root/name)", exp.name)
-    dev = exp.device
-    if not (dev in ("auto", "cpu", "cuda") or (dev.startswith("cuda:") and dev[5:].isdigit())):
-        raise bad("device", "auto, cpu, cuda or cuda:N", dev)
+    if not is_device_name(exp.device):
+        raise bad("device", DEVICE_NAMES, exp.device)
     known = PAPER_TASKS
     if not exp.tasks:
         raise bad("tasks", "at least one task", exp.tasks)

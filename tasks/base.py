@@ -15,7 +15,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .geometry import down_quat
+from mgwarp.geometry import down_quat
 from .motion import Action, PlanningError, plan, trajectory
 from .motion import GRIPPER_FRAMES, SETTLE_FRAMES
 from .robot import FloatingGripper

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import palette
 from .base import Task
-from .geometry import down_quat, yaw_quat
+from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart
 from .motion import pose_action
 from .parts import add_compound, carry_yaw, quat_yaw, tilt, wrap

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import palette
 from .base import Task
-from .geometry import down_quat, quat_to_matrix, yaw_quat
+from mgwarp.geometry import down_quat, quat_to_matrix, yaw_quat
 from .layout import place_apart, rot2
 from .motion import pose_action
 from .parts import add_compound, quat_yaw

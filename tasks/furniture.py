@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 from . import palette
-from .geometry import quat_mul, yaw_matrix, yaw_quat
+from mgwarp.geometry import quat_mul, yaw_matrix, yaw_quat
 from .scene import TABLE_TOP
 
 DRAWER_NAMES = ("bottom", "middle", "top")
@@ -84,6 +84,6 @@ def handle_position(cab, k: int, opened: float = 0.0) -> np.ndarray:
 
 def facing_quat(yaw: float) -> np.ndarray:
     """Gripper approaching horizontally along -x' (into the cabinet), fingers along y'."""
-    from .geometry import Q_DOWN, quat_from_axis_angle
+    from mgwarp.geometry import Q_DOWN, quat_from_axis_angle
 
     return quat_mul(yaw_quat(yaw), quat_mul(quat_from_axis_angle((0, 1, 0), math.pi / 2), Q_DOWN))

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .base import Task
-from .geometry import down_quat, yaw_quat, yawed_frame
+from mgwarp.geometry import down_quat, yaw_quat, yawed_frame
 from .motion import held_bodies, pose_action
 from .parts import add_compound, carry_yaw, grasp_yaw, quat_yaw
 from .scene import TABLE_TOP

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import obb_overlap, quat_angle, quat_normalize, quat_slerp
+from mgwarp.geometry import obb_overlap, quat_angle, quat_normalize, quat_slerp, quat_to_matrix
+
 from .scene import SCENE_BOUNDS
 
 LINEAR_SPEED = 0.3  # m/s cruise
@@ -102,8 +103,6 @@ def _sample(waypoints, spacing=SAMPLE_SPACING):
 
 def held_bodies(sim, robot) -> set[int]:
     """Dynamic bodies between the fingers (carried, so they move with the gripper and are not obstacles)."""
-    from .geometry import quat_to_matrix
-
     pose = robot.tip_pose(sim)
     R = quat_to_matrix(pose[3:])
     opening = float(np.mean(robot.finger_positions(sim)))

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import palette
 from .base import Task
-from .geometry import down_quat
+from mgwarp.geometry import down_quat
 from .layout import place_apart
 from .motion import pose_action
 from .robot import FINGER_HALF, FINGER_Z

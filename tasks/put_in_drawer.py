@@ -11,7 +11,7 @@ import numpy as np
 
 from .base import Task
 from .furniture import CAB_D, CAB_W, DRAWER_H, DRAWER_NAMES, PLATE, add_cabinet, drawer_centre_z, facing_quat, handle_position
-from .geometry import down_quat, quat_to_matrix, yaw_quat
+from mgwarp.geometry import down_quat, quat_to_matrix, yaw_quat
 from .motion import held_bodies, pose_action
 from .parts import carry_yaw, grasp_yaw, quat_yaw
 

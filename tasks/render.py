@@ -11,7 +11,7 @@ import warp as wp
 
 from mgwarp.kernels.camera import front_camera, invert_rigid, look_at, intrinsics_from_fov, opencv_to_opengl, supervision_cameras, RIG_FOV_DEG
 
-from .geometry import matrix_to_quat
+from mgwarp.geometry import matrix_to_quat, quat_to_matrix
 
 EXTRA_CAMERAS = ("left_shoulder", "right_shoulder", "wrist")
 
@@ -24,8 +24,6 @@ def extra_camera(name: str, image_size: int, tip_pose=None):
     if name == "right_shoulder":
         return look_at((-0.2, -0.55, 1.5), (0.25, 0.0, 0.8)), K
     if name == "wrist":
-        from .geometry import quat_to_matrix
-
         p = np.asarray(tip_pose[:3], np.float64)
         R = quat_to_matrix(tip_pose[3:])
         eye = p + R @ np.array([0.06, 0.0, -0.10])  # beside the palm, looking along the approach axis

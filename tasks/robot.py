@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from . import palette
-from .geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_mul, quat_to_matrix, quat_normalize
+from mgwarp.geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_mul, quat_to_matrix, quat_normalize
 
 FINGER_TRAVEL = 0.04  # per finger: 8 cm opening
 # Geometry in the tip frame (metres): finger pads from 1.5 cm past the tip frame back to the palm.
@@ -125,7 +125,7 @@ class FloatingGripper(Robot):
         return np.array([pose[0], pose[1], pose[2], a, bb, c])
 
     def joints_to_pose(self, q) -> np.ndarray:
-        from .geometry import matrix_to_quat
+        from mgwarp.geometry import matrix_to_quat
 
         R = euler_zxy_to_matrix(q[3], q[4], q[5]) @ quat_to_matrix(Q_DOWN)
         return np.concatenate([np.asarray(q[:3], np.float64), matrix_to_quat(R)])

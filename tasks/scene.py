@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from mgwarp.geometry import quat_mul, quat_to_matrix
+
 from . import palette
 
 wp.config.quiet = True  # no per-module compile chatter on the demo progress bar
@@ -163,8 +165,6 @@ class Sim:
 
     def world_boxes(self, include_robot: bool = False, bq: np.ndarray | None = None):
         """World-space oriented boxes (centre, R, half, body, name) of every colliding shape."""
-        from .geometry import quat_mul, quat_to_matrix
-
         bq = self.body_q() if bq is None else bq
         robot_bodies = set(self.robot.body_ids)
         out = []

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import palette
 from .base import Task
-from .geometry import down_quat, quat_from_axis_angle, quat_mul, quat_to_matrix, yaw_quat
+from mgwarp.geometry import down_quat, quat_from_axis_angle, quat_mul, quat_to_matrix, yaw_quat
 from .layout import rot2
 from .motion import pose_action
 from .robot import FINGER_HALF, FINGER_Z

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from .base import Task
-from .geometry import down_quat, yaw_quat
+from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart, rot2
 from .motion import pose_action
 from .parts import add_compound, grasp_yaw, quat_yaw

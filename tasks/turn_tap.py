@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from .base import Task
-from .geometry import down_quat, yaw_quat, yawed_frame
+from mgwarp.geometry import down_quat, yaw_quat, yawed_frame
 from .motion import pose_action
 from .scene import TABLE_TOP
 

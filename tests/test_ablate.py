@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mgwarp.data.fixture import write_fixture_demos
-from mgwarp.evaluation import ablate as ab
+from mgwarp import ablate as ab
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [

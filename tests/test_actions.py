@@ -7,23 +7,14 @@ import pytest
 import torch
 
 from mgwarp.tasks.furniture import facing_quat
-from mgwarp.tasks.geometry import down_quat, quat_from_axis_angle, quat_mul
-from mgwarp.training.actions import (
-    decode_action,
-    discrete_euler_to_quat,
-    encode_action,
-    euler_xyz_to_matrix,
-    matrix_to_euler_xyz,
-    matrix_to_quat_xyzw,
-    quat_to_discrete_euler,
-    quat_xyzw_to_matrix,
-)
+from mgwarp.geometry import down_quat, euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat, quat_from_axis_angle, quat_mul, quat_to_matrix
+from mgwarp.models.actions import decode_action, discrete_euler_to_quat, encode_action, quat_to_discrete_euler
 
 BOUNDS = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
 
 
 def rotation_angle_deg(q1, q2) -> float:
-    R = quat_xyzw_to_matrix(q1).T @ quat_xyzw_to_matrix(q2)
+    R = quat_to_matrix(q1).T @ quat_to_matrix(q2)
     return math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
 
 
@@ -78,12 +69,12 @@ def test_round_trip_within_half_a_bin():
     for k in range(3000):
         e0 = rng.uniform(-math.pi, math.pi, 3)
         e0[1] = rng.uniform(-math.pi / 2, math.pi / 2) if k % 2 else rng.choice([-1, 1]) * rng.uniform(1.4, math.pi / 2)
-        q = matrix_to_quat_xyzw(euler_xyz_to_matrix(e0))
+        q = matrix_to_quat(euler_xyz_to_matrix(e0), positive_w=True)
         bins = quat_to_discrete_euler(q, 5.0)
         assert bins.shape == (3,) and bins.min() >= 0 and bins.max() < 72
         q2 = discrete_euler_to_quat(bins, 5.0)
         assert np.array_equal(quat_to_discrete_euler(q2, 5.0), bins)  # bin centres map back to their own bins
-        e = np.degrees(matrix_to_euler_xyz(quat_xyzw_to_matrix(q)))
+        e = np.degrees(matrix_to_euler_xyz(quat_to_matrix(q)))
         if abs(e[1]) < 87.5:
             err = (bins * 5.0 - 180.0 - e + 180.0) % 360.0 - 180.0
             assert np.all(np.abs(err) <= 2.5 + 1e-6), (e, bins)
@@ -99,7 +90,7 @@ def test_encode_decode_action_round_trip():
     rng = np.random.default_rng(1)
     for _ in range(20):
         xyz = rng.uniform(BOUNDS[:3], BOUNDS[3:])
-        q = matrix_to_quat_xyzw(euler_xyz_to_matrix(rng.uniform(-math.pi, math.pi, 3) * [1, 0.5, 1]))
+        q = matrix_to_quat(euler_xyz_to_matrix(rng.uniform(-math.pi, math.pi, 3) * [1, 0.5, 1]), positive_w=True)
         a = np.array([*xyz, *q, 1.0, 0.0])
         lab = encode_action(a, BOUNDS, 100, 5.0)
         trans = torch.zeros(100**3)

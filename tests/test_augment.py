@@ -11,7 +11,8 @@ from mgwarp.config import AugmentConfig
 from mgwarp.kernels.camera import invert_rigid, project, supervision_cameras
 from mgwarp.kernels.lifting import lift_points
 from mgwarp.synthetic import render_view
-from mgwarp.training.actions import in_bounds, quat_xyzw_to_matrix
+from mgwarp.geometry import quat_to_matrix
+from mgwarp.models.actions import in_bounds
 from mgwarp.training.augment import sample_transform, transform_action, transform_points, transform_quats_wxyz, transform_viewmat
 
 BOUNDS = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
@@ -49,15 +50,15 @@ def test_action_and_camera_transform_consistently():
     T = sample_transform(rng, a[:3], BOUNDS, AugmentConfig())
     assert not np.allclose(T, np.eye(4))
     a2 = transform_action(a, T)
-    assert np.allclose(quat_xyzw_to_matrix(a2[3:7]), T[:3, :3] @ quat_xyzw_to_matrix(a[3:7]), atol=1e-6)
+    assert np.allclose(quat_to_matrix(a2[3:7]), T[:3, :3] @ quat_to_matrix(a[3:7]), atol=1e-6)
     assert a2[7] == a[7] and a2[8] == a[8]
     vm2 = transform_viewmat(vms, T)
     uv1, z1 = project(torch.tensor(a[None, None, :3]).float(), torch.tensor(vms).float(), torch.tensor(Ks).float())
     uv2, z2 = project(torch.tensor(a2[None, None, :3]).float(), torch.tensor(vm2).float(), torch.tensor(Ks).float())
     assert torch.allclose(uv1, uv2, atol=1e-3) and torch.allclose(z1, z2, atol=1e-5)
     # the gripper's orientation seen from the camera is unchanged too
-    R1 = vms[0, :3, :3] @ quat_xyzw_to_matrix(a[3:7])
-    R2 = vm2[0, :3, :3] @ quat_xyzw_to_matrix(a2[3:7])
+    R1 = vms[0, :3, :3] @ quat_to_matrix(a[3:7])
+    R2 = vm2[0, :3, :3] @ quat_to_matrix(a2[3:7])
     assert np.allclose(R1, R2, atol=1e-5)
 
 

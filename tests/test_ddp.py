@@ -217,7 +217,7 @@ def test_ddp_ranks_stay_identical_and_match_one_process(ddp_runs):
 
 
 def test_ddp_resume_is_exact_and_one_process_resumes_a_ddp_checkpoint(ddp_runs):
-    from mgwarp.training.checkpoint import load_checkpoint
+    from mgwarp.checkpoint import load_checkpoint
     from mgwarp.training.trainer import Trainer
 
     A, C, S = ddp_runs["A"], ddp_runs["C"], ddp_runs["S"]

@@ -158,7 +158,7 @@ def test_unwritable_outputs_fail_before_compute(demos, tmp_path):
 
 
 def _save(run, step, weight=None):
-    from mgwarp.training.checkpoint import save_checkpoint
+    from mgwarp.checkpoint import save_checkpoint
 
     torch.manual_seed(step)
     model = torch.nn.Linear(3, 2)
@@ -173,7 +173,7 @@ def _save(run, step, weight=None):
 
 
 def test_damaged_checkpoints_are_one_line_errors(tmp_path):
-    from mgwarp.training.checkpoint import CheckpointError, read_checkpoint
+    from mgwarp.checkpoint import CheckpointError, read_checkpoint
 
     path, model = _save(tmp_path, 1)
     tensors, meta = read_checkpoint(path)
@@ -200,7 +200,7 @@ def test_damaged_checkpoints_are_one_line_errors(tmp_path):
 
 
 def test_resume_falls_back_to_the_newest_good_checkpoint(tmp_path):
-    from mgwarp.training.checkpoint import CheckpointError, resume_checkpoint
+    from mgwarp.checkpoint import CheckpointError, resume_checkpoint
 
     for s in (1, 2, 3):
         _save(tmp_path, s)

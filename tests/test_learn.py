@@ -3,7 +3,7 @@ and then opens the drawer closed-loop in those demos' own (variation, seed) epis
 
 The test checks that labels, voxelization, the heads, decoding and execution agree: a swapped or flipped axis, an off-by-one
 keyframe or a wrong quaternion order leaves the labels learnable but the decoded actions wrong, and the drawer stays shut
-(a flipped voxel axis in the label planted in mgwarp/training/actions.py made it fail; see the commit that added this test).
+(a flipped voxel axis in the label planted in mgwarp/models/actions.py made it fail; see the commit that added this test).
 
 Preconditions checked first, so a failure is the learner's: the demos' own keyframe actions, encoded to labels and decoded
 back (voxel centres at this grid, nearest rotation bins), open the drawer when replayed through TaskEnv.step.
@@ -63,7 +63,7 @@ def test_decoded_expert_labels_succeed_when_replayed(demos, tmp_path):
     """Precondition of the learning test: what a perfect learner would output (the labels, decoded) solves the episodes."""
     from mgwarp.data.episode import read_episode
     from mgwarp.tasks import TaskEnv, get_task
-    from mgwarp.training.actions import discrete_euler_to_quat, encode_action, voxel_center
+    from mgwarp.models.actions import discrete_euler_to_quat, encode_action, voxel_center
 
     exp = _exp(demos, tmp_path)
     for p in sorted((demos / "train" / TASK).glob("*.h5")):
@@ -155,8 +155,8 @@ def _tiny(fixture_demos, tmp_path, *extra):
 
 
 def test_validation_pass_rows_and_best_checkpoint(fixture_demos, tmp_path):
-    from mgwarp.evaluation.evaluate import checkpoint_path
-    from mgwarp.training.checkpoint import read_best
+    from mgwarp.checkpoint import checkpoint_path
+    from mgwarp.checkpoint import read_best
     from mgwarp.training.trainer import Trainer
     from mgwarp.training.validation import score
 

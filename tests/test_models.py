@@ -11,6 +11,7 @@ from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.encoder import UNet3D
 from mgwarp.models.gaussians import DeformationPredictor, GaussianRegressor, positional_encoding, sample_volume
 from mgwarp.models.perceiver import PerceiverIOPolicy
+from mgwarp.training.trainer import loss_weights
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [
@@ -352,7 +353,7 @@ def test_old_architecture_checkpoint_is_one_clear_line(tmp_path):
     from safetensors import safe_open
     from safetensors.torch import load_file, save_file
 
-    from mgwarp.training.checkpoint import load_checkpoint, save_checkpoint
+    from mgwarp.checkpoint import load_checkpoint, save_checkpoint
     from mgwarp.training.optim import make_optimizer, make_scheduler
 
     exp = tiny_exp()
@@ -404,8 +405,10 @@ def test_zero_weight_skips_branch(monkeypatch):
     assert calls == {"rasterize": 1, "regressor": 1, "deformation": 0} and "future_render" not in out
     out = model(inp, Branches.from_weights(0.0, 0.0, 0.001))  # only L_dyna: regress + deform + one render, no current render
     assert calls == {"rasterize": 2, "regressor": 2, "deformation": 1} and "render" not in out
-    model(inp, Branches.from_weights(0.01, 0.0, 0.001, dyna_active=False))  # warm-up: the deformation predictor is frozen
-    assert calls["deformation"] == 1
+    exp.loss.dyna, exp.train.dyna_warmup = 0.001, 10
+    w = loss_weights(exp, 9)  # warm-up: L_dyna off, so the deformation predictor is not run
+    model(inp, Branches.from_weights(w["geo"], w["sem"], w["dyna"]))
+    assert w["dyna"] == 0.0 and calls["deformation"] == 1
 
 
 def test_patch_matmul_matches_convolution():

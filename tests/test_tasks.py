@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mgwarp.tasks import PlanningError, TaskEnv, get_task, list_tasks
-from mgwarp.tasks.geometry import down_quat
+from mgwarp.geometry import down_quat
 from mgwarp.tasks.motion import Action, plan
 
 CASES = [

@@ -135,7 +135,7 @@ def test_lamb_matches_torch_optimizer():
 
 
 def test_checkpoint_round_trip_and_keep(demos, tmp_path):
-    from mgwarp.training.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+    from mgwarp.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
     from mgwarp.training.optim import make_optimizer, make_scheduler
 
     exp = exp_for(demos, tmp_path)

@@ -27,6 +27,8 @@ import torch
 
 from ..config import Experiment, load_experiment, validation_enabled
 from ..data.dataset import camera_order
+from mgwarp.checkpoint import checkpoint_path, load_checkpoint
+from mgwarp.device import resolve_device, warp_device
 from ..io import atomic_write_text
 from . import tables
 
@@ -136,8 +138,6 @@ class Policy:
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
         from ..models.agent import ManiGaussianAgent
         from ..models.language import make_language_encoder
-        from ..training.checkpoint import load_checkpoint
-        from ..training.trainer import resolve_device
 
         self.exp = load_experiment(run_dir / "config.yaml")
         self.device = resolve_device(device)
@@ -155,7 +155,7 @@ class Policy:
         cameras in :attr:`cameras` order; a one-camera policy also takes the unstacked [H,W,3], [H,W], [3,3], [4,4]."""
         from ..kernels import invert_rigid, lift_points
         from ..kernels.voxelize import voxelize
-        from ..training.actions import decode_action
+        from mgwarp.models.actions import decode_action
 
         exp, dev = self.exp, self.device
         if instruction not in self._lang:
@@ -181,27 +181,6 @@ class Policy:
             raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
         rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
         return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
-
-
-def checkpoint_path(run_dir: Path, ckpt: str, validated: bool = True) -> Path:
-    """``last``, ``best`` (the best validation pass's, :mod:`mgwarp.training.validation`; the last for a run trained without
-    validation, ``validated`` False) or a step number -> that checkpoint file."""
-    d = Path(run_dir) / "checkpoints"
-    if ckpt == "last" or (ckpt == "best" and not validated):
-        p = d / "last.safetensors"
-    elif ckpt == "best":
-        p = d / "best.safetensors"
-        if not p.is_file() and (d / "last.safetensors").is_file():
-            raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
-                                    f"steps and at the end; use --ckpt last)")
-    elif ckpt.isdigit():
-        p = d / f"step_{int(ckpt):07d}.safetensors"
-    else:
-        raise ValueError(f"--ckpt: expected last, best or a step number, got {ckpt!r}")
-    if not p.is_file():
-        have = sorted(x.name for x in d.glob("*.safetensors")) if d.is_dir() else []
-        raise FileNotFoundError(f"checkpoint not found: {p} (available: {', '.join(have) or 'none'})")
-    return p
 
 
 # ------------------------------------------------------------------------------------------------ one episode
@@ -348,15 +327,6 @@ def _worker(args) -> list[dict]:
     return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
 
 
-def batch_device(device: torch.device) -> str:
-    """The Warp device name of a torch device (batched worlds run where the policy runs)."""
-    if device.type == "cuda":
-        return f"cuda:{device.index if device.index is not None else torch.cuda.current_device()}"
-    if device.type == "cpu":
-        return "cpu"
-    raise ValueError(f"--batch-worlds: batched worlds run on cpu or cuda devices, got the policy's device {device}")
-
-
 def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds: int, video_dir: Path | None = None,
                 progress=None, timing: dict | None = None, graph: bool = True) -> list[dict]:
     """:func:`run_episode` for every spec, in waves of up to ``worlds`` threads whose physics is batched (one BatchSim on
@@ -370,7 +340,7 @@ def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds
     from mgwarp.tasks.batch import BatchSim, check_worlds
 
     check_worlds(worlds, allow_zero=False)
-    batch = BatchSim(batch_device(policy.device), graph=graph)
+    batch = BatchSim(warp_device(policy.device), graph=graph)
     lock = threading.Lock()  # renders and policy calls, one episode thread at a time (see run_episode)
     timings: dict[int, dict] = {}
 
@@ -466,7 +436,7 @@ def evaluate(
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
-        check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
+        check_device(warp_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     specs = stored_episodes(exp, tasks, episodes, split, config=str(run_dir / "config.yaml"))
     records: list[dict] = []
     if batch_worlds:

@@ -140,7 +140,7 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     from ..data.episode import read_episode
     from ..kernels import invert_rigid, lift_points
     from ..kernels.voxelize import voxelize
-    from ..training.actions import decode_action
+    from mgwarp.models.actions import decode_action
     from ..viz import tile, upscale
     from .evaluate import Policy
 

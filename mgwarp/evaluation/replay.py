@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from ..config import Experiment
-from ..training.actions import decode_action, encode_action, rotation_bins
+from mgwarp.models.actions import decode_action, encode_action, rotation_bins
 from .evaluate import execute_step
 
 MODES = ("raw", "decoded")

@@ -339,7 +339,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     from ..data.episode import read_episode
     from ..kernels import invert_rigid, lift_points
     from ..kernels.voxelize import voxelize
-    from ..training.actions import decode_action
+    from mgwarp.models.actions import decode_action
     from .evaluate import Policy
     from .render import keyframe_transitions
 

@@ -18,8 +18,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mgwarp.config import Experiment
-from mgwarp.training.actions import rotation_bins
-from mgwarp.training.timing import NO_TIMER
+from mgwarp.models.actions import rotation_bins
+from mgwarp.timing import NO_TIMER
 
 from .encoder import UNet3D
 from .gaussians import DeformationPredictor, GaussianRegressor, Gaussians
@@ -37,9 +37,9 @@ class Branches:
     future: bool = False  # deform them with the action and render the next keyframe view (L_dyna)
 
     @classmethod
-    def from_weights(cls, geo: float, sem: float, dyna: float, dyna_active: bool = True) -> "Branches":
-        future = dyna > 0 and dyna_active
-        return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=future)
+    def from_weights(cls, geo: float, sem: float, dyna: float) -> "Branches":
+        """The branches the loss weights need (L_dyna's weight is 0 during the deformation predictor's warm-up)."""
+        return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=dyna > 0)
 
 
 class ManiGaussianAgent(nn.Module):
@@ -89,18 +89,34 @@ class ManiGaussianAgent(nn.Module):
             volume = self.encoder(inputs["voxels"])
         with timer("decoder"):
             out = dict(self.policy(volume, inputs["proprio"], inputs["lang"]))
-        if not (branches.current or branches.future):
-            return out
+        if branches.current or branches.future:
+            out.update(self.world_model(
+                volume, inputs["points"], inputs["valid"],
+                action=inputs["action"] if branches.future else None,
+                views=(inputs["cur_viewmat"], inputs["cur_K"]) if branches.current else None,
+                future_views=(inputs["next_viewmat"], inputs["next_K"]) if branches.future else None,
+                semantic=branches.semantic, timer=timer,
+            ))
+        return out
+
+    def world_model(self, volume: torch.Tensor, points: torch.Tensor, valid: torch.Tensor, action: torch.Tensor | None = None,
+                    views=None, future_views=None, semantic: bool = False, timer=NO_TIMER) -> dict:
+        """The Gaussian world model on a representation volume [B,C,D,D,D] (:attr:`encoder`'s output): the current Gaussians
+        regressed at the front camera's points [B,N,3] (``valid`` [B,N]) -> ``gaussians``; rendered into ``views``
+        (viewmats [B,C,4,4], Ks [B,C,3,3]; with the semantic features when ``semantic``) -> ``render``; deformed with
+        ``action`` [B,8] (xyz, quaternion x, y, z, w, open) -> ``future_gaussians``, rendered into ``future_views`` ->
+        ``future_render``. Training, the trainer's previews, ``mg render`` and ``mg view --gaussians`` all run it."""
         with timer("regressor"):
-            g, latent, pe = self.regressor(volume, inputs["points"], inputs["valid"], self.bounds)
-        out["gaussians"] = g
-        if branches.current:
+            g, latent, pe = self.regressor(volume, points, valid, self.bounds)
+        out = {"gaussians": g}
+        if views is not None:
             with timer("render"):
-                out["render"] = self.render(g, inputs["cur_viewmat"], inputs["cur_K"], branches.semantic)
-        if branches.future:
+                out["render"] = self.render(g, *views, semantic)
+        if action is not None:
             with timer("deformation"):
-                fut = self.deformation(g, latent, pe, inputs["action"])
+                fut = self.deformation(g, latent, pe, action)
             out["future_gaussians"] = fut
-            with timer("render"):
-                out["future_render"] = self.render(fut, inputs["next_viewmat"], inputs["next_K"], False)
+            if future_views is not None:
+                with timer("render"):
+                    out["future_render"] = self.render(fut, *future_views, False)
         return out

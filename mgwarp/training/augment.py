@@ -24,9 +24,9 @@ import numpy as np
 import torch
 
 from mgwarp.config import AugmentConfig
+from mgwarp.geometry import matrix_to_quat, quat_to_matrix, yaw_matrix
 from mgwarp.kernels import upload
-
-from .actions import check_bounds, in_bounds, matrix_to_quat_xyzw, quat_xyzw_to_matrix, yaw_matrix
+from mgwarp.models.actions import check_bounds, in_bounds
 
 
 def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentConfig) -> np.ndarray:
@@ -63,7 +63,7 @@ def transform_action(action: np.ndarray, T) -> np.ndarray:
     a = np.asarray(action, np.float64).copy()
     T = np.asarray(T, np.float64)
     a[:3] = T[:3, :3] @ a[:3] + T[:3, 3]
-    a[3:7] = matrix_to_quat_xyzw(T[:3, :3] @ quat_xyzw_to_matrix(a[3:7]))
+    a[3:7] = matrix_to_quat(T[:3, :3] @ quat_to_matrix(a[3:7]), positive_w=True)
     return a.astype(np.float32)
 
 
@@ -80,7 +80,7 @@ def transform_viewmat(viewmat, T):
 
 def transform_quats_wxyz(quats: torch.Tensor, T) -> torch.Tensor:
     """Rotate Gaussian orientations [N, 4] (w, x, y, z) by T's rotation (left-multiplied quaternion)."""
-    q = matrix_to_quat_xyzw(np.asarray(T, np.float64)[:3, :3])  # x, y, z, w
+    q = matrix_to_quat(np.asarray(T, np.float64)[:3, :3], positive_w=True)  # x, y, z, w
     r = torch.as_tensor([q[3], q[0], q[1], q[2]], dtype=quats.dtype, device=quats.device)
     w1, x1, y1, z1 = r
     w2, x2, y2, z2 = quats.unbind(-1)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
+from mgwarp.device import wants_cuda
+
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -47,7 +49,7 @@ def setup(device: str) -> tuple[DistInfo, torch.device]:
     cuda:LOCAL_RANK and NCCL; on CPU, gloo. Joining twice is a no-op.
     """
     info = from_env()
-    want_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+    want_cuda = wants_cuda(device)
     if want_cuda and not torch.cuda.is_available():
         raise ValueError(f"device: {device!r} asked for CUDA but torch sees no GPU")
     if info.enabled:
@@ -73,8 +75,7 @@ def check_gpus(nproc: int, device: str) -> None:
     """``mg train --gpus N`` before launching: N >= 1, and N GPUs present when the experiment runs on CUDA."""
     if nproc < 1:
         raise ValueError(f"--gpus: expected at least 1, got {nproc}")
-    want_cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
-    if want_cuda:
+    if wants_cuda(device):
         n = torch.cuda.device_count()
         if n < nproc:
             raise ValueError(f"--gpus {nproc}: device={device!r} needs {nproc} GPUs (one process each), but torch sees {n}")

@@ -1,7 +1,7 @@
 """Per-head accuracies of the policy's predicted action against its labels, and PSNR of renders: what ``mg train`` logs to
 show learning (training batches and validation passes alike).
 
-For a batch of logits and the labels of :func:`~mgwarp.training.actions.encode_action` (each a batch mean in [0, 1]):
+For a batch of logits and the labels of :func:`~mgwarp.models.actions.encode_action` (each a batch mean in [0, 1]):
 
 - ``acc_trans``: the argmax voxel is the label's voxel; ``acc_trans_1vox``: it is within one voxel on every axis (the 27
   voxels around the label's); ``acc_trans_2cm``: the two voxels' centres are at most 2 cm apart (Euclidean; per axis the
@@ -32,7 +32,7 @@ AXES = "xyz"
 
 
 def _voxel_index(flat: torch.Tensor, D: int) -> torch.Tensor:
-    """Flat translation classes [B] -> (ix, iy, iz) [B, 3], the layout of :func:`~mgwarp.training.actions.encode_action`."""
+    """Flat translation classes [B] -> (ix, iy, iz) [B, 3], the layout of :func:`~mgwarp.models.actions.encode_action`."""
     return torch.stack([flat // (D * D), (flat // D) % D, flat % D], -1)
 
 

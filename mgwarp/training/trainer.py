@@ -50,6 +50,7 @@ import numpy as np
 import torch
 
 from mgwarp.config import Experiment, validation_enabled
+from mgwarp.device import resolve_device
 from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
 from mgwarp.kernels.camera import invert_rigid
 from mgwarp.kernels import upload
@@ -59,29 +60,17 @@ from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
 from mgwarp.models.semantic import TeacherCache, make_teacher
 
-from .actions import encode_action
+from mgwarp.models.actions import encode_action
 from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from . import distributed
-from .checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
+from mgwarp.checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
 from .losses import total_loss
 from .metrics import ACCURACY_TERMS, action_accuracy
 from .optim import make_optimizer, make_scheduler
-from .timing import NO_TIMER, StageTimer
+from mgwarp.timing import NO_TIMER, StageTimer
 from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
 LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna", *ACCURACY_TERMS]
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cpu":
-        return torch.device("cpu")
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"device: {name!r} asked for, but torch sees no CUDA device (use device=cpu or auto)")
-        return torch.device(name)
-    raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
 
 
 def loss_weights(exp: Experiment, step: int) -> dict[str, float]:
@@ -507,4 +496,4 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "resolve_device", "step_seed"]
+__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "step_seed"]

@@ -152,6 +152,27 @@ def read_checkpoint(path: str | Path, verify: bool = True) -> tuple[dict[str, to
     return tensors, meta
 
 
+def checkpoint_path(run_dir: str | Path, ckpt: str, validated: bool = True) -> Path:
+    """``last``, ``best`` (the best validation pass's, :mod:`mgwarp.training.validation`; the last for a run trained without
+    validation, ``validated`` False) or a step number -> that checkpoint file of the run."""
+    d = Path(run_dir) / "checkpoints"
+    if ckpt == "last" or (ckpt == "best" and not validated):
+        p = d / "last.safetensors"
+    elif ckpt == "best":
+        p = d / "best.safetensors"
+        if not p.is_file() and (d / "last.safetensors").is_file():
+            raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
+                                    f"steps and at the end; use --ckpt last)")
+    elif ckpt.isdigit():
+        p = d / f"step_{int(ckpt):07d}.safetensors"
+    else:
+        raise ValueError(f"--ckpt: expected last, best or a step number, got {ckpt!r}")
+    if not p.is_file():
+        have = sorted(x.name for x in d.glob("*.safetensors")) if d.is_dir() else []
+        raise FileNotFoundError(f"checkpoint not found: {p} (available: {', '.join(have) or 'none'})")
+    return p
+
+
 def checkpoint_candidates(run_dir: str | Path) -> list[Path]:
     """A run's checkpoints, newest first: last, then step_* by decreasing step."""
     ckdir = Path(run_dir) / "checkpoints"

@@ -1,5 +1,7 @@
 """``mg ablate``: train and evaluate the loss variants of the paper's Table 2 and tabulate them.
 
+It drives both training and evaluation, so it sits above them (``mgwarp.evaluation`` imports nothing of ``mgwarp.training``).
+
 A sweep lives in ``<run_root>/<name>/ablate-<losses>/``: one run directory per (variant, seed), ``<variant>-s<seed>/``, made
 with the same code as ``mg train`` and ``mg eval``. Resumable at every level: a variant whose evaluation summary exists is
 not touched again, one with a checkpoint resumes training from it, the rest start fresh.
@@ -13,10 +15,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import Experiment, load_experiment
-from ..io import atomic_write_text
-from ..procs import worker_executor
-from . import tables
+from mgwarp.config import Experiment, load_experiment
+from mgwarp.io import atomic_write_text
+from mgwarp.procs import worker_executor
+from mgwarp.evaluation import tables
 
 LOSS_TERMS = ("geo", "sem", "dyna")
 
@@ -96,7 +98,7 @@ def prepare_demos(job: VariantJob) -> None:
     and ``mg eval`` make (including eval's check that a stored test split has the base seed eval.seed)."""
     from mgwarp.tasks.demos import ensure_demos
 
-    from .evaluate import stored_test_episodes
+    from mgwarp.evaluation.evaluate import stored_test_episodes
 
     exp = load_experiment(job.config, job.overrides)
     ensure_demos(exp, "train")
@@ -115,9 +117,9 @@ def demos_missing(exp: Experiment) -> bool:
 
 def run_variant(job: VariantJob) -> dict:
     """Train (or resume, or skip) one variant, then evaluate it; returns its evaluation summary."""
-    from ..runs import create_run_dir_at
-    from ..training.trainer import Trainer
-    from .evaluate import evaluate
+    from mgwarp.runs import create_run_dir_at
+    from mgwarp.training.trainer import Trainer
+    from mgwarp.evaluation.evaluate import evaluate
 
     run = Path(job.run_dir)
     done = summary_path(run)
@@ -347,7 +349,7 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
     """Grouped bars (variants) per category and the average, drawn with Pillow (no plotting dependency)."""
     from PIL import Image, ImageDraw
 
-    from ..io import atomic_path
+    from mgwarp.io import atomic_path
 
     groups = [*tables.CATEGORIES, "Average"]
     colors = [(120, 120, 120), (66, 133, 244), (52, 168, 83), (251, 188, 5), (234, 67, 53), (155, 89, 182), (0, 172, 193)]

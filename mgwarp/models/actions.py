@@ -1,4 +1,4 @@
-"""Action discretization of PerAct/ManiGaussian and its inverse, plus the rotation helpers everything else shares.
+"""The policy's action space: PerAct/ManiGaussian's discretization of an RLBench action and its inverse.
 
 An RLBench action is ``[x, y, z, qx, qy, qz, qw, open, ignore_collisions]`` (quaternion x, y, z, w). Its labels:
 
@@ -20,87 +20,7 @@ import math
 import numpy as np
 import torch
 
-# ------------------------------------------------------------------------------------------------------------ rotations
-
-
-def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit-normalised quaternions [..., 4] (x, y, z, w) -> rotation matrices [..., 3, 3]."""
-    q = np.asarray(q, np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(n < 1e-12):
-        raise ValueError(f"quaternion: expected a non-zero (x, y, z, w) quaternion, got {q.tolist()}")
-    x, y, z, w = np.moveaxis(q / n, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (x, y, z, w) with w >= 0."""
-    R = np.asarray(R, np.float64)
-    m = R.reshape(-1, 3, 3)
-    out = np.empty((m.shape[0], 4))
-    for k, r in enumerate(m):
-        tr = np.trace(r)
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
-        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-            q = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
-        elif r[1, 1] > r[2, 2]:
-            s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-            q = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
-        else:
-            s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-            q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
-        q = np.asarray(q)
-        q /= np.linalg.norm(q)
-        out[k] = -q if q[3] < 0 else q
-    return out.reshape(R.shape[:-2] + (4,))
-
-
-def matrix_to_euler_xyz(R: np.ndarray, lock_tol: float = 1e-9) -> np.ndarray:
-    """Extrinsic xyz Euler angles (radians) of R = Rz(c) Ry(b) Rx(a); b in [-pi/2, pi/2], a and c in (-pi, pi].
-
-    At the gimbal lock (b = +-90 deg) only a - c (b = +90) or a + c (b = -90) is defined. Where ``|cos b| <= lock_tol`` the
-    angles are canonicalized as SciPy's ``as_euler('xyz')`` does: c = 0 and a carries the whole rotation left about the gripper axis.
-    """
-    R = np.asarray(R, np.float64)
-    sb = np.clip(-R[..., 2, 0], -1.0, 1.0)
-    b = np.arcsin(sb)
-    regular = np.abs(np.cos(b)) > lock_tol
-    # a of c = 0: the x angle of Ry(-b) R with b = +-90 exactly, i.e. atan2 of s R[0,1], s R[0,2] (s = sign b); at the lock
-    # these are sin, cos of a - c (b = +90) or of a + c (b = -90); near it this is the x angle closest to R.
-    a_lock = np.arctan2(np.sign(sb) * R[..., 0, 1], np.sign(sb) * R[..., 0, 2])
-    a = np.where(regular, np.arctan2(R[..., 2, 1], R[..., 2, 2]), a_lock)
-    c = np.where(regular, np.arctan2(R[..., 1, 0], R[..., 0, 0]), 0.0)
-    return np.stack([a, b, c], -1)
-
-
-def euler_xyz_to_matrix(e: np.ndarray) -> np.ndarray:
-    e = np.asarray(e, np.float64)
-    a, b, c = np.moveaxis(e, -1, 0)
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    return np.stack(
-        [
-            np.stack([cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa], -1),
-            np.stack([sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa], -1),
-            np.stack([-sb, cb * sa, cb * ca], -1),
-        ],
-        -2,
-    )
-
-
-def yaw_matrix(yaw_rad: float) -> np.ndarray:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
+from mgwarp.geometry import euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat, quat_to_matrix
 
 # ------------------------------------------------------------------------------------------------------------ labels
 
@@ -153,13 +73,13 @@ def quat_to_discrete_euler(quat_xyzw: np.ndarray, resolution: float) -> np.ndarr
     n = rotation_bins(resolution)
     # The y bin is +-90 deg exactly when |b| >= 90 - res/2, i.e. |cos b| <= sin(res/2).
     lock_tol = math.sin(math.radians(resolution / 2))
-    deg = np.degrees(matrix_to_euler_xyz(quat_xyzw_to_matrix(q), lock_tol)) + 180.0
+    deg = np.degrees(matrix_to_euler_xyz(quat_to_matrix(q), lock_tol)) + 180.0
     return np.around(deg / resolution).astype(np.int64) % n
 
 
 def discrete_euler_to_quat(bins: np.ndarray, resolution: float) -> np.ndarray:
     deg = np.asarray(bins, np.float64) * resolution - 180.0
-    return matrix_to_quat_xyzw(euler_xyz_to_matrix(np.radians(deg)))
+    return matrix_to_quat(euler_xyz_to_matrix(np.radians(deg)), positive_w=True)
 
 
 def encode_action(action: np.ndarray, bounds, voxel_size: int, rotation_resolution: float) -> dict[str, np.ndarray]:
@@ -198,18 +118,21 @@ def decode_action(
     return np.concatenate([xyz, quat, [grip, collide]]).astype(np.float32)
 
 
+def predicted_action(out: dict, bounds, rotation_resolution: float, sample: int = 0) -> np.ndarray:
+    """The RLBench action [9] the agent's logits ``out`` (trans, rot, grip, collide; a batch) choose for ``sample``."""
+    rot_grip = torch.cat([out["rot"][sample].reshape(-1), out["grip"][sample]])
+    return decode_action(out["trans"][sample], rot_grip, out["collide"][sample], bounds, rotation_resolution)
+
+
 __all__ = [
+    "check_bounds",
     "decode_action",
     "discrete_euler_to_quat",
     "encode_action",
-    "euler_xyz_to_matrix",
     "in_bounds",
-    "matrix_to_euler_xyz",
-    "matrix_to_quat_xyzw",
     "point_to_voxel",
+    "predicted_action",
     "quat_to_discrete_euler",
-    "quat_xyzw_to_matrix",
     "rotation_bins",
     "voxel_center",
-    "yaw_matrix",
 ]
