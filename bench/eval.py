@@ -131,8 +131,8 @@ class ExpertReplay:
 
         ev.run_episode = run_episode  # run_batched and measure() call it through the module
 
-    def act(self, rgb, depth, K, viewmat, proprio, instruction):
-        self.policy.act(rgb, depth, K, viewmat, proprio, instruction)
+    def act(self, frames, proprio, instruction):
+        self.policy.act(frames, proprio, instruction)
         spec = self.current.spec
         actions = self.actions[(spec.task, spec.index)]
         return actions[min(self.steps[round(float(proprio[3]), 5)], len(actions) - 1)].astype("float64")

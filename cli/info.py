@@ -97,22 +97,20 @@ def quickstart(
 
 
 def voxel_picture(exp) -> str:
-    """rgb | depth | voxels (top, front, side) of the first training demo's first front frame, as the policy sees it."""
-    import torch
-
+    """rgb | depth of the first training demo's first front frame | the voxels (top, front, side) of that frame as the policy
+    sees it (every input camera fused, :func:`mgwarp.models.observation.observe`)."""
     from mgwarp.data.dataset import find_episodes
     from mgwarp.data.episode import read_episode
-    from mgwarp.kernels import invert_rigid, lift_points
-    from mgwarp.kernels.voxelize import voxelize
+    from mgwarp.models.observation import episode_frames, observe
     from mgwarp.viz import depth_to_rgb, save_png, tile, upscale, voxel_projections
 
     path = find_episodes(exp.data.root, "train", exp.tasks[:1], 1)[exp.tasks[0]][0]
-    cam = read_episode(path).cameras["front"]
-    viewmat = cam.viewmat if cam.viewmat.ndim == 2 else cam.viewmat[0]
+    ep = read_episode(path)
+    cam = ep.cameras["front"]
     rgb = cam.rgb[0].astype("float32") / 255.0
-    lifted = lift_points(torch.from_numpy(cam.depth[:1]), torch.tensor(cam.K, dtype=torch.float32)[None],
-                         torch.tensor(invert_rigid(viewmat), dtype=torch.float32)[None], rgb=torch.from_numpy(rgb)[None])
-    grid = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)[0].numpy()
+    grid = observe(episode_frames(ep, 0, exp.data.input_cameras), exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size,
+                   "cpu")["voxels"][0].numpy()
+    grid[:3] = (grid[:3] + 1.0) / 2.0  # the grid's colours are in [-1, 1]; the picture's in [0, 1]
     h = 3 * max(64, exp.data.image_size)
     sheet = tile([upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)])
     return str(save_png(Path(exp.run_root) / exp.name / "voxels.png", sheet))

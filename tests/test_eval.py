@@ -85,7 +85,7 @@ def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatc
     expert = read_episode(find_episodes(policy.exp.data.root, "test", ["open_drawer"], 1)["open_drawer"][0], images=False).actions
     seen = []
 
-    def act(self, rgb, depth, K, viewmat, proprio, instruction):
+    def act(self, frames, proprio, instruction):
         seen.append(float(proprio[3]))
         return expert[min(len(seen) - 1, len(expert) - 1)].astype(np.float64)
 

@@ -103,6 +103,31 @@ def test_voxel_grid_fuses_every_camera(newton):
         assert int(_occupied(t_in["voxels"]).sum()) > int(occ_o.sum()), cam
 
 
+def test_a_stored_frame_gives_the_training_inputs(newton):
+    """mg render / mg view read an episode frame (read_episode), training a dataset item: the same voxels, points and proprio
+    for a multi-camera run (mg render used to voxelize the front camera alone)."""
+    from mgwarp.data.episode import read_episode
+    from mgwarp.models.observation import episode_frames, episode_proprio, policy_inputs
+    from mgwarp.training.trainer import FrozenEncoders, prepare_batch
+
+    root, exp = newton
+    multi = exp_for(root, f"data.input_cameras=[{','.join(CAMS)}]", "train.augment.enabled=false")
+    path = find_episodes(exp.data.root, "train", ["open_drawer"], 1)["open_drawer"][0]
+    ds = DemoDataset({"open_drawer": [path]}, exp.data.sample_every, exp.eval.max_steps, 16, CAMS)
+    frozen = FrozenEncoders(multi, "cpu")
+    ep = read_episode(path)
+    i = len(ds) - 1  # a later frame: the wrist camera has moved
+    s = ds.samples[i]
+    t_in, _, _ = prepare_batch(collate([ds[(i, 0, 0)]]), multi, 0, frozen, "cpu", {"geo": 0.0, "sem": 0.0, "dyna": 0.0})
+    e_in = policy_inputs(episode_frames(ep, s.obs, CAMS), episode_proprio(ep, s.obs, s.step, exp.eval.max_steps)[None],
+                         frozen.language.encode([ep.instruction]), CAMS, exp.data.bounds, exp.model.voxel_size, "cpu")
+    front_only = policy_inputs(episode_frames(ep, s.obs, ["front"]), np.zeros((1, 4), np.float32), e_in["lang"], ["front"],
+                               exp.data.bounds, exp.model.voxel_size, "cpu")
+    for k in ("voxels", "points", "valid", "proprio", "lang"):
+        assert torch.equal(e_in[k], t_in[k]), k
+    assert int(_occupied(e_in["voxels"]).sum()) > int(_occupied(front_only["voxels"]).sum())
+
+
 @pytest.fixture(scope="module")
 def trained(newton):
     from mgwarp.training.trainer import Trainer
@@ -116,18 +141,20 @@ def trained(newton):
 def test_train_and_eval_with_several_cameras(trained, monkeypatch):
     from mgwarp.evaluation import evaluate as ev
 
-    seen = []
+    seen, order = [], []
     act = ev.Policy.act
 
-    def spy(self, rgb, depth, K, viewmat, proprio, instruction):
-        seen.append((np.asarray(rgb).copy(), np.asarray(depth).copy(), np.asarray(viewmat).copy()))
-        return act(self, rgb, depth, K, viewmat, proprio, instruction)
+    def spy(self, frames, proprio, instruction):
+        order.append(list(frames))
+        seen.append(tuple(np.concatenate([np.asarray(frames[c][k]) for c in frames]) for k in ("rgb", "depth", "viewmat")))
+        return act(self, frames, proprio, instruction)
 
     monkeypatch.setattr(ev.Policy, "act", spy)
     summary, out = ev.evaluate(trained)  # builds the missing Newton test split (with the run's cameras) first
     for name in ("episodes.jsonl", "summary.json", "success.md", "success.csv"):
         assert (out / name).is_file()
     assert summary["checkpoint_step"] == 2 and "| Average |" in (out / "success.md").read_text()
+    assert order and all(o == CAMS for o in order)  # front first, then the others in data.input_cameras order
     assert seen and all(r.shape == (3, 16, 16, 3) and d.shape == (3, 16, 16) and v.shape == (3, 4, 4) for r, d, v in seen)
     r, d, v = seen[0]
     assert all((d[c] > 0).any() for c in range(3))  # every camera sees something
@@ -140,8 +167,8 @@ def test_train_and_eval_with_several_cameras(trained, monkeypatch):
             np.testing.assert_allclose(v[c], vm[0] if vm.ndim == 3 else vm, atol=1e-4)
 
     pol = ev.Policy(trained, "last")
-    with pytest.raises(ValueError, match="one image, K and viewmat per input camera"):
-        pol.act(r[0], d[0], np.eye(3), v[0], np.zeros(4, np.float32), "open the drawer")
+    with pytest.raises(ValueError, match=r"frames: expected the input cameras .* missing \['left_shoulder', 'wrist'\]"):
+        pol.act({"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}}, np.zeros(4, np.float32), "open the drawer")
 
 
 def test_missing_camera_is_a_clear_error(newton, tmp_path):

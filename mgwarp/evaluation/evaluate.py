@@ -29,6 +29,8 @@ from ..config import Experiment, load_experiment, validation_enabled
 from ..data.dataset import camera_order
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
 from mgwarp.device import resolve_device, warp_device
+from mgwarp.models.actions import predicted_action
+from mgwarp.models.observation import live_frames, policy_inputs
 from ..io import atomic_write_text
 from . import tables
 
@@ -132,7 +134,7 @@ class Policy:
     """A trained agent on one device: RGB-D of its input cameras + proprio + instruction -> RLBench action [9].
 
     ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.data.dataset.camera_order`); :meth:`act`
-    takes one image per camera, stacked in that order, and fuses their points into the voxel grid as training does.
+    takes one frame of them and builds the inputs as training does (:func:`mgwarp.models.observation.policy_inputs`).
     """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
@@ -149,38 +151,27 @@ class Policy:
         self.cameras = camera_order(self.exp.data.input_cameras)
         self._lang: dict[str, torch.Tensor] = {}
 
-    @torch.no_grad()
-    def act(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray, proprio: np.ndarray, instruction: str) -> np.ndarray:
-        """``rgb`` [C,H,W,3] uint8, ``depth`` [C,H,W] metres, ``K`` [C,3,3], ``viewmat`` [C,4,4] for the C = len(cameras) input
-        cameras in :attr:`cameras` order; a one-camera policy also takes the unstacked [H,W,3], [H,W], [3,3], [4,4]."""
-        from ..kernels import invert_rigid, lift_points
-        from ..kernels.voxelize import voxelize
-        from mgwarp.models.actions import decode_action
-
-        exp, dev = self.exp, self.device
+    def lang(self, instruction: str) -> torch.Tensor:
+        """The instruction's language embedding [1, L, E] on the policy's device (cached per instruction)."""
         if instruction not in self._lang:
-            self._lang[instruction] = self.language.encode([instruction]).to(dev)
-        rgb, depth = np.asarray(rgb), np.asarray(depth)
-        K, viewmat = np.asarray(K).reshape(-1, 3, 3), np.asarray(viewmat).reshape(-1, 4, 4)
-        if depth.ndim == 2:
-            rgb, depth = rgb[None], depth[None]
-        C = len(self.cameras)
-        if not (len(rgb) == len(depth) == len(K) == len(viewmat) == C):
-            raise ValueError(f"act: expected one image, K and viewmat per input camera {self.cameras}, got {len(rgb)} images, "
-                             f"{len(depth)} depths, {len(K)} K, {len(viewmat)} viewmats")
-        d = torch.as_tensor(depth, dtype=torch.float32, device=dev)
-        c = torch.as_tensor(rgb, dtype=torch.float32, device=dev) / 127.5 - 1.0  # as in training
-        c2w = torch.as_tensor(np.stack([invert_rigid(v) for v in viewmat]), dtype=torch.float32, device=dev)
-        lifted = lift_points(d, torch.as_tensor(np.asarray(K), dtype=torch.float32), c2w, rgb=c)  # host K: no sync
-        # every camera's points into one cloud (front first, as training concatenates them)
-        pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
-        vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)
-        out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
+            self._lang[instruction] = self.language.encode([instruction]).to(self.device)
+        return self._lang[instruction]
+
+    def inputs(self, frames: dict, proprio: np.ndarray, instruction: str) -> dict:
+        """One frame of the input cameras (:mod:`mgwarp.models.observation`) + proprio [4] + instruction -> the agent's inputs."""
+        exp = self.exp
+        return policy_inputs(frames, np.asarray(proprio, np.float32)[None], self.lang(instruction), self.cameras, exp.data.bounds,
+                             exp.model.voxel_size, self.device)
+
+    @torch.no_grad()
+    def act(self, frames: dict, proprio: np.ndarray, instruction: str) -> np.ndarray:
+        """One frame of the input cameras (:func:`~mgwarp.models.observation.live_frames`,
+        :func:`~mgwarp.models.observation.episode_frames`) + proprio [4] + instruction -> RLBench action [9]."""
+        out = self.model(self.inputs(frames, proprio, instruction))
         bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
         if bad:
             raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
-        rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
-        return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution)
+        return predicted_action(out, self.exp.data.bounds, self.exp.model.rotation_resolution)
 
 
 # ------------------------------------------------------------------------------------------------ one episode
@@ -236,16 +227,16 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             t = tick("wait", t)
             state = scene_state()
             rgb, depth = renderer.render(state, V, K)
-            obs = [(rgb[0], as_stored_depth(depth[0]), K, V)]
+            obs = {"front": (rgb[0], as_stored_depth(depth[0]), K, V)}
             for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
                 Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
                 rc, dc = renderer.render(state, Vc, Kc)
-                obs.append((rc[0], as_stored_depth(dc[0]), Kc, Vc))
+                obs[cam] = (rc[0], as_stored_depth(dc[0]), Kc, Vc)
             t = tick("observe", t)
             # the time channel is scaled by the training horizon (the run's eval.max_steps), whatever cap this eval uses
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, exp.eval.max_steps)
             try:
-                action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
+                action = policy.act(live_frames(obs), proprio, env.instruction)
             except NonFinitePolicyOutput as e:
                 _warn_non_finite(f"{spec.task} episode {spec.index}, step {step}: {e}")
                 success, reason = False, NON_FINITE

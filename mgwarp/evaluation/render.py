@@ -7,10 +7,12 @@ Gaussians deformed with the action taken | the current Gaussians' semantic featu
 keyframe, the frame just before it), with the walk step as the proprioception's time channel (``eval.max_steps``). Only transitions
 whose observation and next-observation frames both have recorded supervision views are rendered.
 
-**Inputs** are built exactly as in training (:func:`mgwarp.training.trainer.prepare_batch`) without augmentation: the front depth
-lifted to world points, RGB scaled to [-1, 1], voxelized; the future Gaussians are deformed with the demo's keyframe action
-(xyz, quaternion, gripper open), the action the paper's world model is trained with. The policy's own predicted action is recorded
-beside it. The model runs in eval mode under ``torch.no_grad``, so the same checkpoint gives the same pictures and numbers.
+**Inputs** are built by the function training uses (:func:`mgwarp.models.observation.policy_inputs`), without augmentation:
+every input camera of the run lifted and fused into the voxel grid, the Gaussians regressed at the front camera's points; the
+future Gaussians are deformed with the demo's keyframe action (xyz, quaternion, gripper open), the action the paper's world model
+is trained with (:meth:`~mgwarp.models.agent.ManiGaussianAgent.world_model`, through the agent's forward). The policy's own
+predicted action is recorded beside it. The model runs in eval mode under ``torch.no_grad``, so the same checkpoint gives the
+same pictures and numbers.
 
 **PSNR** (dB) is ``-10 log10(MSE)`` of the render clipped to [0, 1] against the ground truth in [0, 1], over every pixel of the view;
 an exact match (MSE < 1e-10) is reported as 100 dB.
@@ -34,7 +36,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..io import atomic_path, atomic_write_text
+from mgwarp.config import load_experiment
+from mgwarp.data.dataset import build_samples, camera_order
+from mgwarp.data.episode import read_episode
+from mgwarp.io import atomic_path, atomic_write_text
+from mgwarp.models.actions import predicted_action
+from mgwarp.models.agent import Branches
+from mgwarp.models.observation import episode_frames, episode_proprio
+from mgwarp.viz import tile, to_uint8, upscale
+
+from .evaluate import Policy
 
 COLUMNS = ["GT current", "render current", "GT next", "render future", "semantic (current)"]
 DEFAULT_MAX_VIEWS = 4
@@ -72,8 +83,6 @@ def false_colour(features: np.ndarray, alpha: np.ndarray, threshold: float = 0.0
 
 def keyframe_transitions(ep) -> list[dict]:
     """The walk from frame 0 (obs frame, keyframe position, next-obs frame, step), only where both frames have views."""
-    from ..data.dataset import build_samples
-
     kf = np.asarray(ep.keyframes)
     if kf[-1] <= 0:
         return []
@@ -105,8 +114,6 @@ def _label(img: np.ndarray, corner: str, header: list[str], row_labels: list[str
     """A float sheet [H, W, 3] -> uint8 with a header band (``corner`` text, then column titles) and a left band of row labels."""
     from PIL import Image, ImageDraw, ImageFont
 
-    from ..viz import to_uint8
-
     font = ImageFont.load_default()
     band_h, left_w = 16, 150
     rows = len(row_labels)
@@ -135,27 +142,19 @@ def _save_uint8_png(path: Path, img: np.ndarray) -> Path:
 @torch.no_grad()
 def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_dir=None, device: str | None = None) -> dict:
     """Render every keyframe transition of one episode (see the module docstring); returns the table written to psnr.json."""
-    from ..config import load_experiment
-    from ..data.dataset import proprioception
-    from ..data.episode import read_episode
-    from ..kernels import invert_rigid, lift_points
-    from ..kernels.voxelize import voxelize
-    from mgwarp.models.actions import decode_action
-    from ..viz import tile, upscale
-    from .evaluate import Policy
-
     run_dir, episode_path = Path(run_dir), Path(episode_path)
     if not episode_path.is_file():
         raise FileNotFoundError(f"--episode: episode file not found: {episode_path}")
     exp = load_experiment(run_dir / "config.yaml")
     size = exp.data.image_size
     ep = read_episode(episode_path)
-    if "front" not in ep.cameras:
-        raise ValueError(f"--episode: {episode_path} has no 'front' input camera (found {sorted(ep.cameras)})")
-    front = ep.cameras["front"]
-    if tuple(front.rgb.shape[1:3]) != (size, size):
-        raise ValueError(f"--episode: front camera of {episode_path} is {front.rgb.shape[1]}x{front.rgb.shape[2]}, the run was trained at "
-                         f"data.image_size={size}")
+    for name in camera_order(exp.data.input_cameras):
+        if name not in ep.cameras:
+            raise ValueError(f"--episode: {episode_path} has no {name!r} input camera (found {sorted(ep.cameras)})")
+        cam = ep.cameras[name]
+        if tuple(cam.rgb.shape[1:3]) != (size, size):
+            raise ValueError(f"--episode: {name} camera of {episode_path} is {cam.rgb.shape[1]}x{cam.rgb.shape[2]}, the run was trained "
+                             f"at data.image_size={size}")
     if ep.view_rgb is None or ep.view_rgb.shape[1] == 0:
         raise ValueError(f"--episode: {episode_path} has no recorded supervision views")
     if tuple(ep.view_rgb.shape[2:4]) != (size, size):
@@ -172,7 +171,6 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     model.eval()
     exp = policy.exp
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "render" / episode_path.stem
-    lang = policy.language.encode([ep.instruction]).to(dev)
     f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev)  # noqa: E731
     vms, Ks = f32(ep.view_viewmat[chosen])[None], f32(ep.view_K[chosen])[None]  # [1, C, ...]
     h = max(128, size)
@@ -181,22 +179,13 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     records, sheets = [], []
     for t in transitions:
         obs = t["obs_frame"]
-        viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
-        depth = f32(front.depth[obs])[None]
-        rgb = f32(front.rgb[obs])[None] / 127.5 - 1.0  # [-1, 1] as in training
-        lifted = lift_points(depth, f32(front.K)[None], f32(invert_rigid(np.asarray(viewmat, np.float64)))[None], rgb=rgb)
-        vox = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
-        proprio = proprioception(ep.gripper_open[obs], ep.finger_positions[obs], t["step"], exp.eval.max_steps)
         action = np.asarray(ep.actions[t["keyframe"]], np.float64)
-
-        volume = model.encoder(vox)
-        pol = model.policy(volume, f32(proprio)[None], lang)
-        predicted = decode_action(pol["trans"][0], torch.cat([pol["rot"][0].reshape(-1), pol["grip"][0]]), pol["collide"][0],
-                                  exp.data.bounds, exp.model.rotation_resolution)
-        g, latent, pe = model.regressor(volume, lifted.points, lifted.valid, model.bounds)
-        fut = model.deformation(g, latent, pe, f32(np.concatenate([action[:7], action[7:8]]))[None])
-        r_cur = model.render(g, vms, Ks, True)
-        r_fut = model.render(fut, vms, Ks, False)
+        inputs = policy.inputs(episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps),
+                               ep.instruction)
+        inputs |= {"cur_viewmat": vms, "cur_K": Ks, "next_viewmat": vms, "next_K": Ks, "action": f32(action[:8])[None]}
+        out = model(inputs, Branches(current=True, semantic=True, future=True))
+        predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
+        r_cur, r_fut = out["render"], out["future_render"]
 
         rows, labels, per_view = [], [], {}
         for c, v in enumerate(chosen):

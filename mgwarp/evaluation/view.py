@@ -334,12 +334,13 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.render.keyframe_transitions`)."""
     import torch
 
-    from ..config import load_experiment
-    from ..data.dataset import proprioception
-    from ..data.episode import read_episode
-    from ..kernels import invert_rigid, lift_points
-    from ..kernels.voxelize import voxelize
-    from mgwarp.models.actions import decode_action
+    from mgwarp.config import load_experiment
+    from mgwarp.data.episode import read_episode
+    from mgwarp.kernels import invert_rigid, lift_points
+    from mgwarp.models.actions import predicted_action
+    from mgwarp.models.agent import Branches
+    from mgwarp.models.observation import episode_frames, episode_proprio
+
     from .evaluate import Policy
     from .render import keyframe_transitions
 
@@ -362,20 +363,14 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     front = ep.cameras["front"]
     t = transitions[keyframe]
     obs = t["obs_frame"]
+    viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
+    action = np.asarray(ep.actions[t["keyframe"]], np.float64)
     with torch.no_grad():
-        viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
-        lifted = lift_points(f32(front.depth[obs])[None], f32(front.K)[None], f32(invert_rigid(np.asarray(viewmat, np.float64)))[None],
-                             rgb=f32(front.rgb[obs])[None] / 127.5 - 1.0)
-        vox = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
-        lang = policy.language.encode([ep.instruction]).to(dev)
-        proprio = proprioception(ep.gripper_open[obs], ep.finger_positions[obs], t["step"], exp.eval.max_steps)
-        volume = model.encoder(vox)
-        pol = model.policy(volume, f32(proprio)[None], lang)
-        predicted = decode_action(pol["trans"][0], torch.cat([pol["rot"][0].reshape(-1), pol["grip"][0]]), pol["collide"][0],
-                                  exp.data.bounds, exp.model.rotation_resolution)
-        action = np.asarray(ep.actions[t["keyframe"]], np.float64)
-        g, latent, pe = model.regressor(volume, lifted.points, lifted.valid, model.bounds)
-        fut = model.deformation(g, latent, pe, f32(action[:8])[None])
+        inputs = policy.inputs(episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps),
+                               ep.instruction)
+        out = model(inputs | {"action": f32(action[:8])[None]}, Branches(future=True))  # Gaussians, deformed; no render
+        predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
+        g, fut = out["gaussians"], out["future_gaussians"]
     # ground truth of the next observation frame: its front and supervision depth as coloured world points
     nxt = t["next_frame"]
     vm_next = front.viewmat[nxt] if front.viewmat.ndim == 3 else front.viewmat

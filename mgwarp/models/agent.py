@@ -82,7 +82,8 @@ class ManiGaussianAgent(nn.Module):
 
     def forward(self, inputs: dict, branches: Branches = Branches(), timer=NO_TIMER) -> dict:
         """inputs: voxels [B,10,D,D,D], proprio [B,4], lang [B,L,E]; with branches also points [B,N,3], valid [B,N],
-        cur_viewmat/cur_K [B,C,4,4]/[B,C,3,3]; for the future branch action [B,8], next_viewmat/next_K.
+        cur_viewmat/cur_K [B,C,4,4]/[B,C,3,3]; for the future branch action [B,8], next_viewmat/next_K (without them the
+        future Gaussians are made but not rendered: ``mg view --gaussians``).
         Returns logits (trans [B,D^3], rot [B,3,bins], grip [B,2], collide [B,2]) and, per branch, gaussians/render/...
         """
         with timer("encoder"):
@@ -94,7 +95,7 @@ class ManiGaussianAgent(nn.Module):
                 volume, inputs["points"], inputs["valid"],
                 action=inputs["action"] if branches.future else None,
                 views=(inputs["cur_viewmat"], inputs["cur_K"]) if branches.current else None,
-                future_views=(inputs["next_viewmat"], inputs["next_K"]) if branches.future else None,
+                future_views=(inputs["next_viewmat"], inputs["next_K"]) if branches.future and "next_viewmat" in inputs else None,
                 semantic=branches.semantic, timer=timer,
             ))
         return out

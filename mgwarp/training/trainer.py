@@ -51,13 +51,11 @@ import torch
 
 from mgwarp.config import Experiment, validation_enabled
 from mgwarp.device import resolve_device
-from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
-from mgwarp.kernels.camera import invert_rigid
+from mgwarp.data.dataset import DemoDataset, StepSampler, find_episodes, make_loader
 from mgwarp.kernels import upload
-from mgwarp.kernels.lifting import lift_points
-from mgwarp.kernels.voxelize import voxelize
 from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
+from mgwarp.models.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
 
 from mgwarp.models.actions import encode_action
@@ -96,58 +94,34 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
 
-    Every camera of ``data.input_cameras`` is lifted; the voxel grid gets all their points (concatenated per sample, front first,
-    as PerAct fuses its cameras), while ``inputs["points"]``/``inputs["valid"]`` (the Gaussian regressor's, one per pixel) stay
-    the front camera's.
+    The observation becomes the agent's inputs through :func:`mgwarp.models.observation.policy_inputs` (every camera of
+    ``data.input_cameras`` fused into the voxel grid), each sample's points moved by its augmentation transform.
     """
     with timer("prepare"):
         B = len(batch["instruction"])
         dev = torch.device(device)
-        depth = upload(batch["front_depth"], dev)
-        # images cross as uint8 and become float on the device (a quarter of the bytes)
-        rgb = upload(batch["front_rgb"], dev, None).float() / 127.5 - 1.0  # [-1, 1] as ManiGaussian
-        c2w = invert_rigid(upload(batch["front_viewmat"], dev))
-        lifted = lift_points(depth, batch["front_K"], c2w, rgb=rgb)  # host K: checked there, no sync
-        extra = []  # the other input cameras: into the voxel grid only
-        for cam in camera_order(exp.data.input_cameras)[1:]:
-            extra.append(lift_points(
-                upload(batch[f"{cam}_depth"], dev), batch[f"{cam}_K"],
-                invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev, None).float() / 127.5 - 1.0,
-            ))
         aug = exp.train.augment
         augment = augment and aug.enabled
         rng = np.random.default_rng([exp.train.seed, step, 1])
         if augment:
             for a in skip_actions:
                 sample_transform(rng, np.asarray(a)[:3], exp.data.bounds, aug)
-        points, extra_points, actions, cur_vm, next_vm = [], [], [], [], []
+        transforms, actions, cur_vm, next_vm = [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
             T = sample_transform(rng, a[:3], exp.data.bounds, aug) if augment else np.eye(4)
-            points.append(transform_points(lifted.points[b], T))
-            if extra:
-                extra_points.append(torch.cat([transform_points(x.points[b], T) for x in extra]))
+            transforms.append(T)
             actions.append(transform_action(a, T))
             cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
             next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
-        points = torch.stack(points)
-        if extra:
-            fused = torch.cat([points, torch.stack(extra_points)], 1)
-            colors = torch.cat([lifted.colors] + [x.colors for x in extra], 1)
-            valid = torch.cat([lifted.valid] + [x.valid for x in extra], 1)
-            voxels = voxelize(fused, colors, exp.data.bounds, exp.model.voxel_size, valid=valid)
-        else:
-            voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        inputs = policy_inputs(batch_frames(batch, exp.data.input_cameras), batch["proprio"], frozen.language.encode(batch["instruction"]),
+                               exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size, dev,
+                               transform=lambda p, b: transform_points(p, transforms[b]))
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
         labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "rot", "grip", "collide")}
         act = np.stack(actions)
         f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
-        inputs = {
-            "voxels": voxels,
-            "proprio": upload(batch["proprio"], dev),
-            "lang": upload(frozen.language.encode(batch["instruction"]), dev, None),
-            "points": points,
-            "valid": lifted.valid,
+        inputs |= {
             "cur_viewmat": f32(np.stack(cur_vm))[:, None],
             "cur_K": upload(batch["cur_K"], dev)[:, None],
             "next_viewmat": f32(np.stack(next_vm))[:, None],
@@ -340,27 +314,27 @@ class Trainer:
     # ------------------------------------------------------------------------------------------------------ previews
     @torch.no_grad()
     def preview(self, step: int) -> Path | None:
-        """GT | current render | predicted future render, one supervision view of the next keyframe, first sample that has one."""
-        from mgwarp.viz import save_png, tile, upscale
+        """GT | current render | predicted future render, one supervision view of the next keyframe, first sample that has one.
+
+        The model runs in eval mode (BatchNorm's running statistics untouched; under DDP, SyncBatchNorm does not wait for the
+        other ranks), then goes back to its mode."""
+        from mgwarp.viz import save_png, tile, upscale  # PIL: only when a preview is written
 
         inputs, targets, out = self._last
-        if self.dist.enabled:
-            self.model.eval()  # rank 0 alone: SyncBatchNorm must not wait for the other ranks (train_step sets train() again)
         has = targets["has_next"].nonzero()
         if len(has) == 0 or "gaussians" not in out:
             return None
         b = int(has[0, 0])
-        g = out["gaussians"]
         sel = lambda x: x[b : b + 1]  # noqa: E731
-        from mgwarp.models.gaussians import Gaussians
-
-        cur = Gaussians(*(sel(getattr(g, k)) for k in ("means", "quats", "scales", "opacities", "sh", "semantic"))).detach()
-        vm, K = inputs["next_viewmat"][b : b + 1], inputs["next_K"][b : b + 1]
-        _, latent, pe = self.model.regressor(self.model.encoder(inputs["voxels"][b : b + 1]), sel(inputs["points"]), sel(inputs["valid"]), self.model.bounds)
-        fut = self.model.deformation(cur, latent, pe, inputs["action"][b : b + 1])
-        r_cur = self.model.render(cur, vm, K, False).rgb[0, 0]
-        r_fut = self.model.render(fut, vm, K, False).rgb[0, 0]
-        imgs = [targets["next_rgb"][b], r_cur, r_fut]
+        view = (sel(inputs["next_viewmat"]), sel(inputs["next_K"]))
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            wm = self.model.world_model(self.model.encoder(sel(inputs["voxels"])), sel(inputs["points"]), sel(inputs["valid"]),
+                                        sel(inputs["action"]), views=view, future_views=view)
+        finally:
+            self.model.train(was_training)
+        imgs = [targets["next_rgb"][b], wm["render"].rgb[0, 0], wm["future_render"].rgb[0, 0]]
         h = max(128, self.exp.data.image_size)
         sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs])
         return save_png(self.run_dir / "previews" / f"step_{step:07d}.png", sheet)
