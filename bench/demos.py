@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 from mgwarp.tasks import list_tasks
-from mgwarp.tasks.demos import episode_path, generate_batched, generate_one
+from mgwarp.data.store import episode_path
+from mgwarp.tasks.demos import generate_batched, generate_one
 
 
 def _job(root: Path, task: str, k: int, a) -> dict:

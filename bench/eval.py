@@ -114,7 +114,9 @@ class ExpertReplay:
     def __init__(self, policy, exp, max_steps: int):
         import threading
 
-        from mgwarp.data.dataset import find_episodes, time_feature
+        from mgwarp.data.store import find_episodes
+
+        from mgwarp.data.dataset import time_feature
         from mgwarp.data.episode import read_episode
         from mgwarp.evaluation import evaluate as ev
 

@@ -74,7 +74,8 @@ def generate_demos(
             if c not in cams:
                 cams.append(c)
     from mgwarp.io import check_writable
-    from mgwarp.tasks.demos import generate, missing_episodes, verify_split
+    from mgwarp.data.store import missing_episodes, verify_split
+    from mgwarp.tasks.demos import generate
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
@@ -134,7 +135,7 @@ def check_demos(
                               "index.json does not list; slower)."),
 ) -> None:
     """Exit 0 when every episode is complete and matches index.json, 1 when some are not (each listed on one line)."""
-    from mgwarp.tasks.demos import check_demos as check
+    from mgwarp.data.store import check_demos as check
 
     if not Path(root).is_dir():
         raise FileNotFoundError(f"dataset root not found: {root}")

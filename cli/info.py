@@ -99,7 +99,7 @@ def quickstart(
 def voxel_picture(exp) -> str:
     """rgb | depth of the first training demo's first front frame | the voxels (top, front, side) of that frame as the policy
     sees it (every input camera fused, :func:`mgwarp.models.observation.observe`)."""
-    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.store import find_episodes
     from mgwarp.data.episode import read_episode
     from mgwarp.models.observation import episode_frames, observe
     from mgwarp.viz import depth_to_rgb, save_png, tile, upscale, voxel_projections

@@ -27,7 +27,7 @@ def ensure_demos(exp, config: str) -> None:
     ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2). Every stored
     file is checked first (sizes, checksums, values; cached by mtime): a corrupt one is refused, naming it and the command
     that rebuilds it."""
-    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.store import find_episodes
     from mgwarp.tasks.demos import ensure_demos as make_missing
 
     rebuild = f"mg generate-demos --config {config} --out {exp.data.root} --split train"

@@ -107,7 +107,7 @@ def prepare_demos(job: VariantJob) -> None:
 
 def demos_missing(exp: Experiment) -> bool:
     """Whether :func:`prepare_demos` has anything to make (only looks for the files)."""
-    from mgwarp.tasks.demos import missing_episodes
+    from mgwarp.data.store import missing_episodes
 
     from mgwarp.config import train_split_episodes
 

@@ -1,15 +1,11 @@
-"""Expert demonstrations -> episode HDF5 files (mgwarp.data.episode) and a dataset index.
+"""Expert demonstrations -> episode HDF5 files (:mod:`mgwarp.data.episode`), written into the demo store
+(:mod:`mgwarp.data.store`: the layout, index.json, the integrity checks).
 
-Layout: ``<root>/<split>/<task>/episode_XXXX.h5`` plus ``<root>/<split>/index.json`` listing every episode (task, index,
-variation, seed, instruction, frames, keyframes, sha256). Episode k of a task gets the seed ``derive_seed(base, task, k,
-attempt)`` and a variation drawn from it; an expert failure (planning failure or success false) is retried with the next
-attempt's seed (same variation) and reported, never saved. Files are written atomically, so a killed run leaves only
-whole episodes; a rerun skips the episodes that are complete and rebuilds (saying so) any that is not: one that does not open,
-lacks a dataset of the format, holds invalid values, or does not match its size and sha256 in index.json.
-
-Integrity: :func:`verify_split` checks every stored episode a stage will use (cached per file by size and mtime in
-``<split>/.verified.json``, so a second start costs a stat per file); ``mg train`` and ``mg eval`` refuse a corrupt one,
-``mg check-demos`` reports a whole dataset.
+Episode k of a task gets the seed ``derive_seed(base, task, k, attempt)`` and a variation drawn from it; an expert failure
+(planning failure or success false) is retried with the next attempt's seed (same variation) and reported, never saved. Files
+are written atomically, so a killed run leaves only whole episodes; a rerun skips the episodes that are complete and rebuilds
+(saying so) any that is not: one that does not open, lacks a dataset of the format, holds invalid values, or does not match
+its size and sha256 in index.json.
 
 Recording: the front camera (and optional extra input cameras) every frame; the supervision views at every keyframe and
 every ``sample_every``-th frame. Images are rendered after the run from the recorded body poses.
@@ -17,7 +13,6 @@ every ``sample_every``-th frame. Images are rendered after the run from the reco
 
 from __future__ import annotations
 
-import json
 import time
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -26,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mgwarp.data.episode import CameraStream, Episode, check_episode_file, file_sha256, write_episode
-from mgwarp.io import atomic_write_text, check_writable
+from mgwarp.data.episode import CameraStream, Episode, write_episode
+from mgwarp.data.store import SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, verify_split, write_index
+from mgwarp.io import check_writable
 
 from . import get_task
 from .base import TaskEnv
@@ -161,10 +157,6 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
     return ep
 
 
-def episode_path(root: Path, split: str, task: str, index: int) -> Path:
-    return Path(root) / split / task / f"episode_{index:04d}.h5"
-
-
 def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train") -> tuple[int, int]:
     """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only."""
     task = get_task(task_name)
@@ -269,148 +261,6 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
     return reports
 
 
-def read_index(root: Path, split: str) -> tuple[dict[str, dict], str | None]:
-    """({file relative to the split: entry}, None) from ``<root>/<split>/index.json``; ({}, why) when it is absent or unreadable."""
-    p = Path(root) / split / "index.json"
-    if not p.is_file():
-        return {}, None
-    try:
-        data = json.loads(p.read_text())
-        return {e["file"]: e for e in data["episodes"]}, None
-    except (ValueError, KeyError, TypeError) as e:
-        return {}, f"{p} is unreadable ({type(e).__name__}); checksums cannot be checked until it is rebuilt"
-
-
-def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print) -> Path:
-    """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
-    base seed. ``fresh``: files just written by this process (trusted). Any other file that no longer matches its old index
-    entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of the index with one line saying so, so
-    the checksum of a corrupted file is never recorded as good."""
-    from mgwarp.data.episode import read_episode
-
-    d = Path(root) / split
-    old, _ = read_index(root, split)
-    fresh = {str(Path(f)) for f in fresh}
-    entries = []
-    for p in sorted(d.glob("*/episode_*.h5")):
-        rel = str(p.relative_to(d))
-        prev = old.get(rel)
-        if str(p) not in fresh:
-            why = check_episode_file(p, *((prev.get("sha256"), prev.get("bytes")) if prev else (None, None)))
-            if why:
-                log(f"index: leaving out {p}: {why} (`mg generate-demos` with the same settings rebuilds it)")
-                continue
-        ep = read_episode(p, images=False)
-        entries.append({
-            "task": ep.task, "file": rel, "index": int(p.stem.split("_")[1]), "variation": ep.variation,
-            "seed": ep.seed, "instruction": ep.instruction, "frames": ep.num_frames, "keyframes": int(len(ep.keyframes)),
-            "bytes": p.stat().st_size, "sha256": file_sha256(p),
-        })
-    out = d / "index.json"
-    atomic_write_text(out, json.dumps({"split": split, "base_seed": base_seed, "episodes": entries}, indent=1))
-    _cache_store(d, {e["file"]: e["sha256"] for e in entries})
-    return out
-
-
-# ------------------------------------------------------------------------------------------------ integrity
-
-CACHE = ".verified.json"  # {file: [bytes, mtime_ns, sha256]} of files that passed the check
-
-
-def _cache_load(d: Path) -> dict:
-    try:
-        return json.loads((d / CACHE).read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _cache_store(d: Path, good: dict[str, str]) -> None:
-    """Record files (relative name -> sha256) as verified at their current size and mtime; a read-only dataset is fine."""
-    cache = _cache_load(d)
-    for rel, sha in good.items():
-        try:
-            st = (d / rel).stat()
-        except OSError:
-            continue
-        cache[rel] = [st.st_size, st.st_mtime_ns, sha]
-    try:
-        atomic_write_text(d / CACHE, json.dumps(cache))
-    except OSError:
-        pass
-
-
-def episode_problems(root: Path, split: str, paths, deep: bool = False) -> dict[Path, str]:
-    """{path: why} for every existing file of ``paths`` that is not a complete, uncorrupted episode (see
-    :func:`~mgwarp.data.episode.check_episode_file`, with the size and sha256 index.json lists for it). A file whose size,
-    mtime and checksum match the last successful check is not opened again (unless ``deep``)."""
-    d = Path(root) / split
-    index, _ = read_index(root, split)
-    cache = _cache_load(d)
-    bad, good = {}, {}
-    for p in paths:
-        p = Path(p)
-        if not p.is_file():
-            continue
-        rel = str(p.relative_to(d))
-        entry = index.get(rel, {})
-        st = p.stat()
-        hit = cache.get(rel)
-        if not deep and hit and hit[:2] == [st.st_size, st.st_mtime_ns] and entry.get("sha256", hit[2]) == hit[2]:
-            continue
-        sha = file_sha256(p)
-        why = None
-        if entry.get("bytes") is not None and entry["bytes"] != st.st_size:
-            why = f"size {st.st_size} bytes, index.json says {entry['bytes']}"
-        elif entry.get("sha256") is not None and entry["sha256"] != sha:
-            why = "contents do not match the sha256 in index.json (corrupt)"
-        else:
-            why = check_episode_file(p, deep=deep)
-        if why:
-            bad[p] = why
-        else:
-            good[rel] = sha
-    if good:
-        _cache_store(d, good)
-    return bad
-
-
-def verify_split(root: Path, split: str, tasks: list[str], episodes: int) -> dict[Path, str]:
-    """{path: why} for the corrupt or incomplete files among episodes 0..episodes-1 of ``tasks`` (missing ones are not listed)."""
-    return episode_problems(root, split, [episode_path(root, split, t, k) for t in tasks for k in range(episodes)])
-
-
-class CorruptDemosError(ValueError):
-    """A stage refused to start on a corrupt demo file; the message names it and the command that rebuilds it."""
-
-
-def refuse_corrupt(bad: dict[Path, str], rebuild: str) -> None:
-    if bad:
-        (p, why), more = next(iter(bad.items())), len(bad) - 1
-        raise CorruptDemosError(f"corrupt demo {p}: {why}" + (f" (and {more} more)" if more else "")
-                                + f"; rebuild with `{rebuild}` (it rebuilds every corrupt or incomplete file)")
-
-
-def check_demos(root: Path, deep: bool = False) -> dict:
-    """Verify a whole dataset (every split under ``root``): {split: {"files": n, "bad": {path: why}, "index": note or None,
-    "unindexed": [paths], "missing": [paths listed in index.json but absent]}}."""
-    out = {}
-    root = Path(root)
-    splits = sorted(p.name for p in root.iterdir() if p.is_dir() and (any(p.glob("*/episode_*.h5")) or (p / "index.json").is_file()))
-    if not splits:
-        raise FileNotFoundError(f"no demos under {root} (expected {root}/<split>/<task>/episode_XXXX.h5, as mg generate-demos writes)")
-    for split in splits:
-        d = root / split
-        files = sorted(d.glob("*/episode_*.h5"))
-        index, note = read_index(root, split)
-        if not index and note is None and files:
-            note = f"{d / 'index.json'} is missing; checksums cannot be checked"
-        rels = {str(p.relative_to(d)) for p in files}
-        out[split] = {"files": len(files), "bad": episode_problems(root, split, files, deep=deep), "index": note,
-                      "unindexed": [str(d / r) for r in sorted(rels - set(index))] if index else [],
-                      "missing": [str(d / r) for r in sorted(set(index) - rels)]}
-    return out
-
-
 def generate(
     tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
     cameras: list[str], sample_every: int, progress=None, batch_worlds: int = 0, batch_device: str = "cuda", log=print,
@@ -422,8 +272,8 @@ def generate(
     ``batch_device`` (mujoco_warp; see :func:`generate_batched`), ``workers`` unused.
     ``progress(done, total)`` is called as episodes finish. Returns one plain-data report per built episode.
     """
-    if split not in ("train", "test"):
-        raise ValueError(f"--split: expected train or test, got {split!r}")
+    if split not in SPLITS:
+        raise ValueError(f"--split: expected {' or '.join(SPLITS)}, got {split!r}")
     if episodes < 1:
         raise ValueError(f"--episodes: expected at least 1, got {episodes}")
     if base_seed < 0:
@@ -468,22 +318,6 @@ def generate(
                     progress(len(reports), len(jobs))
     write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log)
     return reports
-
-
-def split_base_seed(root: Path, split: str) -> int | None:
-    """The base seed recorded in a split's index.json, or None when there is none (or it is unreadable)."""
-    p = Path(root) / split / "index.json"
-    if not p.is_file():
-        return None
-    try:
-        return json.loads(p.read_text()).get("base_seed")
-    except (ValueError, AttributeError):
-        return None
-
-
-def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) -> int:
-    """How many of episodes 0..episodes-1 of each task are not on disk yet."""
-    return sum(not episode_path(root, split, t, k).is_file() for t in tasks for k in range(episodes))
 
 
 def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int | None = None, log=print,

@@ -30,7 +30,8 @@ import torch
 from typer.testing import CliRunner
 
 from mgwarp.config import load_experiment
-from mgwarp.data.dataset import DemoDataset, StepSampler, collate, find_episodes
+from mgwarp.data.store import find_episodes
+from mgwarp.data.dataset import DemoDataset, StepSampler, collate
 
 TASKS = ["open_drawer", "slide_block"]
 TINY = [
@@ -62,7 +63,7 @@ def write_demos(root: Path) -> None:
     from mgwarp.data.fixture import make_episode
 
     for t in TASKS:
-        ep = make_episode(t, 0, image_size=16, views=3)
+        ep = make_episode(t, 0, image_size=16)
         keep = np.arange(0, len(ep.view_frames), 2)
         ep = dataclasses.replace(ep, view_frames=ep.view_frames[keep], view_rgb=ep.view_rgb[keep], view_depth=ep.view_depth[keep])
         write_episode(root / "train" / t / "episode_0000.h5", ep)
@@ -98,14 +99,14 @@ def _copy_run_at(src: Path, dst: Path, step: int) -> Path:
 def test_sampler_gives_each_rank_its_slice_of_the_global_batch(tmp_path):
     write_demos(tmp_path)
     ds = DemoDataset(find_episodes(tmp_path, "train", TASKS, 1), 10, 25, 16)
-    one = StepSampler(ds, 4, seed=3, start=0, stop=6, views=3)
-    ranks = [StepSampler(ds, 2, seed=3, start=0, stop=6, views=3, rank=r, world_size=2) for r in range(2)]
+    one = StepSampler(ds, 4, seed=3, start=0, stop=6)
+    ranks = [StepSampler(ds, 2, seed=3, start=0, stop=6, rank=r, world_size=2) for r in range(2)]
     for s, (b0, b1, full) in enumerate(zip(*ranks, one)):
         assert b0 + b1 == full and len(b0) == 2  # the global batch is the one-process batch of the effective size
         assert ranks[1].global_batch(s) == full and ranks[1].batch(s) == full[2:]
-    assert list(StepSampler(ds, 2, 3, 0, 6, 3)) == [b[:2] for b in one]  # world size 1: the batch as before
+    assert list(StepSampler(ds, 2, 3, 0, 6)) == [b[:2] for b in one]  # world size 1: the batch as before
     with pytest.raises(ValueError, match="rank"):
-        StepSampler(ds, 2, 3, 0, 6, 3, rank=2, world_size=2)
+        StepSampler(ds, 2, 3, 0, 6, rank=2, world_size=2)
     assert ds.action(full[0][0]).shape == (9,)
 
 
@@ -120,7 +121,7 @@ def test_rank_slices_get_the_augmentation_of_the_global_batch(tmp_path):
     w = {"geo": 0.5, "sem": 0.0, "dyna": 0.5}
     moved = 0
     for step in range(3):
-        items = StepSampler(ds, 4, exp.train.seed, 0, 3, 3).global_batch(step)
+        items = StepSampler(ds, 4, exp.train.seed, 0, 3).global_batch(step)
         g_in, g_lab, _ = prepare_batch(collate([ds[i] for i in items]), exp, step, frozen, "cpu", w)
         skip = [ds.action(i[0]) for i in items[:2]]
         r_in, r_lab, _ = prepare_batch(collate([ds[i] for i in items[2:]]), exp, step, frozen, "cpu", w, skip_actions=skip)

@@ -75,7 +75,8 @@ def test_eval_cli_and_errors(trained_run):
 def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatch):
     """--max-steps N caps the episode; the proprioception's time channel stays scaled by the run's eval.max_steps (2 here),
     the horizon training used. The policy is replaced by the stored expert (a planning-safe action per step)."""
-    from mgwarp.data.dataset import find_episodes, time_feature
+    from mgwarp.data.store import find_episodes
+    from mgwarp.data.dataset import time_feature
     from mgwarp.data.episode import read_episode
     from mgwarp.evaluation.evaluate import Policy, run_episode, stored_test_episodes
 

@@ -63,7 +63,7 @@ def trained(tmp_path_factory):
     run = create_run_dir(exp, ["test"])
     assert Trainer(exp, run).run()["status"] == "finished"
     specs = stored_test_episodes(exp, [TASK], 2)  # the test split, built as batched worlds (data.batch_worlds=2)
-    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.store import find_episodes
     from mgwarp.data.episode import read_episode
 
     eps = [read_episode(p, images=False) for p in find_episodes(exp.data.root, "test", [TASK], 2)[TASK]]

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 from mgwarp.cli.app import app
 from mgwarp.data.episode import EpisodeError, check_episode_file, read_episode
 from mgwarp.data.fixture import write_fixture_demos
-from mgwarp.tasks.demos import check_demos, episode_problems, verify_split, write_index
+from mgwarp.data.store import check_demos, episode_problems, verify_split, write_index
 from tiny import TINY_MODEL
 
 TASKS = ["open_drawer", "slide_block"]
@@ -101,7 +101,7 @@ def test_missing_dataset_and_attribute(demos):
 
 
 def test_verification_is_cached_by_size_and_mtime(demos, monkeypatch):
-    import mgwarp.tasks.demos as D
+    import mgwarp.data.store as D
 
     files = sorted((demos / "train").glob("*/*.h5"))
     assert episode_problems(demos, "train", files) == {}

@@ -220,7 +220,8 @@ def test_eval_splits_pick_the_training_and_validation_demos(fixture_demos, tmp_p
 
 
 def test_sampling_summary_per_task(fixture_demos):
-    from mgwarp.data.dataset import DemoDataset, find_episodes, sampling_summary
+    from mgwarp.data.store import find_episodes
+    from mgwarp.data.dataset import DemoDataset, sampling_summary
 
     ds = DemoDataset(find_episodes(fixture_demos, "train", ["open_drawer", "slide_block"], 2), 10, 25, 16)
     n = [len(i) for i in ds.task_samples]

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from mgwarp.config import load_experiment
-from mgwarp.data.dataset import DemoDataset, camera_order, collate, find_episodes
+from mgwarp.data.store import find_episodes
+from mgwarp.data.dataset import DemoDataset, camera_order, collate
 from mgwarp.data.fixture import write_fixture_demos
 from mgwarp.runs import create_run_dir
 from tiny import TINY_MODEL

@@ -12,7 +12,9 @@ import torch
 from typer.testing import CliRunner
 
 from mgwarp.config import load_experiment
-from mgwarp.data.dataset import DemoDataset, StepSampler, build_samples, find_episodes, proprioception
+from mgwarp.data.store import find_episodes
+from mgwarp.data.dataset import DemoDataset, StepSampler, build_samples, proprioception
+from mgwarp.data.episode import read_episode
 from mgwarp.data.fixture import write_fixture_demos
 from mgwarp.runs import create_run_dir
 from tiny import TINY_MODEL
@@ -27,7 +29,7 @@ TINY = TINY_MODEL + [
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     root = tmp_path_factory.mktemp("demos")
-    write_fixture_demos(root, TASKS, episodes=1, image_size=16, views=3)
+    write_fixture_demos(root, TASKS, episodes=1, image_size=16)
     return root
 
 
@@ -48,16 +50,21 @@ def test_sample_construction_official_walk():
 def test_dataset_items_and_sampler(demos):
     ds = DemoDataset(find_episodes(demos, "train", TASKS, 1), 10, 25, 16)
     assert len(ds.task_samples) == 2 and len(ds) == sum(len(t) for t in ds.task_samples)
-    s = StepSampler(ds, 2, seed=0, start=0, stop=5, views=3)
+    s = StepSampler(ds, 2, seed=0, start=0, stop=5)
     batches = list(s)
-    assert len(batches) == 5 and batches == list(StepSampler(ds, 2, 0, 0, 5, 3))  # deterministic per step
-    assert batches[3] == StepSampler(ds, 2, 0, 3, 5, 3).batch(3)  # ... and independent of where iteration started
+    assert len(batches) == 5 and batches == list(StepSampler(ds, 2, 0, 0, 5))  # deterministic per step
+    assert batches[3] == StepSampler(ds, 2, 0, 3, 5).batch(3)  # ... and independent of where iteration started
     it = ds[batches[0][0]]
     assert it["front_rgb"].shape == (16, 16, 3) and it["front_rgb"].dtype == np.uint8 and it["front_depth"].max() > 0.5
     assert it["cur_rgb"].shape == (16, 16, 3) and bool(it["has_cur"]) and it["action"].shape == (9,)
     assert it["proprio"].shape == (4,) and isinstance(it["instruction"], str)
     ref = ds.samples[batches[0][0][0]]
-    assert np.allclose(it["action"][:3], ds._file(ref.episode)["keyframes/action"][ref.keyframe][:3])
+    assert np.allclose(it["action"][:3], read_episode(ds.files[ref.episode]).actions[ref.keyframe][:3])
+    # the views drawn are the files' (write_fixture_demos records 3 per frame), whatever data.supervision_views says
+    drawn = {v for b in list(StepSampler(ds, 2, 0, 0, 200)) for _, vc, vn in b for v in (vc, vn)}
+    assert drawn == {0, 1, 2} and all(ds.views_of(i) == 3 for i in range(len(ds)))
+    with pytest.raises(IndexError, match="has 3 views"):
+        ds[(0, 3, 0)]
 
 
 def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, monkeypatch):

@@ -11,7 +11,8 @@ Supervision views exist at the episode's recorded frames (``/views/frame_index``
 frame has none is still a policy sample; its ``has_cur`` (``has_next``) flag is False and the render losses skip it.
 
 **Sampling** is deterministic per step: :class:`StepSampler` draws, for step s, from ``numpy.random.default_rng([seed, s])`` a task
-uniformly, a sample of that task uniformly and two independent supervision views (current, next). A resumed run therefore sees exactly
+uniformly, a sample of that task uniformly and two independent supervision views (current, next) among the views its episode
+recorded (the files' count; ``data.supervision_views`` only decides how many demo generation records). A resumed run therefore sees exactly
 the batches the uninterrupted run would have, whatever the number of workers.
 
 **Multi-process (DDP) sharding** -- the role of torch's ``DistributedSampler``: with ``world_size`` W processes and a per-process
@@ -38,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .episode import FORMAT_VERSION, EpisodeError, mm_to_depth
+from .episode import EpisodeError, EpisodeFile
 
 FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
 
@@ -61,22 +62,6 @@ def camera_order(names) -> list[str]:
     for c in names:
         if c not in out:
             out.append(str(c))
-    return out
-
-
-def find_episodes(root: str | Path, split: str, tasks: list[str], per_task: int) -> dict[str, list[Path]]:
-    """The first ``per_task`` episodes (sorted by name) of each task under ``<root>/<split>/<task>/*.h5``."""
-    out, missing = {}, []
-    for t in tasks:
-        files = sorted(Path(root, split, t).glob("*.h5"))
-        if len(files) < per_task:
-            missing.append(f"{t}: {len(files)} of {per_task}")
-        out[t] = files[:per_task]
-    if missing:
-        raise FileNotFoundError(
-            f"demos missing under {Path(root, split)} ({'; '.join(missing)} episodes found); make them with "
-            f"`mg generate-demos --config EXP.yaml --split {split}` (data.root, tasks and data.train_episodes set where and how many)"
-        )
     return out
 
 
@@ -110,8 +95,6 @@ class DemoDataset(torch.utils.data.Dataset):
     """Map-style dataset; items are addressed by ``(sample, view_cur, view_next)`` tuples from :class:`StepSampler`."""
 
     def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int, cameras=("front",)):
-        import h5py
-
         self.cameras = camera_order(cameras)
 
         self.tasks = list(episodes)
@@ -125,10 +108,8 @@ class DemoDataset(torch.utils.data.Dataset):
         for t in self.tasks:
             ids = []
             for path in episodes[t]:
-                with h5py.File(path, "r") as f:
-                    if int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
-                        raise ValueError(f"{path}: expected episode format_version {FORMAT_VERSION}, got {f.attrs.get('format_version')}")
-                    have = list(f["cameras"])
+                with EpisodeFile(path) as f:
+                    have = f.cameras
                     for cam in self.cameras:
                         if cam not in have:
                             raise ValueError(
@@ -136,16 +117,13 @@ class DemoDataset(torch.utils.data.Dataset):
                                 f"the demos with those cameras (delete them and run `mg generate-demos --config EXP.yaml`, which "
                                 f"records data.input_cameras={self.cameras}, or use another data.root)"
                             )
-                        size = f[f"cameras/{cam}/rgb"].shape[1:3]
+                        size = f.camera_size(cam)
                         if tuple(size) != (image_size, image_size):
                             raise ValueError(f"{path}: {cam} camera is {size[0]}x{size[1]}, expected data.image_size={image_size}")
-                    kf = f["keyframes/index"][()]
-                    T = f["state/gripper_pose"].shape[0]
-                    vf = f["views/frame_index"][()] if "views" in f else np.zeros(0, np.int64)
-                    V = f["views/rgb"].shape[1] if "views" in f else 0
-                    if V and tuple(f["views/rgb"].shape[2:4]) != (image_size, image_size):
-                        raise ValueError(f"{path}: supervision views are {f['views/rgb'].shape[2:4]}, expected data.image_size={image_size}")
-                    instr = str(f.attrs["instruction"])
+                    kf, T, vf, V = f.keyframes(), f.num_frames, f.view_frames(), f.num_views
+                    if V and f.view_size() != (image_size, image_size):
+                        raise ValueError(f"{path}: supervision views are {f.view_size()}, expected data.image_size={image_size}")
+                    instr = f.instruction
                 e = len(self.files)
                 self.files.append(str(path))
                 self.instructions.append(instr)
@@ -167,27 +145,31 @@ class DemoDataset(torch.utils.data.Dataset):
         state["_handles"] = {}
         return state
 
-    def _file(self, e: int):
-        import h5py
-
+    def _file(self, e: int) -> EpisodeFile:
         key = (os.getpid(), e)  # handles are per process: a forked worker opens its own
         h = self._handles.get(key)
         if h is None:
-            h = self._handles[key] = h5py.File(self.files[e], "r")
+            h = self._handles[key] = EpisodeFile(self.files[e])
         return h
 
-    def _view(self, f, e: int, frame: int, v: int):
+    def views_of(self, idx: int) -> int:
+        """How many supervision views the episode of sample ``idx`` recorded (what :class:`StepSampler` draws from)."""
+        return self.num_views[self.samples[idx].episode]
+
+    def _view(self, f: EpisodeFile, e: int, frame: int, v: int):
         H = self.image_size
         i = self.view_frames[e].get(frame)
         if i is None or self.num_views[e] == 0:
             return np.zeros((H, H, 3), np.uint8), np.eye(4, dtype=np.float32), np.eye(3, dtype=np.float32), False, -1
-        v = v % self.num_views[e]
-        return f["views/rgb"][i, v], f["views/viewmat"][v].astype(np.float32), f["views/K"][v].astype(np.float32), True, v
+        if not 0 <= v < self.num_views[e]:
+            raise IndexError(f"supervision view {v}: {self.files[e]} has {self.num_views[e]} views (0..{self.num_views[e] - 1})")
+        rgb, viewmat, K = f.view(i, v)
+        return rgb, viewmat, K, True, v
 
     def action(self, idx: int) -> np.ndarray:
         """The action label [9] of sample ``idx`` alone (no images read)."""
         s = self.samples[idx]
-        return self._file(s.episode)["keyframes/action"][s.keyframe].astype(np.float32)
+        return self._file(s.episode).action(s.keyframe)
 
     def __getitem__(self, item) -> dict:
         try:
@@ -203,19 +185,14 @@ class DemoDataset(torch.utils.data.Dataset):
         f = self._file(s.episode)
         cams = {}
         for name in self.cameras:
-            cam = f[f"cameras/{name}"]
-            vm = cam["viewmat"]
-            viewmat = vm[s.obs] if vm.ndim == 3 else vm[()]  # the wrist camera moves: [T, 4, 4]
-            cams[f"{name}_rgb"] = cam["rgb"][s.obs]
-            cams[f"{name}_depth"] = mm_to_depth(cam["depth"][s.obs])
-            cams[f"{name}_K"] = cam["K"][()].astype(np.float32)
-            cams[f"{name}_viewmat"] = viewmat.astype(np.float32)
-        action = f["keyframes/action"][s.keyframe].astype(np.float32)
+            for k, v in f.camera_frame(name, s.obs).items():
+                cams[f"{name}_{k}"] = v
+        action = f.action(s.keyframe)
         cur = self._view(f, s.episode, s.obs, vcur)
         nxt = self._view(f, s.episode, s.next_obs, vnext)
         return {
             **cams,
-            "proprio": proprioception(f["state/gripper_open"][s.obs], f["state/finger_positions"][s.obs], s.step, self.max_steps),
+            "proprio": proprioception(f.gripper_open(s.obs), f.finger_positions(s.obs), s.step, self.max_steps),
             "action": action,
             "instruction": self.instructions[s.episode],
             "cur_rgb": cur[0], "cur_viewmat": cur[1], "cur_K": cur[2], "has_cur": cur[3],
@@ -231,14 +208,12 @@ class StepSampler(torch.utils.data.Sampler):
     defaults (0 of 1) give the whole batch.
     """
 
-    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, views: int, rank: int = 0,
-                 world_size: int = 1):
+    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, rank: int = 0, world_size: int = 1):
         if batch_size < 1:
             raise ValueError(f"train.batch_size: expected >= 1, got {batch_size}")
         if world_size < 1 or not 0 <= rank < world_size:
             raise ValueError(f"StepSampler: expected 0 <= rank < world_size, got rank {rank} of {world_size}")
         self.ds, self.batch_size, self.seed, self.start, self.stop = dataset, batch_size, seed, start, stop
-        self.views = max(1, views)
         self.rank, self.world_size = rank, world_size
 
     def __len__(self) -> int:
@@ -250,7 +225,9 @@ class StepSampler(torch.utils.data.Sampler):
         out = []
         for _ in range(self.batch_size * self.world_size):
             ids = self.ds.task_samples[int(rng.integers(len(self.ds.task_samples)))]
-            out.append((int(ids[rng.integers(len(ids))]), int(rng.integers(self.views)), int(rng.integers(self.views))))
+            idx = int(ids[rng.integers(len(ids))])
+            views = max(1, self.ds.views_of(idx))  # the episode's own count (none recorded: view 0, flagged absent)
+            out.append((idx, int(rng.integers(views)), int(rng.integers(views))))
         return out
 
     def batch(self, step: int) -> list[tuple[int, int, int]]:

@@ -281,6 +281,93 @@ def open_episode_file(path: str | Path):
     return f
 
 
+class EpisodeFile:
+    """A lazy read-only view of one episode file: small arrays and single frames on demand, pixels never read in bulk (the
+    training dataset's per-item reads). The one reader of the format's keys besides :func:`read_episode`.
+
+    Opened with :func:`open_episode_file` (format version and attributes checked); ``close()`` or use as a context manager.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.f = open_episode_file(self.path)
+
+    def close(self) -> None:
+        self.f.close()
+
+    def __enter__(self) -> "EpisodeFile":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # attributes and small arrays
+    @property
+    def variation(self) -> int:
+        return int(self.f.attrs["variation"])
+
+    @property
+    def seed(self) -> int:
+        return int(self.f.attrs["seed"])
+
+    @property
+    def instruction(self) -> str:
+        return str(self.f.attrs["instruction"])
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.f["state/gripper_pose"].shape[0])
+
+    def keyframes(self) -> np.ndarray:
+        return self.f["keyframes/index"][()]
+
+    def actions(self) -> np.ndarray:
+        """[K, 9] float32, every keyframe's action."""
+        return self.f["keyframes/action"][()].astype(np.float32)
+
+    def action(self, k: int) -> np.ndarray:
+        """[9] float32, keyframe k's action."""
+        return self.f["keyframes/action"][k].astype(np.float32)
+
+    def gripper_open(self, t: int) -> float:
+        return self.f["state/gripper_open"][t]
+
+    def finger_positions(self, t: int) -> np.ndarray:
+        return self.f["state/finger_positions"][t]
+
+    # input cameras
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.f["cameras"]) if "cameras" in self.f else []
+
+    def camera_size(self, cam: str) -> tuple[int, int]:
+        return tuple(self.f[f"cameras/{cam}/rgb"].shape[1:3])
+
+    def camera_frame(self, cam: str, t: int) -> dict[str, np.ndarray]:
+        """Frame t of an input camera: rgb [H,W,3] uint8, depth [H,W] float32 metres, K [3,3] and viewmat [4,4] float32."""
+        g = self.f[f"cameras/{cam}"]
+        vm = g["viewmat"]
+        viewmat = vm[t] if vm.ndim == 3 else vm[()]  # the wrist camera moves: [T, 4, 4]
+        return {"rgb": g["rgb"][t], "depth": mm_to_depth(g["depth"][t]), "K": g["K"][()].astype(np.float32),
+                "viewmat": viewmat.astype(np.float32)}
+
+    # supervision views
+    def view_frames(self) -> np.ndarray:
+        """[F] frames with recorded supervision views (none: empty)."""
+        return self.f["views/frame_index"][()] if "views" in self.f else np.zeros(0, np.int64)
+
+    @property
+    def num_views(self) -> int:
+        return int(self.f["views/rgb"].shape[1]) if "views" in self.f else 0
+
+    def view_size(self) -> tuple[int, int] | None:
+        return tuple(self.f["views/rgb"].shape[2:4]) if "views" in self.f else None
+
+    def view(self, row: int, v: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Supervision view v at recorded frame ``row`` (an index into :meth:`view_frames`): rgb uint8, viewmat, K float32."""
+        return self.f["views/rgb"][row, v], self.f["views/viewmat"][v].astype(np.float32), self.f["views/K"][v].astype(np.float32)
+
+
 def read_episode(path: str | Path, images: bool = True) -> Episode:
     """Read a whole episode and validate it (:func:`validate`); a bad file raises EpisodeError, one line naming file and field.
 

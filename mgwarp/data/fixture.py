@@ -16,6 +16,7 @@ from mgwarp import synthetic
 from mgwarp.kernels.camera import front_camera, supervision_cameras
 
 from .episode import CameraStream, Episode, write_episode
+from .store import episode_path
 
 TABLE_Z = synthetic.TABLE_Z
 _BOXES = [((0.15, -0.20, TABLE_Z + 0.04), (0.04, 0.04, 0.04), (0.9, 0.1, 0.1)), ((0.30, 0.15, TABLE_Z + 0.06), (0.05, 0.08, 0.06), (0.1, 0.3, 0.9))]
@@ -59,5 +60,5 @@ def write_fixture_demos(root: str | Path, tasks: list[str], episodes: int = 1, *
     out = []
     for t in tasks:
         for k in range(episodes):
-            out.append(write_episode(Path(root, "train", t, f"episode_{k:04d}.h5"), make_episode(t, k, **kw)))
+            out.append(write_episode(episode_path(root, "train", t, k), make_episode(t, k, **kw)))
     return out

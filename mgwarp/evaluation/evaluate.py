@@ -26,7 +26,9 @@ import numpy as np
 import torch
 
 from ..config import Experiment, load_experiment, validation_enabled
-from ..data.dataset import camera_order
+from mgwarp.data.dataset import camera_order
+from mgwarp.data.episode import EpisodeFile
+from mgwarp.data.store import find_episodes, split_base_seed
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
 from mgwarp.device import resolve_device, warp_device
 from mgwarp.models.actions import predicted_action
@@ -73,11 +75,7 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
     When the test split is missing or short, it is produced first through the demo generation code (as
     ``mg generate-demos --split test`` would), so ``mg eval`` runs on a fresh checkout.
     """
-    import h5py
-
-    from ..data.dataset import find_episodes
-
-    from mgwarp.tasks.demos import ensure_demos, split_base_seed
+    from mgwarp.tasks.demos import ensure_demos  # Newton: imported when episodes are needed
 
     stored = split_base_seed(Path(exp.data.root), "test")
     if stored is not None and stored != exp.eval.seed:
@@ -91,8 +89,8 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
     specs = []
     for t in tasks:
         for i, p in enumerate(files[t]):
-            with h5py.File(p, "r") as f:
-                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+            with EpisodeFile(p) as f:
+                specs.append(EpisodeSpec(t, i, f.variation, f.seed))
     return specs
 
 
@@ -105,10 +103,6 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     training demos' own (variation, seed), episodes 0 .. data.train_episodes-1 of the train split (can the policy do what it
     was shown?); ``val`` the held-out validation demos', the next data.val_episodes. ``episodes`` caps the count per task
     (None: all of that split's). The train and val demos must exist (the run trained on them)."""
-    import h5py
-
-    from ..data.dataset import find_episodes
-
     if split not in SPLITS:
         raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
     if split == "test":
@@ -122,8 +116,8 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     specs = []
     for t in tasks:
         for i, p in enumerate(files[t][lo:hi], start=lo):
-            with h5py.File(p, "r") as f:
-                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+            with EpisodeFile(p) as f:
+                specs.append(EpisodeSpec(t, i, f.variation, f.seed))
     return specs
 
 

@@ -20,8 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..config import Experiment
+from mgwarp.config import Experiment
+from mgwarp.data.episode import EpisodeFile
+from mgwarp.data.store import find_episodes
 from mgwarp.models.actions import decode_action, encode_action, rotation_bins
+
 from .evaluate import execute_step
 
 MODES = ("raw", "decoded")
@@ -137,17 +140,13 @@ def _fresh_job(job: dict) -> dict:
 
 def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) -> list[dict]:
     """Jobs for the first ``episodes`` stored demos per task (their (variation, seed) and keyframe actions)."""
-    import h5py
-
-    from ..data.dataset import find_episodes
-
     files = find_episodes(exp.data.root, split, tasks, episodes)
     jobs = []
     for t in tasks:
         for i, p in enumerate(files[t]):
-            with h5py.File(p, "r") as f:
-                jobs.append({"task": t, "index": i, "variation": int(f.attrs["variation"]), "seed": int(f.attrs["seed"]),
-                             "actions": f["keyframes/action"][()].tolist(), "source": str(p)})
+            with EpisodeFile(p) as f:
+                jobs.append({"task": t, "index": i, "variation": f.variation, "seed": f.seed, "actions": f.actions().tolist(),
+                             "source": str(p)})
     return jobs
 
 

@@ -51,7 +51,8 @@ import torch
 
 from mgwarp.config import Experiment, validation_enabled
 from mgwarp.device import resolve_device
-from mgwarp.data.dataset import DemoDataset, StepSampler, find_episodes, make_loader
+from mgwarp.data.store import find_episodes
+from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
 from mgwarp.kernels import upload
 from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
@@ -370,7 +371,7 @@ class Trainer:
         start, total = self.step, t.steps
         main, info = self.dist.is_main, self.dist
         logs = _Logs(self.run_dir, self.step if self.step > 0 else None) if main else None
-        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, exp.data.supervision_views, info.rank, info.world_size)
+        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, info.rank, info.world_size)
         self.sampler = sampler
         loader = make_loader(self.dataset, sampler, t.workers)
         console = self.console or Console(stderr=True)

@@ -8,7 +8,7 @@ left to ``mg eval`` alone, so choosing the ``best`` checkpoint does not select o
 **Samples**: each validation demo's keyframe walk from frame 0 (``build_samples`` with a single start): the observation at
 frame 0, then at each keyframe, labelled with the next keyframe's action -- the observations closed-loop evaluation sees when
 the policy follows the demo. No augmentation. The current render of sample i uses supervision view ``i mod V`` and the future
-render view ``(i + 1) mod V`` (V = ``data.supervision_views``), so every pass renders the same views.
+render view ``(i + 1) mod V`` (V: the views its episode recorded), so every pass renders the same views.
 
 **Metrics** (means over the samples; PSNR over the samples that have a recorded view): L_act, the accuracies of
 :mod:`mgwarp.training.metrics`, ``psnr`` of the current Gaussians' render (when L_geo or L_sem is on) and ``psnr_next`` of the
@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from mgwarp.config import Experiment, validation_enabled
-from mgwarp.data.dataset import DemoDataset, collate, find_episodes
+from mgwarp.data.store import find_episodes
+from mgwarp.data.dataset import DemoDataset, collate
 from mgwarp.models.agent import Branches
 
 from .losses import action_loss
@@ -52,8 +53,8 @@ class Validator:
         d = exp.data
         self.exp, self.frozen, self.device = exp, frozen, torch.device(device)
         self.dataset = DemoDataset(episodes, KEYFRAME_WALK, exp.eval.max_steps, d.image_size, d.input_cameras)
-        V = max(1, d.supervision_views)
-        self.items = [(i, i % V, (i + 1) % V) for i in range(len(self.dataset))]
+        V = [max(1, self.dataset.views_of(i)) for i in range(len(self.dataset))]  # the files' view counts
+        self.items = [(i, i % V[i], (i + 1) % V[i]) for i in range(len(self.dataset))]
         self.task_of = np.empty(len(self.dataset), np.int64)
         for t, ids in enumerate(self.dataset.task_samples):
             self.task_of[ids] = t
