@@ -25,11 +25,13 @@ from pathlib import Path
 from mgwarp.tasks import list_tasks
 from mgwarp.data.store import episode_path
 from mgwarp.tasks.demos import generate_batched, generate_one
+from mgwarp.tasks.scene import SCENE_BOUNDS
 
 
 def _job(root: Path, task: str, k: int, a) -> dict:
     return {"task": task, "index": k, "base_seed": 0, "split": "train", "path": str(episode_path(root, "train", task, k)),
-            "image_size": a.image_size, "views": a.views, "cameras": ["front"], "sample_every": 10}
+            "image_size": a.image_size, "views": a.views, "cameras": ["front"], "sample_every": 10,
+            "bounds": list(SCENE_BOUNDS)}
 
 
 def _check(task: str, reports: list[dict]) -> None:

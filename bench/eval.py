@@ -55,7 +55,7 @@ def main():
     write_fixture_demos(tmp / "data", base.tasks, episodes=1, image_size=base.data.image_size, views=base.data.supervision_views)
     exp = load_experiment(a.config, a.overrides + [
         f"data.root={tmp / 'data'}", f"run_root={tmp / 'runs'}", "data.train_episodes=1", f"train.steps={a.train_steps}",
-        f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"data.test_episodes={a.episodes}", "train.workers=0",
+        f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"eval.episodes={a.episodes}", "train.workers=0",
         "data.val_episodes=0",
     ])
     run = create_run_dir(exp, ["bench/eval.py"])
@@ -121,7 +121,7 @@ class ExpertReplay:
         from mgwarp.evaluation import evaluate as ev
 
         self.policy, self.exp, self.cameras, self.device = policy, policy.exp, policy.cameras, policy.device
-        files = find_episodes(exp.data.root, "test", exp.tasks, exp.data.test_episodes)
+        files = find_episodes(exp.data.root, "test", exp.tasks, exp.eval.episodes)
         self.actions = {(t, i): read_episode(p, images=False).actions for t, ps in files.items() for i, p in enumerate(ps)}
         self.steps = {round(time_feature(k, max_steps), 5): k for k in range(max_steps)}
         self.current = threading.local()

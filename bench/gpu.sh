@@ -79,7 +79,7 @@ for s in $stages; do
     # between its small kernels); resumable in /tmp/mgwarp-ablate, so a second call on the same machine finishes a cut-off sweep.
     ablate) run ablate ${ABLATE_LIMIT:-540} python -m mgwarp.cli ablate --config ${ABLATE_CONFIG:-manigaussian} --losses geo,sem,dyna \
              --workers ${ABLATE_WORKERS:-5} \
-             "tasks=[${ABLATE_TASKS:-open_drawer,slide_block,turn_tap}]" data.train_episodes=5 data.test_episodes=5 \
+             "tasks=[${ABLATE_TASKS:-open_drawer,slide_block,turn_tap}]" data.train_episodes=5 \
              train.steps=${ABLATE_STEPS:-400} train.checkpoint_every=100 train.log_every=10 train.dyna_warmup=$(( ${ABLATE_STEPS:-400} / 10 )) \
              optim.warmup_steps=$(( ${ABLATE_STEPS:-400} / 20 )) eval.episodes=5 eval.max_steps=10 data.workers=$(nproc) \
              data.root=/tmp/mgwarp-ablate/data run_root=/tmp/mgwarp-ablate/runs "${extra[@]}"

@@ -32,7 +32,7 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
 def generate_demos(
     config: Path = typer.Option(None, "--config", help="Experiment YAML; its data and tasks sections give the defaults below."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated task names, or 'all'."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: data.test_episodes for test; for train "
+    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test; for train "
                                  "data.train_episodes + data.val_episodes, the validation demos mg train holds out)."),
     split: str = typer.Option("train", "--split", help="train or test."),
     out: Path = typer.Option(None, "--out", help="Dataset root directory."),
@@ -61,7 +61,7 @@ def generate_demos(
         task_names = _parse_tasks(tasks, available)
     from mgwarp.config import train_split_episodes
 
-    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else d.test_episodes)  # + validation demos
+    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)  # + validation demos
     root = Path(out) if out is not None else Path(d.root)
     base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
     nw = workers if workers is not None else d.workers  # generate() validates these before any work
@@ -93,7 +93,8 @@ def generate_demos(
         tid = bar.add_task("episodes", total=todo)
         reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
                            progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
-                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True))
+                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True),
+                           bounds=d.bounds)
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")

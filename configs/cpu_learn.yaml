@@ -10,7 +10,6 @@ data:
   train_episodes: 7          # at data.seed 0 demos 0-2 are drawers 2, 2, 1: the first top-drawer demo is episode_0006 (the runs in
                              # docs/results.md used data.train_episodes=3, 54 samples; 7 is not yet measured)
   val_episodes: 1            # episode_0007: validation only (keyframe walk from frame 0), picks the `best` checkpoint
-  test_episodes: 10
   image_size: 64
   supervision_views: 4
 model:

@@ -7,7 +7,6 @@ data:
   root: data
   train_episodes: 20          # demos per task
   val_episodes: 2             # per task, the train split's next 2 demos: validation only (not in the paper; never trained on)
-  test_episodes: 25           # eval episodes per task
   image_size: 128            # 16,384 Gaussians: one per front pixel
   input_cameras: [front]      # single front RGB-D view
   supervision_views: 20       # GNFactor's 20 extra cameras
@@ -67,7 +66,7 @@ train:
     yaw_step: 5.0
     tries: 10
 eval:
-  episodes: 25
+  episodes: 25                # stored test episodes per task (the test split), each evaluated
   max_steps: 25
   seed: 0
   workers: 1

@@ -7,7 +7,6 @@ data:
   root: data/quick
   train_episodes: 2
   val_episodes: 1            # per task: episode_0002, held out of training (validation, `best` checkpoint)
-  test_episodes: 2
   image_size: 64             # 4,096 Gaussians (one per front pixel)
   supervision_views: 4
 model:

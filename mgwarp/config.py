@@ -48,11 +48,12 @@ class DataConfig:
     root: str = "data"  # demos live in <root>/<split>/<task>/episode_XXXX.h5
     train_episodes: int = 20  # demos per task for training
     val_episodes: int = 2  # per task, the train split's next demos after train_episodes: validation only, never trained on
-    test_episodes: int = 25  # stored test episodes per task for evaluation
     image_size: int = 128  # every camera renders image_size x image_size
     input_cameras: list[str] = field(default_factory=lambda: ["front"])
     supervision_views: int = 20  # cameras on the arc around the workspace (never the front camera)
-    bounds: list[float] = field(default_factory=lambda: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6])  # scene box, metres
+    # scene box, metres: the voxel grid's, and the box the expert planner keeps targets in (demo generation, eval and replay
+    # pass it to TaskEnv; its default, tasks/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
+    bounds: list[float] = field(default_factory=lambda: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6])
     sample_every: int = 10  # start a training sample at every 10th frame (official demo augmentation)
     seed: int = 0
     workers: int = 1  # processes for demo generation
@@ -127,7 +128,7 @@ class TrainConfig:
 
 @dataclass
 class EvalConfig:
-    episodes: int = 25
+    episodes: int = 25  # the test split's episodes per task (mg generate-demos --split test builds them), each evaluated
     max_steps: int = 25
     seed: int = 0
     workers: int = 1
@@ -168,7 +169,6 @@ INF = float("inf")
 # Numeric ranges: dotted key -> (low, high, low inclusive, high inclusive). Lists are checked element-wise.
 _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "data.train_episodes": (1, INF, True, False),
-    "data.test_episodes": (1, INF, True, False),
     "data.val_episodes": (0, INF, True, False),
     "data.image_size": (8, 4096, True, True),
     "data.supervision_views": (0, 1000, True, True),  # 0: no supervision views (only with the render losses off, below)
@@ -229,6 +229,10 @@ _EXPECT.update({k: "0 (no validation) or a positive integer" for k in ("data.val
 # Input cameras beyond the front one (mgwarp.tasks.render.EXTRA_CAMERAS renders them; config stays free of task imports).
 INPUT_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 _LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}
+
+
+# Keys that are gone, and where their fact lives now.
+_MOVED = {"data.test_episodes": "the test split's size is eval.episodes now (one key: mg eval runs every stored test episode)"}
 
 
 def _range_text(lo, hi, lo_in, hi_in) -> str:
@@ -348,6 +352,8 @@ def _apply(obj, data: dict, prefix: str, where: dict[str, str], default_where: s
         key = f"{prefix}.{k}" if prefix else str(k)
         loc = where.get(key, default_where)
         if k not in names:
+            if key in _MOVED:
+                raise ConfigError(f"unknown key '{key}' at {loc}: {_MOVED[key]}")
             close = difflib.get_close_matches(str(k), names, n=1)
             hint = f"; did you mean '{(prefix + '.') if prefix else ''}{close[0]}'?" if close else f"; valid keys: {', '.join(names)}"
             raise ConfigError(f"unknown key '{key}' at {loc}{hint}")
@@ -434,8 +440,8 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
         raise bad("data.bounds", "[xmin, ymin, zmin, xmax, ymax, zmax], finite, with min < max", b)
     if not exp.model.encoder_channels:
         raise bad("model.encoder_channels", "at least one stage's channels", exp.model.encoder_channels)
-    if exp.model.voxel_size % exp.model.patch_size:
-        raise bad("model.patch_size", f"a divisor of model.voxel_size={exp.model.voxel_size}", exp.model.patch_size)
+    if exp.model.voxel_size % exp.model.patch_size or exp.model.patch_size % 2 == 0:  # odd: the decoder's p^3 'same' convs
+        raise bad("model.patch_size", f"an odd divisor of model.voxel_size={exp.model.voxel_size}", exp.model.patch_size)
     bins = 360.0 / exp.model.rotation_resolution
     if abs(bins - round(bins)) > 1e-9:
         raise bad("model.rotation_resolution", "a divisor of 360 degrees", exp.model.rotation_resolution)

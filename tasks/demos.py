@@ -29,7 +29,7 @@ from . import get_task
 from .base import TaskEnv
 from .keyframes import discover_keyframes
 from .render import EXTRA_CAMERAS, Renderer, extra_camera, rig
-from .scene import FRAME_DT
+from .scene import FRAME_DT, SCENE_BOUNDS
 
 MAX_ATTEMPTS = 5
 
@@ -59,12 +59,13 @@ class Timing:
 
 
 def record_episode(task_name: str, variation: int, seed: int, split: str, image_size: int = 128, views: int = 20,
-                   cameras=("front",), sample_every: int = 10, timing: Timing | None = None):
-    """Run the expert once; returns (Episode, None) or (None, failure reason)."""
+                   cameras=("front",), sample_every: int = 10, timing: Timing | None = None, bounds=SCENE_BOUNDS):
+    """Run the expert once (its targets within ``bounds``, the experiment's data.bounds); returns (Episode, None) or
+    (None, failure reason)."""
     timing = timing if timing is not None else Timing()
     _check_cameras(cameras)
     t0 = time.perf_counter()
-    env, why = run_expert_episode(task_name, variation, seed)
+    env, why = run_expert_episode(task_name, variation, seed, bounds=bounds)
     timing.physics += time.perf_counter() - t0
     if env is None:
         return None, why
@@ -77,11 +78,12 @@ def _check_cameras(cameras) -> None:
             raise ValueError(f"cameras: expected names from front, {', '.join(EXTRA_CAMERAS)}, got {c!r}")
 
 
-def run_expert_episode(task_name: str, variation: int, seed: int, sim_factory=None):
+def run_expert_episode(task_name: str, variation: int, seed: int, sim_factory=None, bounds=SCENE_BOUNDS):
     """The physics of one demo: reset, run the expert, check success. (TaskEnv, None) or (None, failure reason).
 
-    ``sim_factory`` is TaskEnv's (None: the CPU Sim; a BatchSim factory: a world of a batch)."""
-    env = TaskEnv(get_task(task_name), sim_factory=sim_factory)
+    ``sim_factory`` is TaskEnv's (None: the CPU Sim; a BatchSim factory: a world of a batch); ``bounds`` the box the
+    planner keeps targets in (the experiment's data.bounds: every label then lies in the voxel grid)."""
+    env = TaskEnv(get_task(task_name), sim_factory=sim_factory, bounds=tuple(bounds))
     env.reset(variation, seed)
     if env.success():
         return None, "success already true at reset"
@@ -172,7 +174,7 @@ def generate_one(job: dict) -> dict:
     for attempt in range(MAX_ATTEMPTS):
         variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"])
         ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
-                                 job["sample_every"], timing)
+                                 job["sample_every"], timing, job["bounds"])
         if ep is None:
             failures.append(_failure(job, variation, seed, why))
             continue
@@ -236,7 +238,7 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
         while queue:
             wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
             plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"]) for job, attempt, _, _ in wave]
-            fns = [lambda make_sim, t=job["task"], v=v, s=s: run_expert_episode(t, v, s, make_sim)
+            fns = [lambda make_sim, t=job["task"], v=v, s=s, b=job["bounds"]: run_expert_episode(t, v, s, make_sim, b)
                    for (job, _, _, _), (v, s) in zip(wave, plans)]
             t0 = time.perf_counter()
             results = batch.run(fns)
@@ -264,6 +266,7 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
 def generate(
     tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
     cameras: list[str], sample_every: int, progress=None, batch_worlds: int = 0, batch_device: str = "cuda", log=print,
+    bounds=SCENE_BOUNDS,
 ) -> list[dict]:
     """Build the missing episodes 0..episodes-1 of each task under ``root/split`` (complete files are kept; an incomplete or
     corrupt one is rebuilt, with one ``log`` line naming it and why), then rewrite the split's index. The one implementation behind ``mg generate-demos`` and the stages that produce missing demos.
@@ -296,7 +299,7 @@ def generate(
             p = episode_path(root, split, t, k)
             if not p.is_file() or p in bad:
                 jobs.append({"task": t, "index": k, "base_seed": base_seed, "split": split, "path": str(p), "image_size": image_size,
-                             "views": views, "cameras": list(cameras), "sample_every": sample_every})
+                             "views": views, "cameras": list(cameras), "sample_every": sample_every, "bounds": list(bounds)})
     stored = split_base_seed(root, split)
     if stored is not None and stored != base_seed and any(episode_path(root, split, t, 0).is_file() for t in tasks):
         raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
@@ -336,7 +339,7 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
 
     d = exp.data
     tasks = tasks or exp.tasks
-    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else d.test_episodes)
+    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)
     root = Path(d.root)
     bad = verify_split(root, split, tasks, n)
     if refuse is not None:
@@ -364,7 +367,7 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
     cams = ["front"] + [c for c in d.input_cameras if c != "front"]
     seed = d.seed if split == "train" else exp.eval.seed
     reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
-                       batch_worlds=d.batch_worlds, batch_device=device, log=log)
+                       batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds)
     bad = [r["path"] for r in reports if not r["ok"]]
     if bad:
         raise RuntimeError(f"demo generation failed after retries for: {', '.join(bad)}")

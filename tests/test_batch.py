@@ -135,10 +135,10 @@ def test_generate_batched_retries_and_resumes(tmp_path, monkeypatch):
     real = demos.run_expert_episode
     first_seed = derive_seed(0, TASK, 0, 0)
 
-    def flaky(task, variation, seed, sim_factory=None):
+    def flaky(task, variation, seed, sim_factory=None, bounds=None):
         if seed == first_seed:  # attempt 0 fails without touching the batch; the retry runs in the next wave
             return None, "forced failure"
-        return real(task, variation, seed, sim_factory)
+        return real(task, variation, seed, sim_factory, bounds)
 
     monkeypatch.setattr(demos, "run_expert_episode", flaky)
     reports = generate([TASK], 1, "train", tmp_path, 0, 1, 16, 0, ["front"], 10, batch_worlds=2, batch_device="cpu")

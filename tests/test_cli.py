@@ -50,7 +50,7 @@ def test_debug_shows_traceback():
 def test_quickstart_runs_the_pipeline_and_resumes(tmp_path):
     """generate -> train -> eval at toy size; a second call reuses the demos and the finished run."""
     ov = [f"data.root={tmp_path / 'data'}", f"run_root={tmp_path / 'runs'}", "tasks=[open_drawer]", "data.train_episodes=1",
-          "data.test_episodes=1", "data.image_size=16", "data.supervision_views=2", "model.voxel_size=10", "model.encoder_channels=[4,4]",
+          "data.image_size=16", "data.supervision_views=2", "model.voxel_size=10", "model.encoder_channels=[4,4]",
           "model.feature_dim=8", "model.num_latents=8", "model.latent_dim=16", "model.regressor_width=16", "model.regressor_blocks=1",
           "train.steps=2", "eval.episodes=1", "eval.max_steps=2", "loss.sem=0"]
     r = runner.invoke(app, ["quickstart", *ov])

@@ -41,12 +41,11 @@ def test_manigaussian_yaml_spells_every_key_with_paper_values():
 def test_quick_config_is_smaller_and_valid():
     q = load_experiment("quick")
     assert q.model.voxel_size < 100 and q.train.steps < 1000 and q.data.image_size < 128
-    assert q.model.voxel_size % q.model.patch_size == 0
 
 
 def test_cpu_learn_config_loads_by_name_and_keeps_a_held_out_demo():
     c = load_experiment("cpu_learn")
-    assert c.tasks == ["open_drawer"] and c.model.voxel_size % c.model.patch_size == 0
+    assert c.tasks == ["open_drawer"]
     assert c.data.val_episodes >= 1 and c.train.val_every >= 1  # the `best` checkpoint is chosen on a demo never trained on
     assert c.optim.name == "adam" and (c.loss.geo, c.loss.sem, c.loss.dyna) == (0.0, 0.0, 0.0)
 
@@ -65,6 +64,9 @@ def test_unknown_key_names_path_and_closest(tmp_path):
         load_experiment(p)
     with pytest.raises(ConfigError, match=r"unknown key 'trian'.*command line.*did you mean 'train'"):
         load_experiment(None, ["trian.steps=3"])
+    p.write_text("name: x\ndata:\n  test_episodes: 5\n")  # a key that is gone says where its fact lives now
+    with pytest.raises(ConfigError, match=r"unknown key 'data.test_episodes' at .*exp.yaml:3: .* is eval.episodes now"):
+        load_experiment(p)
 
 
 def test_wrong_type_names_key_type_value_and_line(tmp_path):
@@ -118,7 +120,7 @@ def test_run_dir_records_config_and_never_overwrites(tmp_path):
 # fails test_every_key_out_of_range_exits_2_before_any_work until it gets one here.
 BAD_VALUES = {
     "name": "a/b", "run_root": "' '", "device": "gpu", "tasks": "[]",
-    "data.root": "''", "data.train_episodes": "-1", "data.test_episodes": "0", "data.image_size": "0",
+    "data.root": "''", "data.train_episodes": "-1", "data.image_size": "0",
     "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
     "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
@@ -169,6 +171,9 @@ def test_range_errors_name_value_range_and_line(tmp_path):
         load_experiment(p)
     with pytest.raises(ConfigError, match=r"model.dropout: expected a number in \[0, 1\), got 1.5 at command line"):
         load_experiment(None, ["model.dropout=1.5"])
+    # the constraints across keys the model's layers need, at load time too (the decoder's 'same' convs need an odd patch)
+    with pytest.raises(ConfigError, match=r"model.patch_size: expected an odd divisor of model.voxel_size=100, got 4"):
+        load_experiment(None, ["model.patch_size=4"])
 
 
 @pytest.mark.parametrize("text, match", [

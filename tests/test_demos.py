@@ -97,3 +97,29 @@ def test_cli_bad_input_exits_2(tmp_path):
     assert r.exit_code == 2 and "--split" in r.stderr
     r = runner.invoke(app, ["inspect", str(tmp_path / "missing.h5")])
     assert r.exit_code == 2 and "not found" in r.stderr
+
+
+def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
+    """The experiment's data.bounds is the box the expert's planner keeps targets in (demo generation through ensure_demos
+    and generate-demos), not only the voxel grid's."""
+    import mgwarp.tasks.demos as D
+    from mgwarp.config import load_experiment
+
+    seen = []
+
+    def no_physics(task, variation, seed, sim_factory=None, bounds=None):
+        seen.append(tuple(bounds))
+        return None, "stopped before physics"
+
+    monkeypatch.setattr(D, "run_expert_episode", no_physics)
+    box = [-0.2, -0.4, 0.7, 0.6, 0.4, 1.5]
+    exp = load_experiment("quick", [f"data.root={tmp_path}", "tasks=[slide_block]", "data.train_episodes=1", "data.val_episodes=0",
+                                    f"data.bounds={box}"])
+    with pytest.raises(RuntimeError, match="failed after retries"):
+        D.ensure_demos(exp, "train", log=lambda *_: None)
+    assert seen and set(seen) == {tuple(box)}
+    seen.clear()
+    cfg = tmp_path / "exp.yaml"
+    cfg.write_text(f"tasks: [slide_block]\ndata:\n  bounds: {box}\n")
+    r = CliRunner().invoke(app, ["generate-demos", "--config", str(cfg), "--episodes", "1", "--out", str(tmp_path / "cli")])
+    assert r.exit_code == 1 and seen and set(seen) == {tuple(box)}, r.output

@@ -90,7 +90,12 @@ def test_atomic_writes_get_umask_permissions(tmp_path):
 
     from mgwarp import io
 
+    umask = os.umask(0o022)  # the process's umask, read from the OS (os.umask sets and returns the old one)
+    os.umask(umask)
     p = tmp_path / "x.txt"
     io.atomic_write_text(p, "hi")
     assert p.read_text() == "hi"
-    assert (os.stat(p).st_mode & 0o777) == (0o666 & ~io._UMASK)
+    assert (os.stat(p).st_mode & 0o777) == (0o666 & ~umask)
+    with open(tmp_path / "plain.txt", "w") as f:  # what an ordinary open() gives: atomic writes do not change permissions
+        f.write("hi")
+    assert (os.stat(p).st_mode & 0o777) == (os.stat(tmp_path / "plain.txt").st_mode & 0o777)

@@ -17,7 +17,7 @@ from tiny import TINY_MODEL
 
 CAMS = ["front", "left_shoulder", "wrist"]  # one fixed extra camera, one moving with the gripper
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.test_episodes=1",
+    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
     "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
     "eval.episodes=1", "eval.max_steps=2", "eval.workers=1",
 ]

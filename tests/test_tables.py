@@ -9,10 +9,15 @@ def recs(task, succ, fail):
     return [{"task": task, "success": True}] * succ + [{"task": task, "success": False}] * fail
 
 
-def test_categories_cover_the_ten_tasks_once():
-    names = [t for ts in tables.CATEGORIES.values() for t in ts]
-    assert len(names) == len(set(names)) == 10
-    assert tables.CATEGORIES["Screw"] == ["close_jar"] and tables.CATEGORIES["Occlusion"] == ["open_drawer"]
+def test_categories_are_the_supplementary_s():
+    """The six groups as the supplementary lists them (Planning, Long, Tools, Motion, Screw, Occlusion), in the tables' order."""
+    paper = {
+        "Planning": {"meat_off_grill", "push_buttons"}, "Long": {"put_in_drawer", "stack_blocks"},
+        "Tools": {"slide_block", "drag_stick", "sweep_to_dustpan"}, "Motion": {"turn_tap"}, "Screw": {"close_jar"},
+        "Occlusion": {"open_drawer"},
+    }
+    assert list(tables.CATEGORIES) == list(paper)
+    assert {c: set(ts) for c, ts in tables.CATEGORIES.items()} == paper
 
 
 def test_summary_rates_categories_and_average():

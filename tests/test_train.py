@@ -99,8 +99,8 @@ def test_lr_schedule():
     assert type(opt).__name__ == "Lamb" and opt.defaults["lr"] == 5e-4 and opt.defaults["weight_decay"] == 1e-6
     sch = make_scheduler(opt, OptimConfig(warmup_steps=4), 20)
     assert opt.param_groups[0]["lr"] == pytest.approx(5e-4 / 4)
-    with pytest.raises(ValueError, match="optim.betas"):
-        make_optimizer([p], OptimConfig(betas=[0.9]))
+    with pytest.raises(ValueError, match="optim.betas: expected a list of 2 numbers"):  # refused at load, before any work
+        load_experiment("quick", ["optim.betas=[0.9]"])
     del sch
 
 

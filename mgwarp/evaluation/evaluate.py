@@ -197,7 +197,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     exp = policy.exp
     size = exp.data.image_size
     t0 = time.perf_counter()
-    env = TaskEnv(get_task(spec.task), record=False, sim_factory=sim_factory)
+    env = TaskEnv(get_task(spec.task), record=False, sim_factory=sim_factory, bounds=tuple(exp.data.bounds))
     env.reset(spec.variation, spec.seed)
     with lock:
         renderer = Renderer(env.sim.model, size)

@@ -65,13 +65,14 @@ def _object_positions(env) -> np.ndarray:
     return env.sim.body_q()[keep, :3].astype(np.float64)
 
 
-def replay(task: str, variation: int, seed: int, actions: np.ndarray, max_steps: int) -> dict:
+def replay(task: str, variation: int, seed: int, actions: np.ndarray, max_steps: int, bounds=None) -> dict:
     """Reset (task, variation, seed) without recording and execute ``actions`` (at most ``max_steps``) as eval would.
 
-    Returns success, reason, steps, and per executed step the reached tip pose and the objects' positions (for divergence)."""
+    ``bounds``: the planner's box (the experiment's data.bounds; None: the scene's). Returns success, reason, steps, and per
+    executed step the reached tip pose and the objects' positions (for divergence)."""
     from mgwarp.tasks import TaskEnv, get_task
 
-    env = TaskEnv(get_task(task), record=False)
+    env = TaskEnv(get_task(task), record=False, **({"bounds": tuple(bounds)} if bounds is not None else {}))
     env.reset(variation, seed)
     success, reason, steps, tips, objects = False, "max steps reached", 0, [], []
     if len(actions) < max_steps:
@@ -108,7 +109,7 @@ def replay_episode(job: dict) -> dict:
     runs = {}
     for mode in job["modes"]:
         acts = actions if mode == "raw" else np.stack([quantize(a, space) for a in actions])
-        runs[mode] = replay(job["task"], job["variation"], job["seed"], acts, job["max_steps"])
+        runs[mode] = replay(job["task"], job["variation"], job["seed"], acts, job["max_steps"], space.bounds)
         rec[mode] = {k: runs[mode][k] for k in ("success", "reason", "steps")}
     if "decoded" in runs:
         err = [float(np.linalg.norm(quantize(a, space)[:3] - a[:3])) for a in actions]
@@ -118,11 +119,12 @@ def replay_episode(job: dict) -> dict:
     return rec
 
 
-def expert_actions(task: str, variation: int, seed: int) -> tuple[np.ndarray | None, str]:
-    """A fresh expert run (recorded, not rendered): its keyframe actions [K, 9], or None and the expert's failure."""
+def expert_actions(task: str, variation: int, seed: int, bounds=None) -> tuple[np.ndarray | None, str]:
+    """A fresh expert run (recorded, not rendered; targets within ``bounds``, None: the scene's): its keyframe actions
+    [K, 9], or None and the expert's failure."""
     from mgwarp.tasks.demos import keyframe_actions, run_expert_episode
 
-    env, why = run_expert_episode(task, variation, seed)
+    env, why = run_expert_episode(task, variation, seed, **({"bounds": bounds} if bounds is not None else {}))
     if env is None:
         return None, why
     return keyframe_actions(env.frames)[1], ""
@@ -130,7 +132,7 @@ def expert_actions(task: str, variation: int, seed: int) -> tuple[np.ndarray | N
 
 def _fresh_job(job: dict) -> dict:
     try:
-        actions, why = expert_actions(job["task"], job["variation"], job["seed"])
+        actions, why = expert_actions(job["task"], job["variation"], job["seed"], job["space"]["bounds"])
     except Exception as e:  # a scene that cannot be built, or physics that blows up, is that seed's expert failure
         actions, why = None, f"{type(e).__name__}: {e}"
     if actions is None:

@@ -31,12 +31,7 @@ from mgwarp.models.actions import check_bounds, in_bounds
 
 def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentConfig) -> np.ndarray:
     """A random rigid transform [4, 4] (float64) that keeps ``action_xyz`` inside ``bounds``; identity if none of the tries does."""
-    b = check_bounds(bounds)
-    if cfg.yaw < 0 or cfg.translation < 0 or cfg.yaw_step <= 0 or cfg.tries < 1:
-        raise ValueError(
-            f"train.augment: expected yaw >= 0, translation >= 0, yaw_step > 0, tries >= 1, got yaw={cfg.yaw}, "
-            f"translation={cfg.translation}, yaw_step={cfg.yaw_step}, tries={cfg.tries}"
-        )
+    b = check_bounds(bounds)  # cfg's ranges were checked when the experiment loaded (mgwarp.config.validate)
     centre = 0.5 * (b[:3] + b[3:])
     extent = b[3:] - b[:3]
     steps = int(math.floor(cfg.yaw / cfg.yaw_step + 1e-9))

@@ -69,10 +69,7 @@ class Lamb(torch.optim.Optimizer):
 
 
 def make_optimizer(params, cfg: OptimConfig) -> torch.optim.Optimizer:
-    if len(cfg.betas) != 2 or not all(0 <= b < 1 for b in cfg.betas):
-        raise ValueError(f"optim.betas: expected two values in [0, 1), got {cfg.betas}")
-    if cfg.lr <= 0:
-        raise ValueError(f"optim.lr: expected > 0, got {cfg.lr}")
+    """The optimizer of ``optim`` (its values were range-checked when the experiment loaded, :func:`mgwarp.config.validate`)."""
     if cfg.name == "lamb":
         return Lamb(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, weight_decay=cfg.weight_decay)
     if cfg.name == "adam":
@@ -101,6 +98,4 @@ class _Factor:
 
 
 def make_scheduler(opt: torch.optim.Optimizer, cfg: OptimConfig, total_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
-    if cfg.warmup_steps < 0:
-        raise ValueError(f"optim.warmup_steps: expected >= 0, got {cfg.warmup_steps}")
     return torch.optim.lr_scheduler.LambdaLR(opt, _Factor(total_steps, cfg.warmup_steps, cfg.schedule))

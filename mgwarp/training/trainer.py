@@ -188,10 +188,7 @@ class Trainer:
         self.dist = distributed.from_env()
         if self.dist.enabled:  # under torchrun: join the group; rank r's device is cuda:LOCAL_RANK (or the CPU)
             self.dist, self.device = distributed.setup(device or exp.device)
-        t = exp.train
-        for key, v in [("train.log_every", t.log_every), ("train.checkpoint_every", t.checkpoint_every), ("train.preview_every", t.preview_every)]:
-            if v < 1:
-                raise ValueError(f"{key}: expected >= 1, got {v}")
+        t = exp.train  # its ranges were checked when the experiment loaded (mgwarp.config.validate)
         if t.precision in ("bf16", "tf32") and self.device.type != "cuda":
             raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {self.device}")
         if self.device.type == "cuda":
@@ -199,8 +196,6 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
             # process-wide switch; "fp32" leaves matmuls in full fp32 (convolutions use cuDNN's TF32 default either way)
             torch.backends.cuda.matmul.allow_tf32 = t.precision == "tf32"
-        if t.val_every < 0:
-            raise ValueError(f"train.val_every: expected >= 0 (0: no validation), got {t.val_every}")
         val_episodes = None
         if validation_enabled(exp):  # the train split's next data.val_episodes demos, never in self.dataset
             episodes, val_episodes = split_train_val(exp)
