@@ -18,7 +18,6 @@ data:
   root: data/gpu_budget
   train_episodes: 20
   val_episodes: 2
-  test_episodes: 25
   workers: 14                # demo generation: one CPU MuJoCo process per core of the lent host (16)
 model:
   language_encoder: all-minilm-l6-v2
