@@ -298,7 +298,7 @@ def test_time_budget_stops_checkpoints_and_ends_the_schedule(demos, tmp_path, mo
     import time as _time
 
     from mgwarp.training import trainer as tr
-    from mgwarp.training.checkpoint import load_checkpoint
+    from mgwarp.checkpoint import load_checkpoint
 
     clock = [1000.0]
     real_step = tr.Trainer.train_step
