@@ -25,11 +25,11 @@ def info() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from mgwarp.kernels import _bridge
+    from mgwarp.kernels import init_warp
     from mgwarp.procs import init_warp_quietly
 
     driver = init_warp_quietly()  # the one place the missing-driver notice appears (other verbs start Warp quietly)
-    _bridge.init()
+    init_warp()
     t = Table(title="mgwarp", show_header=False)
     for pkg in ("mgwarp", "warp-lang", "newton", "mujoco", "mujoco-warp", "torch", "numpy"):
         try:

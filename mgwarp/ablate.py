@@ -15,10 +15,15 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from mgwarp.config import Experiment, load_experiment
-from mgwarp.io import atomic_write_text
-from mgwarp.procs import worker_executor
+from mgwarp.config import Experiment, load_experiment, train_split_episodes
+from mgwarp.data.store import missing_episodes
 from mgwarp.evaluation import tables
+from mgwarp.io import atomic_path, atomic_write_text
+from mgwarp.procs import worker_executor
+from mgwarp.runs import create_run_dir_at
+
+# The trainer, the evaluation and mgwarp.tasks (torch, Warp, Newton) are imported where a variant runs: the sweep's driver,
+# its tables and a Ray task's start-up need none of them.
 
 LOSS_TERMS = ("geo", "sem", "dyna")
 
@@ -107,9 +112,7 @@ def prepare_demos(job: VariantJob) -> None:
 
 def demos_missing(exp: Experiment) -> bool:
     """Whether :func:`prepare_demos` has anything to make (only looks for the files)."""
-    from mgwarp.data.store import missing_episodes
 
-    from mgwarp.config import train_split_episodes
 
     root = Path(exp.data.root)
     return bool(missing_episodes(root, "train", exp.tasks, train_split_episodes(exp)) + missing_episodes(root, "test", exp.tasks, exp.eval.episodes))
@@ -117,7 +120,6 @@ def demos_missing(exp: Experiment) -> bool:
 
 def run_variant(job: VariantJob) -> dict:
     """Train (or resume, or skip) one variant, then evaluate it; returns its evaluation summary."""
-    from mgwarp.runs import create_run_dir_at
     from mgwarp.training.trainer import Trainer
     from mgwarp.evaluation.evaluate import evaluate
 
@@ -349,7 +351,6 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
     """Grouped bars (variants) per category and the average, drawn with Pillow (no plotting dependency)."""
     from PIL import Image, ImageDraw
 
-    from mgwarp.io import atomic_path
 
     groups = [*tables.CATEGORIES, "Average"]
     colors = [(120, 120, 120), (66, 133, 244), (52, 168, 83), (251, 188, 5), (234, 67, 53), (155, 89, 182), (0, 172, 193)]
@@ -380,3 +381,10 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
     with atomic_path(path) as tmp:
         img.save(tmp, format="PNG")
     return path
+
+
+__all__ = [
+    "bar_plot", "demos_missing", "LOSS_TERMS", "parse_losses", "parse_seeds", "plan", "prepare_demos", "ray_resources",
+    "run_sweep", "run_variant", "summary_path", "sweep_dir", "variant_overrides", "VariantJob", "VariantsFailed",
+    "write_tables",
+]

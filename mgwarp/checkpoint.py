@@ -223,3 +223,9 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
             if len(cuda) == torch.cuda.device_count():
                 torch.cuda.set_rng_state_all(cuda)
     return int(meta["step"])
+
+
+__all__ = [
+    "checkpoint_candidates", "checkpoint_path", "CheckpointError", "FORMAT", "load_checkpoint", "read_best",
+    "read_checkpoint", "resume_checkpoint", "save_best", "save_checkpoint", "tensors_sha256",
+]

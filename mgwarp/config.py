@@ -517,3 +517,9 @@ def all_keys(obj=None, prefix: str = "") -> list[str]:
         out += all_keys(v, key + ".") if dataclasses.is_dataclass(v) else [key]
     return out
 
+
+__all__ = [
+    "absolute_paths", "all_keys", "AugmentConfig", "ConfigError", "DataConfig", "dump_yaml", "EvalConfig", "Experiment",
+    "INF", "INPUT_CAMERAS", "load_experiment", "LossConfig", "ModelConfig", "OptimConfig", "PAPER_TASKS", "RenderConfig",
+    "to_dict", "train_split_episodes", "TrainConfig", "validate", "validation_enabled",
+]

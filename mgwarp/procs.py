@@ -83,3 +83,8 @@ def init_warp_quietly() -> bool:
             print("\n".join(kept), file=sys.stderr)
         _warp_ready = True
     return bool(wp.is_cuda_available())
+
+
+__all__ = [
+    "CUDA_WARNING", "die_with_parent", "init_warp_quietly", "PR_SET_PDEATHSIG", "worker_executor", "worker_pool",
+]

@@ -8,7 +8,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from mgwarp.kernels import rasterize as kr
-from mgwarp.kernels._bridge import check_float_tensor
+from mgwarp.kernels import check_float_tensor
 from mgwarp.kernels.camera import check_intrinsics
 
 __all__ = ["RenderResult", "rasterize"]

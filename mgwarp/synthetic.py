@@ -89,3 +89,8 @@ def render_view(image_size: int = 128) -> SyntheticView:
     j = np.arange(image_size)[:, None, None]
     shade = 0.75 + 0.25 * (1.0 - j / image_size)  # a soft vertical gradient so flat colours show depth cues
     return SyntheticView(rgb=(rgb * shade).astype(np.float32), depth=depth, K=K, viewmat=viewmat)
+
+
+__all__ = [
+    "ray_cast", "render_view", "SyntheticView", "TABLE_Z",
+]

@@ -47,3 +47,8 @@ class _NoTimer:
 
 
 NO_TIMER = _NoTimer()
+
+
+__all__ = [
+    "NO_TIMER", "StageTimer",
+]

@@ -74,3 +74,8 @@ def save_png(path: str | Path, img: np.ndarray) -> Path:
     with atomic_path(path) as tmp:
         Image.fromarray(to_uint8(img)).save(tmp, format="PNG")
     return path
+
+
+__all__ = [
+    "depth_to_rgb", "save_png", "tile", "to_uint8", "upscale", "voxel_projections",
+]

@@ -272,3 +272,9 @@ def make_loader(dataset: DemoDataset, sampler: StepSampler, workers: int) -> tor
         prefetch_factor=2 if workers > 0 else None,
         generator=torch.Generator(),  # its own seed source: creating the iterator must not advance the global RNG (resume)
     )
+
+
+__all__ = [
+    "build_samples", "camera_order", "collate", "DemoDataset", "FINGER_MAX", "make_loader", "proprioception", "SampleRef",
+    "sampling_summary", "StepSampler", "time_feature",
+]

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from mgwarp.io import atomic_path
 
 FORMAT_VERSION = 1
 DEPTH_SCALE = 1000.0  # depth stored as uint16 millimetres
@@ -449,3 +449,11 @@ def file_sha256(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+__all__ = [
+    "as_stored_depth", "ATTRS", "CAMERA_DATASETS", "CameraStream", "check_episode_file", "DEPTH_SCALE", "depth_to_mm",
+    "Episode", "EpisodeError", "EpisodeFile", "file_sha256", "FORMAT_VERSION", "MAX_DEPTH_M", "mm_to_depth",
+    "open_episode_file", "POSITION_LIMIT", "QUAT_TOL", "read_episode", "STATE", "validate", "VIEW_DATASETS",
+    "write_episode",
+]

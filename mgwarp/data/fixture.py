@@ -62,3 +62,8 @@ def write_fixture_demos(root: str | Path, tasks: list[str], episodes: int = 1, *
         for k in range(episodes):
             out.append(write_episode(episode_path(root, "train", t, k), make_episode(t, k, **kw)))
     return out
+
+
+__all__ = [
+    "make_episode", "ray_cast", "TABLE_Z", "write_fixture_demos",
+]

@@ -25,16 +25,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import Experiment, load_experiment, validation_enabled
-from mgwarp.data.dataset import camera_order
-from mgwarp.data.episode import EpisodeFile
-from mgwarp.data.store import find_episodes, split_base_seed
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
+from mgwarp.config import Experiment, load_experiment, validation_enabled
+from mgwarp.data.dataset import camera_order, proprioception
+from mgwarp.data.episode import EpisodeFile, as_stored_depth
+from mgwarp.data.store import find_episodes, split_base_seed
 from mgwarp.device import resolve_device, warp_device
+from mgwarp.io import atomic_path, atomic_write_text, check_writable
+from mgwarp.kernels.camera import front_camera
 from mgwarp.models.actions import predicted_action
+from mgwarp.models.agent import ManiGaussianAgent
+from mgwarp.models.language import make_language_encoder
 from mgwarp.models.observation import live_frames, policy_inputs
-from ..io import atomic_write_text
+from mgwarp.procs import worker_pool
+
 from . import tables
+
+# mgwarp.tasks (Newton, MuJoCo) is imported in the functions that step physics: loading a policy or reading tables needs none.
 
 CATEGORY_OF = {t: c for c, ts in tables.CATEGORIES.items() for t in ts}
 NON_FINITE = "non-finite policy output"
@@ -132,9 +139,6 @@ class Policy:
     """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
-        from ..models.agent import ManiGaussianAgent
-        from ..models.language import make_language_encoder
-
         self.exp = load_experiment(run_dir / "config.yaml")
         self.device = resolve_device(device)
         self.path = checkpoint_path(run_dir, ckpt, validation_enabled(self.exp))
@@ -187,12 +191,8 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         timing[stage] = timing.get(stage, 0.0) + now - since
         return now
 
-    from mgwarp.kernels.camera import front_camera
     from mgwarp.tasks import TaskEnv, get_task
     from mgwarp.tasks.render import Renderer, extra_camera
-
-    from ..data.dataset import proprioception
-    from ..data.episode import as_stored_depth
 
     exp = policy.exp
     size = exp.data.image_size
@@ -293,8 +293,6 @@ def _mark_target(rgb: np.ndarray, xyz: np.ndarray, V: np.ndarray, K: np.ndarray)
 
 def _write_gif(path: Path, frames: list[np.ndarray]) -> Path:
     from PIL import Image
-
-    from ..io import atomic_path
 
     with atomic_path(path) as tmp:
         ims = [Image.fromarray(f).resize((256, 256), Image.NEAREST) for f in frames]
@@ -415,8 +413,6 @@ def evaluate(
 
     check_worlds(batch_worlds)
     out_dir = run_dir / "eval" / (ckpt if split == "test" else f"{ckpt}-{split}")
-    from ..io import check_writable
-
     check_writable(out_dir, "RUN")  # before any episode is run
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
@@ -436,8 +432,6 @@ def evaluate(
         # each worker loads its own copy of the policy on the policy's device (on a GPU: N copies on the one card; physics,
         # which dominates an episode's time, runs on the workers' CPU cores)
         jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None, str(policy.device)) for c in chunks if c]
-        from ..procs import worker_pool
-
         with worker_pool(len(jobs)) as pool:
             for part in pool.imap_unordered(_worker, jobs):
                 records.extend(part)
@@ -453,3 +447,9 @@ def evaluate(
     atomic_write_text(out_dir / "success.md", tables.to_markdown(rows, cols))
     atomic_write_text(out_dir / "success.csv", tables.to_csv(rows, cols))
     return summary, out_dir
+
+
+__all__ = [
+    "CATEGORY_OF", "EpisodeSpec", "evaluate", "execute_step", "NON_FINITE", "NonFinitePolicyOutput", "Policy",
+    "run_batched", "run_episode", "SPLITS", "stored_episodes", "stored_test_episodes",
+]

@@ -11,7 +11,7 @@ import json
 import math
 from collections import defaultdict
 
-from ..config import PAPER_TASKS
+from mgwarp.config import PAPER_TASKS
 
 # Supplementary material, following Guhur et al.: tasks grouped by their main challenge.
 CATEGORIES: dict[str, list[str]] = {
@@ -150,3 +150,9 @@ def summary_rows(summary: dict) -> tuple[list[dict], list[str]]:
 
 def to_json(obj) -> str:
     return json.dumps(obj, indent=2, sort_keys=False) + "\n"
+
+
+__all__ = [
+    "ablation_variants", "average", "by_category", "CATEGORIES", "cell", "mean_std", "success_by_task", "summarize",
+    "summary_rows", "table2", "to_csv", "to_json", "to_markdown", "variant_name",
+]

@@ -24,6 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mgwarp.config import load_experiment
+from mgwarp.data.episode import read_episode
+from mgwarp.geometry import quat_to_matrix
+from mgwarp.io import atomic_path
+
+# Newton (mgwarp.tasks), torch and the models are imported in the functions that need them: a replay page needs no torch,
+# and building the page's arrays should not wait for Newton where a recorded episode has its poses.
+
 REPLAY_TOLERANCE_M = 1e-4  # a re-run expert must reproduce the recorded gripper positions this closely
 
 
@@ -144,7 +152,6 @@ def _rig_cameras(image_size: int, views: int) -> list[Camera]:
 
 
 def load_demo(path: str | Path) -> Replay:
-    from ..data.episode import read_episode
 
     path = Path(path)
     if not path.is_file():
@@ -216,7 +223,6 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     size, views = 128, 0
     cfg = eval_dir.parent.parent / "config.yaml"
     if cfg.is_file():
-        from ..config import load_experiment
 
         exp = load_experiment(cfg)
         size, views = exp.data.image_size, exp.data.supervision_views
@@ -311,13 +317,9 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     s = g.scales[0].detach().float().cpu().numpy().astype(np.float64)
     op = g.opacities[0].detach().float().cpu().numpy().astype(np.float64)
     rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + 0.5, 0.0, 1.0)
-    keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3)
-    w, x, y, z = q.T
-    R = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3) & (np.linalg.norm(q, axis=1) > 0.5)  # a rotation
+    R = np.tile(np.eye(3), (len(q), 1, 1))
+    R[keep] = quat_to_matrix(q[keep][:, [1, 2, 3, 0]])  # w, x, y, z -> x, y, z, w
     M = R * s[:, None, :]
     cov = M @ np.swapaxes(M, -1, -2)
     sem = None
@@ -334,8 +336,6 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.render.keyframe_transitions`)."""
     import torch
 
-    from mgwarp.config import load_experiment
-    from mgwarp.data.episode import read_episode
     from mgwarp.kernels import invert_rigid, lift_points
     from mgwarp.models.actions import predicted_action
     from mgwarp.models.agent import Branches
@@ -409,7 +409,6 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
         raise ValueError("--export: USD export needs usd-core (pip install usd-core)") from None
     from newton.viewer import ViewerUSD
 
-    from ..io import atomic_path
 
     path = Path(path)
     if path.suffix not in (".usd", ".usda", ".usdc", ".usdz"):
@@ -436,3 +435,9 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
         else:
             stage_path.replace(tmp)
     return path
+
+
+__all__ = [
+    "Box", "Camera", "eval_records", "export_usd", "gaussian_set", "GaussianScene", "GaussianSet", "load_demo",
+    "load_eval_episode", "load_gaussians", "render_frame", "Replay", "REPLAY_TOLERANCE_M", "scene_boxes", "xyzw_to_wxyz",
+]

@@ -423,3 +423,8 @@ def wait_for_canvas(driver, timeout: float = 60.0) -> None:
     from selenium.webdriver.support.ui import WebDriverWait
 
     WebDriverWait(driver, timeout).until(EC.presence_of_element_located((By.TAG_NAME, "canvas")))
+
+
+__all__ = [
+    "chrome", "GaussiansPage", "HOST", "png", "ReplayPage", "screenshot", "SPEEDS", "wait_for_canvas",
+]

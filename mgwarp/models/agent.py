@@ -19,6 +19,7 @@ from torch import nn
 
 from mgwarp.config import Experiment
 from mgwarp.models.actions import rotation_bins
+import mgwarp.render as splat  # through the module: tests count its rasterize calls
 from mgwarp.timing import NO_TIMER
 
 from .encoder import UNet3D
@@ -68,14 +69,13 @@ class ManiGaussianAgent(nn.Module):
 
     def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
         """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
-        from mgwarp.render import rasterize
 
         r = self.exp.render
         size = self.exp.data.image_size
         B, C = viewmats.shape[:2]
         bg = torch.tensor(r.background, dtype=torch.float32, device=viewmats.device).expand(B, C, 3)
         feats = F.normalize(g.semantic.float(), dim=-1, eps=1e-8) if semantic else None  # per-Gaussian unit features
-        return rasterize(
+        return splat.rasterize(
             g.means.float(), g.quats.float(), g.scales.float(), g.opacities.float(), sh=g.sh.float(), features=feats,
             viewmats=viewmats.float(), Ks=Ks.float(), width=size, height=size, near=r.near, far=r.far, background=bg,
         )
@@ -121,3 +121,8 @@ class ManiGaussianAgent(nn.Module):
                 with timer("render"):
                     out["future_render"] = self.render(fut, *future_views, False)
         return out
+
+
+__all__ = [
+    "Branches", "ManiGaussianAgent", "PROPRIO_DIM",
+]

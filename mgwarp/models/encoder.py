@@ -60,3 +60,8 @@ class UNet3D(nn.Module):
             skip = skips.pop()
             x = u(x, skip.shape[2:]) + skip
         return self.out(x)
+
+
+__all__ = [
+    "SLOPE", "UNet3D",
+]

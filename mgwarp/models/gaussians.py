@@ -165,3 +165,9 @@ class DeformationPredictor(nn.Module):
             sh=g.sh,
             semantic=g.semantic,
         )
+
+
+__all__ = [
+    "DeformationPredictor", "GaussianRegressor", "Gaussians", "LATENT_BLOCKS", "normalize_to_bounds", "PE_FREQUENCIES",
+    "positional_encoding", "ResidualTrunk", "sample_volume",
+]

@@ -98,3 +98,8 @@ def make_language_encoder(name: str, tokens: int) -> HFTextEncoder:
     if name.startswith("hf:"):
         return HFTextEncoder(name[3:], tokens)
     raise ValueError(f"model.language_encoder: expected 'all-minilm-l6-v2' or 'hf:<directory of a saved text model>', got {name!r}")
+
+
+__all__ = [
+    "HFTextEncoder", "make_language_encoder",
+]

@@ -239,3 +239,9 @@ class PerceiverIOPolicy(nn.Module):
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
         return {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+
+
+__all__ = [
+    "Attention", "CROSS_HEADS", "DIM_HEAD", "FF_MULT", "GEGLUFeedForward", "patchify_tokens", "PerceiverIOPolicy",
+    "pool_features", "SLOPE", "spatial_softmax_3d", "TEMPERATURE", "upsample_conv", "UpsampleConv",
+]

@@ -233,3 +233,9 @@ class TeacherCache:
                 while len(self._cache) > self.max_entries:
                     self._cache.popitem(last=False)
         return torch.stack([self._cache[k] for k in keys]).float().to(images.device)
+
+
+__all__ = [
+    "default_mobilenet_weights", "HFVisionTeacher", "IMAGENET_MEAN", "IMAGENET_STD", "load_mobilenet_v2", "make_teacher",
+    "MobileNetTeacher", "MobileNetV2", "pca_reduce", "TeacherCache", "top_eigenvectors",
+]

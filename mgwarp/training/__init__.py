@@ -1,1 +1,4 @@
-"""Losses, optimiser, schedule, checkpoints and the training loop."""
+"""Losses, optimiser, schedule, augmentation, validation, DDP and the training loop."""
+
+# the package's modules (imported on use: they pull torch, Warp or Newton)
+__all__ = ["augment", "distributed", "losses", "metrics", "optim", "trainer", "validation"]

@@ -159,3 +159,9 @@ def launch(nproc: int, argv: list[str]) -> int:
             return 130 if interrupted and rc != 0 else rc  # torchrun itself exits 1 on SIGINT; say "interrupted" as one process does
         except KeyboardInterrupt:
             interrupted = True
+
+
+__all__ = [
+    "any_across", "barrier", "broadcast_str", "check_gpus", "cleanup", "DistInfo", "from_env", "launch", "mean_across",
+    "setup", "sum_across", "torchrun_command",
+]

@@ -58,3 +58,8 @@ def total_loss(out: dict, labels: dict, targets: dict, weights: dict[str, float]
         total = total + weights["dyna"] * terms["dyna"]
     terms["loss"] = total
     return total, terms
+
+
+__all__ = [
+    "action_loss", "rgb_loss", "semantic_loss", "total_loss",
+]

@@ -99,3 +99,8 @@ class _Factor:
 
 def make_scheduler(opt: torch.optim.Optimizer, cfg: OptimConfig, total_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
     return torch.optim.lr_scheduler.LambdaLR(opt, _Factor(total_steps, cfg.warmup_steps, cfg.schedule))
+
+
+__all__ = [
+    "Lamb", "lr_factor", "make_optimizer", "make_scheduler",
+]

@@ -49,24 +49,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgwarp.checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
 from mgwarp.config import Experiment, validation_enabled
-from mgwarp.device import resolve_device
-from mgwarp.data.store import find_episodes
 from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
+from mgwarp.data.store import find_episodes
+from mgwarp.device import resolve_device
 from mgwarp.kernels import upload
+from mgwarp.models.actions import encode_action
 from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
 from mgwarp.models.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
+from mgwarp.timing import NO_TIMER, StageTimer
+from mgwarp.viz import save_png, tile, upscale
 
-from mgwarp.models.actions import encode_action
-from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from . import distributed
-from mgwarp.checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
+from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from .losses import total_loss
 from .metrics import ACCURACY_TERMS, action_accuracy
 from .optim import make_optimizer, make_scheduler
-from mgwarp.timing import NO_TIMER, StageTimer
 from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
 LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "geo", "sem", "dyna", *ACCURACY_TERMS]
@@ -314,7 +315,6 @@ class Trainer:
 
         The model runs in eval mode (BatchNorm's running statistics untouched; under DDP, SyncBatchNorm does not wait for the
         other ranks), then goes back to its mode."""
-        from mgwarp.viz import save_png, tile, upscale  # PIL: only when a preview is written
 
         inputs, targets, out = self._last
         has = targets["has_next"].nonzero()

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment, validation_enabled
+from mgwarp.config import Experiment
 from mgwarp.data.store import find_episodes
 from mgwarp.data.dataset import DemoDataset, collate
 from mgwarp.models.agent import Branches
@@ -68,7 +68,7 @@ class Validator:
     @torch.no_grad()
     def run(self, model: torch.nn.Module, weights: dict) -> dict:
         """One pass over every validation sample. Returns {metric: float} plus ``per_task`` {task: acc_action}."""
-        from .trainer import prepare_batch
+        from .trainer import prepare_batch  # the trainer imports this module: a top-level import would be circular
 
         exp = self.exp
         # The teacher cache is keyed by the training dataset's episodes: L_sem is not evaluated here (PSNR is RGB).
