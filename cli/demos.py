@@ -24,7 +24,7 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
         raise ValueError(f"--tasks: expected comma-separated task names or 'all', got {text!r}")
     for n in names:
         if n not in available:
-            raise ValueError(f"--tasks: unknown or not yet built task {n!r}; built: {', '.join(available)}")
+            raise ValueError(f"--tasks: unknown task {n!r}; expected names from: {', '.join(available)}")
     return names
 
 
@@ -52,13 +52,7 @@ def generate_demos(
 
     exp = load_experiment(config) if config is not None else load_experiment(None)
     d = exp.data
-    available = list_tasks()
-    if tasks is None:
-        task_names = [t for t in exp.tasks if t in available]
-        if not task_names:
-            raise ValueError(f"--tasks: the experiment's tasks {exp.tasks} include none built so far ({', '.join(available)})")
-    else:
-        task_names = _parse_tasks(tasks, available)
+    task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
     from mgwarp.config import train_split_episodes
 
     n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)  # + validation demos

@@ -6,8 +6,8 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-Built so far: open_drawer, slide_block, push_buttons, stack_blocks (issue #4); close_jar, turn_tap, meat_off_grill, put_in_drawer, sweep_to_dustpan, drag_stick
-(issue #5): the paper's ten tasks, 166 variations.
+The paper's ten tasks (166 variations; docs/tasks.md). A new task: a module here with a :class:`Task` subclass, registered
+in ``_load`` below, and its name in :data:`mgwarp.config.PAPER_TASKS` (the experiment's task list).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def list_tasks() -> list[str]:
 def get_task(name: str) -> Task:
     _load()
     if name not in _REGISTRY:
-        raise ValueError(f"task: expected one of {list(_REGISTRY)} (built so far), got {name!r}")
+        raise ValueError(f"task: expected one of {list(_REGISTRY)}, got {name!r}")
     return _REGISTRY[name]()
 
 

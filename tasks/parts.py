@@ -1,4 +1,4 @@
-"""Compound bodies built from boxes (jar, lid, broom, meat, tap handles) for the issue #5 tasks.
+"""Compound bodies built from boxes (jar, lid, broom, meat, tap handles) for the tasks that handle them.
 
 Only boxes, as everywhere in the scene, so the motion layer's collision checks see exactly what physics sees.
 """

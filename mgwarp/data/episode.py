@@ -102,7 +102,6 @@ def depth_to_mm(depth: np.ndarray) -> np.ndarray:
     mm = np.multiply(d, DEPTH_SCALE, dtype=np.float64)  # float32 input widens exactly: same as converting first
     np.rint(mm, out=mm)
     mm[~valid] = 0.0
-    # (half of a demo's write time went to nan_to_num, where and the float64 copies of the old form)
     return mm.astype(np.uint16)
 
 

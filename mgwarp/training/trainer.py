@@ -1,8 +1,9 @@
 """The training loop behind ``mg train``: data -> lifting/augmentation/voxelization -> agent -> losses -> LAMB step.
 
-Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s; the front depth lifted to world points (Warp),
-an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])`` applied to the points, the action and the
-supervision cameras; voxelization (Warp); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
+Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s; every input camera's depth lifted to
+world points (Warp) and an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])`` applied to the points,
+the action and the supervision cameras; the points fused and voxelized (Warp; both through
+:func:`mgwarp.models.observation.policy_inputs`, the pipeline eval and ``mg render`` use too); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
 predictor stay off for the first ``train.dyna_warmup`` steps); the loss; backward; the optimizer and schedule step.
 
 Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps of the losses and of the heads'
