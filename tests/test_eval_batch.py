@@ -42,10 +42,10 @@ class Replay:
         self.seen: dict[tuple[str, int], np.ndarray] = {}
         steps = {round(time_feature(k, MAX_STEPS), 5): k for k in range(MAX_STEPS)}
 
-        def act(policy, rgb, depth, K, viewmat, proprio, instruction):
-            real(policy, rgb, depth, K, viewmat, proprio, instruction)
+        def act(policy, frames, proprio, instruction):
+            real(policy, frames, proprio, instruction)
             step = steps[round(float(proprio[3]), 5)]
-            self.seen[(instruction, step)] = np.asarray(rgb)[0].copy()
+            self.seen[(instruction, step)] = np.asarray(frames["front"]["rgb"])[0].copy()
             actions = experts[instruction]
             return actions[min(step, len(actions) - 1)].astype(np.float64)
 
