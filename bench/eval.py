@@ -55,7 +55,7 @@ def main():
     write_fixture_demos(tmp / "data", base.tasks, episodes=1, image_size=base.data.image_size, views=base.data.supervision_views)
     exp = load_experiment(a.config, a.overrides + [
         f"data.root={tmp / 'data'}", f"run_root={tmp / 'runs'}", "data.train_episodes=1", f"train.steps={a.train_steps}",
-        f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"data.test_episodes={a.episodes}", "train.workers=0",
+        f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"eval.episodes={a.episodes}", "train.workers=0",
         "data.val_episodes=0",
     ])
     run = create_run_dir(exp, ["bench/eval.py"])
@@ -114,12 +114,14 @@ class ExpertReplay:
     def __init__(self, policy, exp, max_steps: int):
         import threading
 
-        from mgwarp.data.dataset import find_episodes, time_feature
+        from mgwarp.data.store import find_episodes
+
+        from mgwarp.data.dataset import time_feature
         from mgwarp.data.episode import read_episode
         from mgwarp.evaluation import evaluate as ev
 
         self.policy, self.exp, self.cameras, self.device = policy, policy.exp, policy.cameras, policy.device
-        files = find_episodes(exp.data.root, "test", exp.tasks, exp.data.test_episodes)
+        files = find_episodes(exp.data.root, "test", exp.tasks, exp.eval.episodes)
         self.actions = {(t, i): read_episode(p, images=False).actions for t, ps in files.items() for i, p in enumerate(ps)}
         self.steps = {round(time_feature(k, max_steps), 5): k for k in range(max_steps)}
         self.current = threading.local()
@@ -131,8 +133,8 @@ class ExpertReplay:
 
         ev.run_episode = run_episode  # run_batched and measure() call it through the module
 
-    def act(self, rgb, depth, K, viewmat, proprio, instruction):
-        self.policy.act(rgb, depth, K, viewmat, proprio, instruction)
+    def act(self, frames, proprio, instruction):
+        self.policy.act(frames, proprio, instruction)
         spec = self.current.spec
         actions = self.actions[(spec.task, spec.index)]
         return actions[min(self.steps[round(float(proprio[3]), 5)], len(actions) - 1)].astype("float64")

@@ -24,7 +24,7 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
         raise ValueError(f"--tasks: expected comma-separated task names or 'all', got {text!r}")
     for n in names:
         if n not in available:
-            raise ValueError(f"--tasks: unknown or not yet built task {n!r}; built: {', '.join(available)}")
+            raise ValueError(f"--tasks: unknown task {n!r}; expected names from: {', '.join(available)}")
     return names
 
 
@@ -32,7 +32,7 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
 def generate_demos(
     config: Path = typer.Option(None, "--config", help="Experiment YAML; its data and tasks sections give the defaults below."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated task names, or 'all'."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: data.test_episodes for test; for train "
+    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test; for train "
                                  "data.train_episodes + data.val_episodes, the validation demos mg train holds out)."),
     split: str = typer.Option("train", "--split", help="train or test."),
     out: Path = typer.Option(None, "--out", help="Dataset root directory."),
@@ -52,16 +52,10 @@ def generate_demos(
 
     exp = load_experiment(config) if config is not None else load_experiment(None)
     d = exp.data
-    available = list_tasks()
-    if tasks is None:
-        task_names = [t for t in exp.tasks if t in available]
-        if not task_names:
-            raise ValueError(f"--tasks: the experiment's tasks {exp.tasks} include none built so far ({', '.join(available)})")
-    else:
-        task_names = _parse_tasks(tasks, available)
+    task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
     from mgwarp.config import train_split_episodes
 
-    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else d.test_episodes)  # + validation demos
+    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)  # + validation demos
     root = Path(out) if out is not None else Path(d.root)
     base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
     nw = workers if workers is not None else d.workers  # generate() validates these before any work
@@ -74,7 +68,8 @@ def generate_demos(
             if c not in cams:
                 cams.append(c)
     from mgwarp.io import check_writable
-    from mgwarp.tasks.demos import generate, missing_episodes, verify_split
+    from mgwarp.data.store import missing_episodes, verify_split
+    from mgwarp.tasks.demos import generate
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
@@ -92,7 +87,8 @@ def generate_demos(
         tid = bar.add_task("episodes", total=todo)
         reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
                            progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
-                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True))
+                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True),
+                           bounds=d.bounds)
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")
@@ -134,7 +130,7 @@ def check_demos(
                               "index.json does not list; slower)."),
 ) -> None:
     """Exit 0 when every episode is complete and matches index.json, 1 when some are not (each listed on one line)."""
-    from mgwarp.tasks.demos import check_demos as check
+    from mgwarp.data.store import check_demos as check
 
     if not Path(root).is_dir():
         raise FileNotFoundError(f"dataset root not found: {root}")

@@ -27,7 +27,7 @@ def ensure_demos(exp, config: str) -> None:
     ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2). Every stored
     file is checked first (sizes, checksums, values; cached by mtime): a corrupt one is refused, naming it and the command
     that rebuilds it."""
-    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.store import find_episodes
     from mgwarp.tasks.demos import ensure_demos as make_missing
 
     rebuild = f"mg generate-demos --config {config} --out {exp.data.root} --split train"
@@ -65,7 +65,7 @@ def train(
     if gpus is not None and info.enabled and gpus != info.world_size:
         raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
 
-    from mgwarp.training.checkpoint import checkpoint_candidates
+    from mgwarp.checkpoint import checkpoint_candidates
 
     if resume is not None:
         run = open_run_dir(resume)

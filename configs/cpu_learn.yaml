@@ -10,7 +10,6 @@ data:
   root: data/cpu_learn
   train_episodes: 7          # 126 samples; 20 demos (run C) did not raise test success in the same 30 minutes (docs/results.md)
   val_episodes: 1            # episode_0007: validation only (keyframe walk from frame 0), picks the `best` checkpoint
-  test_episodes: 10
   image_size: 64
   supervision_views: 4
 model:

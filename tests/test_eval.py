@@ -15,7 +15,7 @@ from mgwarp.runs import create_run_dir
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.test_episodes=1",
+    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
     "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
     "eval.episodes=1", "eval.max_steps=2",
 ]
@@ -75,7 +75,8 @@ def test_eval_cli_and_errors(trained_run):
 def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatch):
     """--max-steps N caps the episode; the proprioception's time channel stays scaled by the run's eval.max_steps (2 here),
     the horizon training used. The policy is replaced by the stored expert (a planning-safe action per step)."""
-    from mgwarp.data.dataset import find_episodes, time_feature
+    from mgwarp.data.store import find_episodes
+    from mgwarp.data.dataset import time_feature
     from mgwarp.data.episode import read_episode
     from mgwarp.evaluation.evaluate import Policy, run_episode, stored_test_episodes
 
@@ -85,7 +86,7 @@ def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatc
     expert = read_episode(find_episodes(policy.exp.data.root, "test", ["open_drawer"], 1)["open_drawer"][0], images=False).actions
     seen = []
 
-    def act(self, rgb, depth, K, viewmat, proprio, instruction):
+    def act(self, frames, proprio, instruction):
         seen.append(float(proprio[3]))
         return expert[min(len(seen) - 1, len(expert) - 1)].astype(np.float64)
 

@@ -24,7 +24,7 @@ from tiny import TINY_MODEL
 TASK = "slide_block"  # short experts (test_batch.py uses them too)
 MAX_STEPS = 5
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.test_episodes=2", "data.batch_worlds=2",
+    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.batch_worlds=2",
     "train.workers=0", "train.batch_size=2", "train.steps=1", "train.checkpoint_every=1", f"tasks=[{TASK}]",
     "eval.episodes=2", f"eval.max_steps={MAX_STEPS}", "device=cpu",
 ]
@@ -42,10 +42,10 @@ class Replay:
         self.seen: dict[tuple[str, int], np.ndarray] = {}
         steps = {round(time_feature(k, MAX_STEPS), 5): k for k in range(MAX_STEPS)}
 
-        def act(policy, rgb, depth, K, viewmat, proprio, instruction):
-            real(policy, rgb, depth, K, viewmat, proprio, instruction)
+        def act(policy, frames, proprio, instruction):
+            real(policy, frames, proprio, instruction)
             step = steps[round(float(proprio[3]), 5)]
-            self.seen[(instruction, step)] = np.asarray(rgb)[0].copy()
+            self.seen[(instruction, step)] = np.asarray(frames["front"]["rgb"])[0].copy()
             actions = experts[instruction]
             return actions[min(step, len(actions) - 1)].astype(np.float64)
 
@@ -63,7 +63,7 @@ def trained(tmp_path_factory):
     run = create_run_dir(exp, ["test"])
     assert Trainer(exp, run).run()["status"] == "finished"
     specs = stored_test_episodes(exp, [TASK], 2)  # the test split, built as batched worlds (data.batch_worlds=2)
-    from mgwarp.data.dataset import find_episodes
+    from mgwarp.data.store import find_episodes
     from mgwarp.data.episode import read_episode
 
     eps = [read_episode(p, images=False) for p in find_episodes(exp.data.root, "test", [TASK], 2)[TASK]]

@@ -25,10 +25,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import Experiment, load_experiment, validation_enabled
-from ..data.dataset import camera_order
-from ..io import atomic_write_text
+from mgwarp.checkpoint import checkpoint_path, load_checkpoint
+from mgwarp.config import Experiment, load_experiment, validation_enabled
+from mgwarp.data.dataset import camera_order, proprioception
+from mgwarp.data.episode import EpisodeFile, as_stored_depth
+from mgwarp.data.store import find_episodes, split_base_seed
+from mgwarp.device import resolve_device, warp_device
+from mgwarp.io import atomic_path, atomic_write_text, check_writable
+from mgwarp.kernels.camera import front_camera
+from mgwarp.models.actions import predicted_action
+from mgwarp.models.agent import ManiGaussianAgent
+from mgwarp.models.language import make_language_encoder
+from mgwarp.models.observation import live_frames, policy_inputs
+from mgwarp.procs import worker_pool
+
 from . import tables
+
+# mgwarp.tasks (Newton, MuJoCo) is imported in the functions that step physics: loading a policy or reading tables needs none.
 
 CATEGORY_OF = {t: c for c, ts in tables.CATEGORIES.items() for t in ts}
 NON_FINITE = "non-finite policy output"
@@ -69,11 +82,7 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
     When the test split is missing or short, it is produced first through the demo generation code (as
     ``mg generate-demos --split test`` would), so ``mg eval`` runs on a fresh checkout.
     """
-    import h5py
-
-    from ..data.dataset import find_episodes
-
-    from mgwarp.tasks.demos import ensure_demos, split_base_seed
+    from mgwarp.tasks.demos import ensure_demos  # Newton: imported when episodes are needed
 
     stored = split_base_seed(Path(exp.data.root), "test")
     if stored is not None and stored != exp.eval.seed:
@@ -87,8 +96,8 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
     specs = []
     for t in tasks:
         for i, p in enumerate(files[t]):
-            with h5py.File(p, "r") as f:
-                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+            with EpisodeFile(p) as f:
+                specs.append(EpisodeSpec(t, i, f.variation, f.seed))
     return specs
 
 
@@ -101,10 +110,6 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     training demos' own (variation, seed), episodes 0 .. data.train_episodes-1 of the train split (can the policy do what it
     was shown?); ``val`` the held-out validation demos', the next data.val_episodes. ``episodes`` caps the count per task
     (None: all of that split's). The train and val demos must exist (the run trained on them)."""
-    import h5py
-
-    from ..data.dataset import find_episodes
-
     if split not in SPLITS:
         raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
     if split == "test":
@@ -118,8 +123,8 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     specs = []
     for t in tasks:
         for i, p in enumerate(files[t][lo:hi], start=lo):
-            with h5py.File(p, "r") as f:
-                specs.append(EpisodeSpec(t, i, int(f.attrs["variation"]), int(f.attrs["seed"])))
+            with EpisodeFile(p) as f:
+                specs.append(EpisodeSpec(t, i, f.variation, f.seed))
     return specs
 
 
@@ -130,15 +135,10 @@ class Policy:
     """A trained agent on one device: RGB-D of its input cameras + proprio + instruction -> RLBench action [9].
 
     ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.data.dataset.camera_order`); :meth:`act`
-    takes one image per camera, stacked in that order, and fuses their points into the voxel grid as training does.
+    takes one frame of them and builds the inputs as training does (:func:`mgwarp.models.observation.policy_inputs`).
     """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
-        from ..models.agent import ManiGaussianAgent
-        from ..models.language import make_language_encoder
-        from ..training.checkpoint import load_checkpoint
-        from ..training.trainer import resolve_device
-
         self.exp = load_experiment(run_dir / "config.yaml")
         self.device = resolve_device(device)
         self.path = checkpoint_path(run_dir, ckpt, validation_enabled(self.exp))
@@ -149,60 +149,27 @@ class Policy:
         self.cameras = camera_order(self.exp.data.input_cameras)
         self._lang: dict[str, torch.Tensor] = {}
 
-    @torch.no_grad()
-    def act(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, viewmat: np.ndarray, proprio: np.ndarray, instruction: str) -> np.ndarray:
-        """``rgb`` [C,H,W,3] uint8, ``depth`` [C,H,W] metres, ``K`` [C,3,3], ``viewmat`` [C,4,4] for the C = len(cameras) input
-        cameras in :attr:`cameras` order; a one-camera policy also takes the unstacked [H,W,3], [H,W], [3,3], [4,4]."""
-        from ..kernels import invert_rigid, lift_points
-        from ..kernels.voxelize import voxelize
-        from ..training.actions import decode_action
-
-        exp, dev = self.exp, self.device
+    def lang(self, instruction: str) -> torch.Tensor:
+        """The instruction's language embedding [1, L, E] on the policy's device (cached per instruction)."""
         if instruction not in self._lang:
-            self._lang[instruction] = self.language.encode([instruction]).to(dev)
-        rgb, depth = np.asarray(rgb), np.asarray(depth)
-        K, viewmat = np.asarray(K).reshape(-1, 3, 3), np.asarray(viewmat).reshape(-1, 4, 4)
-        if depth.ndim == 2:
-            rgb, depth = rgb[None], depth[None]
-        C = len(self.cameras)
-        if not (len(rgb) == len(depth) == len(K) == len(viewmat) == C):
-            raise ValueError(f"act: expected one image, K and viewmat per input camera {self.cameras}, got {len(rgb)} images, "
-                             f"{len(depth)} depths, {len(K)} K, {len(viewmat)} viewmats")
-        d = torch.as_tensor(depth, dtype=torch.float32, device=dev)
-        c = torch.as_tensor(rgb, dtype=torch.float32, device=dev) / 127.5 - 1.0  # as in training
-        c2w = torch.as_tensor(np.stack([invert_rigid(v) for v in viewmat]), dtype=torch.float32, device=dev)
-        lifted = lift_points(d, torch.as_tensor(np.asarray(K), dtype=torch.float32), c2w, rgb=c)  # host K: no sync
-        # every camera's points into one cloud (front first, as training concatenates them)
-        pts, cols, val = (x.reshape(1, -1, *x.shape[2:]) for x in (lifted.points, lifted.colors, lifted.valid))
-        vox = voxelize(pts, cols, exp.data.bounds, exp.model.voxel_size, valid=val)
-        out = self.model({"voxels": vox, "proprio": torch.as_tensor(proprio, device=dev)[None], "lang": self._lang[instruction]})
+            self._lang[instruction] = self.language.encode([instruction]).to(self.device)
+        return self._lang[instruction]
+
+    def inputs(self, frames: dict, proprio: np.ndarray, instruction: str) -> dict:
+        """One frame of the input cameras (:mod:`mgwarp.models.observation`) + proprio [4] + instruction -> the agent's inputs."""
+        exp = self.exp
+        return policy_inputs(frames, np.asarray(proprio, np.float32)[None], self.lang(instruction), self.cameras, exp.data.bounds,
+                             exp.model.voxel_size, self.device)
+
+    @torch.no_grad()
+    def act(self, frames: dict, proprio: np.ndarray, instruction: str) -> np.ndarray:
+        """One frame of the input cameras (:func:`~mgwarp.models.observation.live_frames`,
+        :func:`~mgwarp.models.observation.episode_frames`) + proprio [4] + instruction -> RLBench action [9]."""
+        out = self.model(self.inputs(frames, proprio, instruction))
         bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
         if bad:
             raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
-        rot_grip = torch.cat([out["rot"][0].reshape(-1), out["grip"][0]])
-        offset = out["trans_offset"][0] if "trans_offset" in out else None
-        return decode_action(out["trans"][0], rot_grip, out["collide"][0], exp.data.bounds, exp.model.rotation_resolution, offset)
-
-
-def checkpoint_path(run_dir: Path, ckpt: str, validated: bool = True) -> Path:
-    """``last``, ``best`` (the best validation pass's, :mod:`mgwarp.training.validation`; the last for a run trained without
-    validation, ``validated`` False) or a step number -> that checkpoint file."""
-    d = Path(run_dir) / "checkpoints"
-    if ckpt == "last" or (ckpt == "best" and not validated):
-        p = d / "last.safetensors"
-    elif ckpt == "best":
-        p = d / "best.safetensors"
-        if not p.is_file() and (d / "last.safetensors").is_file():
-            raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
-                                    f"steps and at the end; use --ckpt last)")
-    elif ckpt.isdigit():
-        p = d / f"step_{int(ckpt):07d}.safetensors"
-    else:
-        raise ValueError(f"--ckpt: expected last, best or a step number, got {ckpt!r}")
-    if not p.is_file():
-        have = sorted(x.name for x in d.glob("*.safetensors")) if d.is_dir() else []
-        raise FileNotFoundError(f"checkpoint not found: {p} (available: {', '.join(have) or 'none'})")
-    return p
+        return predicted_action(out, self.exp.data.bounds, self.exp.model.rotation_resolution)
 
 
 # ------------------------------------------------------------------------------------------------ one episode
@@ -224,17 +191,13 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         timing[stage] = timing.get(stage, 0.0) + now - since
         return now
 
-    from mgwarp.kernels.camera import front_camera
     from mgwarp.tasks import TaskEnv, get_task
     from mgwarp.tasks.render import Renderer, extra_camera
-
-    from ..data.dataset import proprioception
-    from ..data.episode import as_stored_depth
 
     exp = policy.exp
     size = exp.data.image_size
     t0 = time.perf_counter()
-    env = TaskEnv(get_task(spec.task), record=False, sim_factory=sim_factory)
+    env = TaskEnv(get_task(spec.task), record=False, sim_factory=sim_factory, bounds=tuple(exp.data.bounds))
     env.reset(spec.variation, spec.seed)
     with lock:
         renderer = Renderer(env.sim.model, size)
@@ -258,16 +221,16 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
             t = tick("wait", t)
             state = scene_state()
             rgb, depth = renderer.render(state, V, K)
-            obs = [(rgb[0], as_stored_depth(depth[0]), K, V)]
+            obs = {"front": (rgb[0], as_stored_depth(depth[0]), K, V)}
             for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
                 Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
                 rc, dc = renderer.render(state, Vc, Kc)
-                obs.append((rc[0], as_stored_depth(dc[0]), Kc, Vc))
+                obs[cam] = (rc[0], as_stored_depth(dc[0]), Kc, Vc)
             t = tick("observe", t)
             # the time channel is scaled by the training horizon (the run's eval.max_steps), whatever cap this eval uses
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, exp.eval.max_steps)
             try:
-                action = policy.act(*(np.stack(x) for x in zip(*obs)), proprio, env.instruction)
+                action = policy.act(live_frames(obs), proprio, env.instruction)
             except NonFinitePolicyOutput as e:
                 _warn_non_finite(f"{spec.task} episode {spec.index}, step {step}: {e}")
                 success, reason = False, NON_FINITE
@@ -331,8 +294,6 @@ def _mark_target(rgb: np.ndarray, xyz: np.ndarray, V: np.ndarray, K: np.ndarray)
 def _write_gif(path: Path, frames: list[np.ndarray]) -> Path:
     from PIL import Image
 
-    from ..io import atomic_path
-
     with atomic_path(path) as tmp:
         ims = [Image.fromarray(f).resize((256, 256), Image.NEAREST) for f in frames]
         ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:], duration=600, loop=0)
@@ -349,15 +310,6 @@ def _worker(args) -> list[dict]:
     return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
 
 
-def batch_device(device: torch.device) -> str:
-    """The Warp device name of a torch device (batched worlds run where the policy runs)."""
-    if device.type == "cuda":
-        return f"cuda:{device.index if device.index is not None else torch.cuda.current_device()}"
-    if device.type == "cpu":
-        return "cpu"
-    raise ValueError(f"--batch-worlds: batched worlds run on cpu or cuda devices, got the policy's device {device}")
-
-
 def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds: int, video_dir: Path | None = None,
                 progress=None, timing: dict | None = None, graph: bool = True) -> list[dict]:
     """:func:`run_episode` for every spec, in waves of up to ``worlds`` threads whose physics is batched (one BatchSim on
@@ -371,7 +323,7 @@ def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds
     from mgwarp.tasks.batch import BatchSim, check_worlds
 
     check_worlds(worlds, allow_zero=False)
-    batch = BatchSim(batch_device(policy.device), graph=graph)
+    batch = BatchSim(warp_device(policy.device), graph=graph)
     lock = threading.Lock()  # renders and policy calls, one episode thread at a time (see run_episode)
     timings: dict[int, dict] = {}
 
@@ -461,13 +413,11 @@ def evaluate(
 
     check_worlds(batch_worlds)
     out_dir = run_dir / "eval" / (ckpt if split == "test" else f"{ckpt}-{split}")
-    from ..io import check_writable
-
     check_writable(out_dir, "RUN")  # before any episode is run
     video_dir = out_dir / "videos" if video else None
     policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
-        check_device(batch_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
+        check_device(warp_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     specs = stored_episodes(exp, tasks, episodes, split, config=str(run_dir / "config.yaml"))
     records: list[dict] = []
     if batch_worlds:
@@ -482,8 +432,6 @@ def evaluate(
         # each worker loads its own copy of the policy on the policy's device (on a GPU: N copies on the one card; physics,
         # which dominates an episode's time, runs on the workers' CPU cores)
         jobs = [(str(run_dir), ckpt, c, max_steps, str(video_dir) if video_dir else None, str(policy.device)) for c in chunks if c]
-        from ..procs import worker_pool
-
         with worker_pool(len(jobs)) as pool:
             for part in pool.imap_unordered(_worker, jobs):
                 records.extend(part)
@@ -499,3 +447,9 @@ def evaluate(
     atomic_write_text(out_dir / "success.md", tables.to_markdown(rows, cols))
     atomic_write_text(out_dir / "success.csv", tables.to_csv(rows, cols))
     return summary, out_dir
+
+
+__all__ = [
+    "CATEGORY_OF", "EpisodeSpec", "evaluate", "execute_step", "NON_FINITE", "NonFinitePolicyOutput", "Policy",
+    "run_batched", "run_episode", "SPLITS", "stored_episodes", "stored_test_episodes",
+]

@@ -24,6 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mgwarp.config import load_experiment
+from mgwarp.data.episode import read_episode
+from mgwarp.geometry import quat_to_matrix
+from mgwarp.io import atomic_path
+
+# Newton (mgwarp.tasks), torch and the models are imported in the functions that need them: a replay page needs no torch,
+# and building the page's arrays should not wait for Newton where a recorded episode has its poses.
+
 REPLAY_TOLERANCE_M = 1e-4  # a re-run expert must reproduce the recorded gripper positions this closely
 
 
@@ -144,7 +152,6 @@ def _rig_cameras(image_size: int, views: int) -> list[Camera]:
 
 
 def load_demo(path: str | Path) -> Replay:
-    from ..data.episode import read_episode
 
     path = Path(path)
     if not path.is_file():
@@ -216,7 +223,6 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     size, views = 128, 0
     cfg = eval_dir.parent.parent / "config.yaml"
     if cfg.is_file():
-        from ..config import load_experiment
 
         exp = load_experiment(cfg)
         size, views = exp.data.image_size, exp.data.supervision_views
@@ -311,13 +317,9 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     s = g.scales[0].detach().float().cpu().numpy().astype(np.float64)
     op = g.opacities[0].detach().float().cpu().numpy().astype(np.float64)
     rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + 0.5, 0.0, 1.0)
-    keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3)
-    w, x, y, z = q.T
-    R = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3) & (np.linalg.norm(q, axis=1) > 0.5)  # a rotation
+    R = np.tile(np.eye(3), (len(q), 1, 1))
+    R[keep] = quat_to_matrix(q[keep][:, [1, 2, 3, 0]])  # w, x, y, z -> x, y, z, w
     M = R * s[:, None, :]
     cov = M @ np.swapaxes(M, -1, -2)
     sem = None
@@ -334,12 +336,11 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.render.keyframe_transitions`)."""
     import torch
 
-    from ..config import load_experiment
-    from ..data.dataset import proprioception
-    from ..data.episode import read_episode
-    from ..kernels import invert_rigid, lift_points
-    from ..kernels.voxelize import voxelize
-    from ..training.actions import decode_action
+    from mgwarp.kernels import invert_rigid, lift_points
+    from mgwarp.models.actions import predicted_action
+    from mgwarp.models.agent import Branches
+    from mgwarp.models.observation import episode_frames, episode_proprio
+
     from .evaluate import Policy
     from .render import keyframe_transitions
 
@@ -362,20 +363,14 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     front = ep.cameras["front"]
     t = transitions[keyframe]
     obs = t["obs_frame"]
+    viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
+    action = np.asarray(ep.actions[t["keyframe"]], np.float64)
     with torch.no_grad():
-        viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
-        lifted = lift_points(f32(front.depth[obs])[None], f32(front.K)[None], f32(invert_rigid(np.asarray(viewmat, np.float64)))[None],
-                             rgb=f32(front.rgb[obs])[None] / 127.5 - 1.0)
-        vox = voxelize(lifted.points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
-        lang = policy.language.encode([ep.instruction]).to(dev)
-        proprio = proprioception(ep.gripper_open[obs], ep.finger_positions[obs], t["step"], exp.eval.max_steps)
-        volume = model.encoder(vox)
-        pol = model.policy(volume, f32(proprio)[None], lang)
-        predicted = decode_action(pol["trans"][0], torch.cat([pol["rot"][0].reshape(-1), pol["grip"][0]]), pol["collide"][0],
-                                  exp.data.bounds, exp.model.rotation_resolution)
-        action = np.asarray(ep.actions[t["keyframe"]], np.float64)
-        g, latent, pe = model.regressor(volume, lifted.points, lifted.valid, model.bounds)
-        fut = model.deformation(g, latent, pe, f32(action[:8])[None])
+        inputs = policy.inputs(episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps),
+                               ep.instruction)
+        out = model(inputs | {"action": f32(action[:8])[None]}, Branches(future=True))  # Gaussians, deformed; no render
+        predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
+        g, fut = out["gaussians"], out["future_gaussians"]
     # ground truth of the next observation frame: its front and supervision depth as coloured world points
     nxt = t["next_frame"]
     vm_next = front.viewmat[nxt] if front.viewmat.ndim == 3 else front.viewmat
@@ -414,7 +409,6 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
         raise ValueError("--export: USD export needs usd-core (pip install usd-core)") from None
     from newton.viewer import ViewerUSD
 
-    from ..io import atomic_path
 
     path = Path(path)
     if path.suffix not in (".usd", ".usda", ".usdc", ".usdz"):
@@ -441,3 +435,9 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
         else:
             stage_path.replace(tmp)
     return path
+
+
+__all__ = [
+    "Box", "Camera", "eval_records", "export_usd", "gaussian_set", "GaussianScene", "GaussianSet", "load_demo",
+    "load_eval_episode", "load_gaussians", "render_frame", "Replay", "REPLAY_TOLERANCE_M", "scene_boxes", "xyzw_to_wxyz",
+]

@@ -18,8 +18,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from mgwarp.config import Experiment
-from mgwarp.training.actions import rotation_bins
-from mgwarp.training.timing import NO_TIMER
+from mgwarp.models.actions import rotation_bins
+import mgwarp.render as splat  # through the module: tests count its rasterize calls
+from mgwarp.timing import NO_TIMER
 
 from .encoder import UNet3D
 from .gaussians import DeformationPredictor, GaussianRegressor, Gaussians
@@ -37,9 +38,9 @@ class Branches:
     future: bool = False  # deform them with the action and render the next keyframe view (L_dyna)
 
     @classmethod
-    def from_weights(cls, geo: float, sem: float, dyna: float, dyna_active: bool = True) -> "Branches":
-        future = dyna > 0 and dyna_active
-        return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=future)
+    def from_weights(cls, geo: float, sem: float, dyna: float) -> "Branches":
+        """The branches the loss weights need (L_dyna's weight is 0 during the deformation predictor's warm-up)."""
+        return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=dyna > 0)
 
 
 class ManiGaussianAgent(nn.Module):
@@ -69,39 +70,60 @@ class ManiGaussianAgent(nn.Module):
 
     def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
         """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
-        from mgwarp.render import rasterize
 
         r = self.exp.render
         size = self.exp.data.image_size
         B, C = viewmats.shape[:2]
         bg = torch.tensor(r.background, dtype=torch.float32, device=viewmats.device).expand(B, C, 3)
         feats = F.normalize(g.semantic.float(), dim=-1, eps=1e-8) if semantic else None  # per-Gaussian unit features
-        return rasterize(
+        return splat.rasterize(
             g.means.float(), g.quats.float(), g.scales.float(), g.opacities.float(), sh=g.sh.float(), features=feats,
             viewmats=viewmats.float(), Ks=Ks.float(), width=size, height=size, near=r.near, far=r.far, background=bg,
         )
 
     def forward(self, inputs: dict, branches: Branches = Branches(), timer=NO_TIMER) -> dict:
         """inputs: voxels [B,10,D,D,D], proprio [B,4], lang [B,L,E]; with branches also points [B,N,3], valid [B,N],
-        cur_viewmat/cur_K [B,C,4,4]/[B,C,3,3]; for the future branch action [B,8], next_viewmat/next_K.
+        cur_viewmat/cur_K [B,C,4,4]/[B,C,3,3]; for the future branch action [B,8], next_viewmat/next_K (without them the
+        future Gaussians are made but not rendered: ``mg view --gaussians``).
         Returns logits (trans [B,D^3], rot [B,3,bins], grip [B,2], collide [B,2]) and, per branch, gaussians/render/...
         """
         with timer("encoder"):
             volume = self.encoder(inputs["voxels"])
         with timer("decoder"):
             out = dict(self.policy(volume, inputs["proprio"], inputs["lang"]))
-        if not (branches.current or branches.future):
-            return out
-        with timer("regressor"):
-            g, latent, pe = self.regressor(volume, inputs["points"], inputs["valid"], self.bounds)
-        out["gaussians"] = g
-        if branches.current:
-            with timer("render"):
-                out["render"] = self.render(g, inputs["cur_viewmat"], inputs["cur_K"], branches.semantic)
-        if branches.future:
-            with timer("deformation"):
-                fut = self.deformation(g, latent, pe, inputs["action"])
-            out["future_gaussians"] = fut
-            with timer("render"):
-                out["future_render"] = self.render(fut, inputs["next_viewmat"], inputs["next_K"], False)
+        if branches.current or branches.future:
+            out.update(self.world_model(
+                volume, inputs["points"], inputs["valid"],
+                action=inputs["action"] if branches.future else None,
+                views=(inputs["cur_viewmat"], inputs["cur_K"]) if branches.current else None,
+                future_views=(inputs["next_viewmat"], inputs["next_K"]) if branches.future and "next_viewmat" in inputs else None,
+                semantic=branches.semantic, timer=timer,
+            ))
         return out
+
+    def world_model(self, volume: torch.Tensor, points: torch.Tensor, valid: torch.Tensor, action: torch.Tensor | None = None,
+                    views=None, future_views=None, semantic: bool = False, timer=NO_TIMER) -> dict:
+        """The Gaussian world model on a representation volume [B,C,D,D,D] (:attr:`encoder`'s output): the current Gaussians
+        regressed at the front camera's points [B,N,3] (``valid`` [B,N]) -> ``gaussians``; rendered into ``views``
+        (viewmats [B,C,4,4], Ks [B,C,3,3]; with the semantic features when ``semantic``) -> ``render``; deformed with
+        ``action`` [B,8] (xyz, quaternion x, y, z, w, open) -> ``future_gaussians``, rendered into ``future_views`` ->
+        ``future_render``. Training, the trainer's previews, ``mg render`` and ``mg view --gaussians`` all run it."""
+        with timer("regressor"):
+            g, latent, pe = self.regressor(volume, points, valid, self.bounds)
+        out = {"gaussians": g}
+        if views is not None:
+            with timer("render"):
+                out["render"] = self.render(g, *views, semantic)
+        if action is not None:
+            with timer("deformation"):
+                fut = self.deformation(g, latent, pe, action)
+            out["future_gaussians"] = fut
+            if future_views is not None:
+                with timer("render"):
+                    out["future_render"] = self.render(fut, *future_views, False)
+        return out
+
+
+__all__ = [
+    "Branches", "ManiGaussianAgent", "PROPRIO_DIM",
+]

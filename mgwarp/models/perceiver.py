@@ -249,3 +249,9 @@ class PerceiverIOPolicy(nn.Module):
         if self.offset_decoder is not None:
             out["trans_offset"] = self.offset_decoder(final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
         return out
+
+
+__all__ = [
+    "Attention", "CROSS_HEADS", "DIM_HEAD", "FF_MULT", "GEGLUFeedForward", "patchify_tokens", "PerceiverIOPolicy",
+    "pool_features", "SLOPE", "spatial_softmax_3d", "TEMPERATURE", "upsample_conv", "UpsampleConv",
+]

@@ -24,19 +24,14 @@ import numpy as np
 import torch
 
 from mgwarp.config import AugmentConfig
+from mgwarp.geometry import matrix_to_quat, quat_to_matrix, yaw_matrix
 from mgwarp.kernels import upload
-
-from .actions import check_bounds, in_bounds, matrix_to_quat_xyzw, quat_xyzw_to_matrix, yaw_matrix
+from mgwarp.models.actions import check_bounds, in_bounds
 
 
 def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentConfig) -> np.ndarray:
     """A random rigid transform [4, 4] (float64) that keeps ``action_xyz`` inside ``bounds``; identity if none of the tries does."""
-    b = check_bounds(bounds)
-    if cfg.yaw < 0 or cfg.translation < 0 or cfg.yaw_step <= 0 or cfg.tries < 1:
-        raise ValueError(
-            f"train.augment: expected yaw >= 0, translation >= 0, yaw_step > 0, tries >= 1, got yaw={cfg.yaw}, "
-            f"translation={cfg.translation}, yaw_step={cfg.yaw_step}, tries={cfg.tries}"
-        )
+    b = check_bounds(bounds)  # cfg's ranges were checked when the experiment loaded (mgwarp.config.validate)
     centre = 0.5 * (b[:3] + b[3:])
     extent = b[3:] - b[:3]
     steps = int(math.floor(cfg.yaw / cfg.yaw_step + 1e-9))
@@ -63,7 +58,7 @@ def transform_action(action: np.ndarray, T) -> np.ndarray:
     a = np.asarray(action, np.float64).copy()
     T = np.asarray(T, np.float64)
     a[:3] = T[:3, :3] @ a[:3] + T[:3, 3]
-    a[3:7] = matrix_to_quat_xyzw(T[:3, :3] @ quat_xyzw_to_matrix(a[3:7]))
+    a[3:7] = matrix_to_quat(T[:3, :3] @ quat_to_matrix(a[3:7]), positive_w=True)
     return a.astype(np.float32)
 
 
@@ -80,7 +75,7 @@ def transform_viewmat(viewmat, T):
 
 def transform_quats_wxyz(quats: torch.Tensor, T) -> torch.Tensor:
     """Rotate Gaussian orientations [N, 4] (w, x, y, z) by T's rotation (left-multiplied quaternion)."""
-    q = matrix_to_quat_xyzw(np.asarray(T, np.float64)[:3, :3])  # x, y, z, w
+    q = matrix_to_quat(np.asarray(T, np.float64)[:3, :3], positive_w=True)  # x, y, z, w
     r = torch.as_tensor([q[3], q[0], q[1], q[2]], dtype=quats.dtype, device=quats.device)
     w1, x1, y1, z1 = r
     w2, x2, y2, z2 = quats.unbind(-1)

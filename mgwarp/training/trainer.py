@@ -1,8 +1,9 @@
 """The training loop behind ``mg train``: data -> lifting/augmentation/voxelization -> agent -> losses -> LAMB step.
 
-Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s; the front depth lifted to world points (Warp),
-an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])`` applied to the points, the action and the
-supervision cameras; voxelization (Warp); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
+Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s; every input camera's depth lifted to
+world points (Warp) and an SE(3) augmentation per sample from ``numpy.random.default_rng([seed, s, 1])`` applied to the points,
+the action and the supervision cameras; the points fused and voxelized (Warp; both through
+:func:`mgwarp.models.observation.policy_inputs`, the pipeline eval and ``mg render`` use too); the agent's forward with the branches the loss weights ask for (L_dyna and the deformation
 predictor stay off for the first ``train.dyna_warmup`` steps); the loss; backward; the optimizer and schedule step.
 
 Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps of the losses and of the heads'
@@ -49,39 +50,28 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgwarp.checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
 from mgwarp.config import Experiment, validation_enabled
-from mgwarp.data.dataset import DemoDataset, StepSampler, camera_order, find_episodes, make_loader
-from mgwarp.kernels.camera import invert_rigid
+from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
+from mgwarp.data.store import find_episodes
+from mgwarp.device import resolve_device
 from mgwarp.kernels import upload
-from mgwarp.kernels.lifting import lift_points
-from mgwarp.kernels.voxelize import voxelize
+from mgwarp.models.actions import encode_action
 from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
+from mgwarp.models.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
+from mgwarp.timing import NO_TIMER, StageTimer
+from mgwarp.viz import save_png, tile, upscale
 
-from .actions import encode_action
-from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from . import distributed
-from .checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
+from .augment import sample_transform, transform_action, transform_points, transform_viewmat
 from .losses import total_loss
 from .metrics import ACCURACY_TERMS, action_accuracy
 from .optim import make_optimizer, make_scheduler
-from .timing import NO_TIMER, StageTimer
 from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
 LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "offset", "geo", "sem", "dyna", *ACCURACY_TERMS]
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cpu":
-        return torch.device("cpu")
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"device: {name!r} asked for, but torch sees no CUDA device (use device=cpu or auto)")
-        return torch.device(name)
-    raise ValueError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
 
 
 def loss_weights(exp: Experiment, step: int) -> dict[str, float]:
@@ -107,58 +97,34 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
 
-    Every camera of ``data.input_cameras`` is lifted; the voxel grid gets all their points (concatenated per sample, front first,
-    as PerAct fuses its cameras), while ``inputs["points"]``/``inputs["valid"]`` (the Gaussian regressor's, one per pixel) stay
-    the front camera's.
+    The observation becomes the agent's inputs through :func:`mgwarp.models.observation.policy_inputs` (every camera of
+    ``data.input_cameras`` fused into the voxel grid), each sample's points moved by its augmentation transform.
     """
     with timer("prepare"):
         B = len(batch["instruction"])
         dev = torch.device(device)
-        depth = upload(batch["front_depth"], dev)
-        # images cross as uint8 and become float on the device (a quarter of the bytes)
-        rgb = upload(batch["front_rgb"], dev, None).float() / 127.5 - 1.0  # [-1, 1] as ManiGaussian
-        c2w = invert_rigid(upload(batch["front_viewmat"], dev))
-        lifted = lift_points(depth, batch["front_K"], c2w, rgb=rgb)  # host K: checked there, no sync
-        extra = []  # the other input cameras: into the voxel grid only
-        for cam in camera_order(exp.data.input_cameras)[1:]:
-            extra.append(lift_points(
-                upload(batch[f"{cam}_depth"], dev), batch[f"{cam}_K"],
-                invert_rigid(upload(batch[f"{cam}_viewmat"], dev)), rgb=upload(batch[f"{cam}_rgb"], dev, None).float() / 127.5 - 1.0,
-            ))
         aug = exp.train.augment
         augment = augment and aug.enabled
         rng = np.random.default_rng([exp.train.seed, step, 1])
         if augment:
             for a in skip_actions:
                 sample_transform(rng, np.asarray(a)[:3], exp.data.bounds, aug)
-        points, extra_points, actions, cur_vm, next_vm = [], [], [], [], []
+        transforms, actions, cur_vm, next_vm = [], [], [], []
         for b in range(B):
             a = batch["action"][b].numpy()
             T = sample_transform(rng, a[:3], exp.data.bounds, aug) if augment else np.eye(4)
-            points.append(transform_points(lifted.points[b], T))
-            if extra:
-                extra_points.append(torch.cat([transform_points(x.points[b], T) for x in extra]))
+            transforms.append(T)
             actions.append(transform_action(a, T))
             cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
             next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
-        points = torch.stack(points)
-        if extra:
-            fused = torch.cat([points, torch.stack(extra_points)], 1)
-            colors = torch.cat([lifted.colors] + [x.colors for x in extra], 1)
-            valid = torch.cat([lifted.valid] + [x.valid for x in extra], 1)
-            voxels = voxelize(fused, colors, exp.data.bounds, exp.model.voxel_size, valid=valid)
-        else:
-            voxels = voxelize(points, lifted.colors, exp.data.bounds, exp.model.voxel_size, valid=lifted.valid)
+        inputs = policy_inputs(batch_frames(batch, exp.data.input_cameras), batch["proprio"], frozen.language.encode(batch["instruction"]),
+                               exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size, dev,
+                               transform=lambda p, b: transform_points(p, transforms[b]))
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
         labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")}
         act = np.stack(actions)
         f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
-        inputs = {
-            "voxels": voxels,
-            "proprio": upload(batch["proprio"], dev),
-            "lang": upload(frozen.language.encode(batch["instruction"]), dev, None),
-            "points": points,
-            "valid": lifted.valid,
+        inputs |= {
             "cur_viewmat": f32(np.stack(cur_vm))[:, None],
             "cur_K": upload(batch["cur_K"], dev)[:, None],
             "next_viewmat": f32(np.stack(next_vm))[:, None],
@@ -224,10 +190,7 @@ class Trainer:
         self.dist = distributed.from_env()
         if self.dist.enabled:  # under torchrun: join the group; rank r's device is cuda:LOCAL_RANK (or the CPU)
             self.dist, self.device = distributed.setup(device or exp.device)
-        t = exp.train
-        for key, v in [("train.log_every", t.log_every), ("train.checkpoint_every", t.checkpoint_every), ("train.preview_every", t.preview_every)]:
-            if v < 1:
-                raise ValueError(f"{key}: expected >= 1, got {v}")
+        t = exp.train  # its ranges were checked when the experiment loaded (mgwarp.config.validate)
         if t.precision in ("bf16", "tf32") and self.device.type != "cuda":
             raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {self.device}")
         if self.device.type == "cuda":
@@ -235,8 +198,6 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
             # process-wide switch; "fp32" leaves matmuls in full fp32 (convolutions use cuDNN's TF32 default either way)
             torch.backends.cuda.matmul.allow_tf32 = t.precision == "tf32"
-        if t.val_every < 0:
-            raise ValueError(f"train.val_every: expected >= 0 (0: no validation), got {t.val_every}")
         val_episodes = None
         if validation_enabled(exp):  # the train split's next data.val_episodes demos, never in self.dataset
             episodes, val_episodes = split_train_val(exp)
@@ -351,27 +312,26 @@ class Trainer:
     # ------------------------------------------------------------------------------------------------------ previews
     @torch.no_grad()
     def preview(self, step: int) -> Path | None:
-        """GT | current render | predicted future render, one supervision view of the next keyframe, first sample that has one."""
-        from mgwarp.viz import save_png, tile, upscale
+        """GT | current render | predicted future render, one supervision view of the next keyframe, first sample that has one.
+
+        The model runs in eval mode (BatchNorm's running statistics untouched; under DDP, SyncBatchNorm does not wait for the
+        other ranks), then goes back to its mode."""
 
         inputs, targets, out = self._last
-        if self.dist.enabled:
-            self.model.eval()  # rank 0 alone: SyncBatchNorm must not wait for the other ranks (train_step sets train() again)
         has = targets["has_next"].nonzero()
         if len(has) == 0 or "gaussians" not in out:
             return None
         b = int(has[0, 0])
-        g = out["gaussians"]
         sel = lambda x: x[b : b + 1]  # noqa: E731
-        from mgwarp.models.gaussians import Gaussians
-
-        cur = Gaussians(*(sel(getattr(g, k)) for k in ("means", "quats", "scales", "opacities", "sh", "semantic"))).detach()
-        vm, K = inputs["next_viewmat"][b : b + 1], inputs["next_K"][b : b + 1]
-        _, latent, pe = self.model.regressor(self.model.encoder(inputs["voxels"][b : b + 1]), sel(inputs["points"]), sel(inputs["valid"]), self.model.bounds)
-        fut = self.model.deformation(cur, latent, pe, inputs["action"][b : b + 1])
-        r_cur = self.model.render(cur, vm, K, False).rgb[0, 0]
-        r_fut = self.model.render(fut, vm, K, False).rgb[0, 0]
-        imgs = [targets["next_rgb"][b], r_cur, r_fut]
+        view = (sel(inputs["next_viewmat"]), sel(inputs["next_K"]))
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            wm = self.model.world_model(self.model.encoder(sel(inputs["voxels"])), sel(inputs["points"]), sel(inputs["valid"]),
+                                        sel(inputs["action"]), views=view, future_views=view)
+        finally:
+            self.model.train(was_training)
+        imgs = [targets["next_rgb"][b], wm["render"].rgb[0, 0], wm["future_render"].rgb[0, 0]]
         h = max(128, self.exp.data.image_size)
         sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs])
         return save_png(self.run_dir / "previews" / f"step_{step:07d}.png", sheet)
@@ -407,7 +367,7 @@ class Trainer:
         start, total = self.step, t.steps
         main, info = self.dist.is_main, self.dist
         logs = _Logs(self.run_dir, self.step if self.step > 0 else None) if main else None
-        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, exp.data.supervision_views, info.rank, info.world_size)
+        sampler = StepSampler(self.dataset, t.batch_size, exp.train.seed, start, total, info.rank, info.world_size)
         self.sampler = sampler
         loader = make_loader(self.dataset, sampler, t.workers)
         console = self.console or Console(stderr=True)
@@ -520,4 +480,4 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "resolve_device", "step_seed"]
+__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "step_seed"]
