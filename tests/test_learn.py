@@ -30,16 +30,18 @@ BASE_SEED = 1  # its episodes 0 and 1 are variations 0 and 2 (different drawers,
 # Grid 20^3 over a 0.6 m box around the drawers (3 cm voxels). Over the full 1 m scene box, 20^3 (5 cm voxels) is the
 # coarsest grid whose decoded expert labels still open these drawers, but the policy then replays them with up to 2.5 cm
 # error per axis, and a model fitted to two demos does not reproduce them from states that far off (measured: both
-# episodes failed after 100 % label accuracy). 32 px front camera, no supervision views (no render losses).
+# episodes failed after 100 % label accuracy). The offset head (model.translation_offset) puts the replayed targets back
+# inside their voxels, as configs/cpu_learn.yaml does; with the joint-target ramp's demos 500 steps left one of the 8
+# translation labels unlearnt (7/8 within a voxel), 700 learn them all. 32 px front camera, no supervision views.
 LEARN = [
     f"tasks=[{TASK}]", "device=cpu", f"data.seed={BASE_SEED}", "data.image_size=32", "data.supervision_views=0", f"data.train_episodes={DEMOS}",
     "data.val_episodes=0", "data.sample_every=1000",  # one walk per demo from frame 0: the keyframe samples eval meets
     "data.bounds=[-0.05,-0.25,0.6,0.55,0.35,1.2]", "model.voxel_size=20", "model.patch_size=5", "model.encoder_channels=[8,8]", "model.feature_dim=16", "model.num_latents=32",
     "model.latent_dim=64", "model.self_attention_layers=1", "model.attention_heads=2", "model.dropout=0.0",
-    "model.regressor_width=16", "model.regressor_blocks=1",
+    "model.regressor_width=16", "model.regressor_blocks=1", "model.translation_offset=true",
     "loss.geo=0", "loss.sem=0", "loss.dyna=0", "train.augment.enabled=false",
     "optim.lr=3e-3", "optim.schedule=constant", "optim.warmup_steps=1", "train.batch_size=4", "train.workers=0",
-    "train.steps=500", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
+    "train.steps=700", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
     "eval.max_steps=6", "eval.workers=1",
 ]
 
