@@ -14,11 +14,8 @@
 # typing-inspection 0.4.2 went in .gpuwheels/pyd (carried, 2.7 MB) and were installed the same way into $HOME/site.
 set -uo pipefail
 out=${OUT:-/tmp/mgwarp-gpu}
-mkdir -p "$out" "$HOME/pkg/mgwarp"
-for f in mgwarp/*; do ln -sfn "$PWD/$f" "$HOME/pkg/mgwarp/"; done
-for d in kernels tasks cli configs; do ln -sfn "$PWD/$d" "$HOME/pkg/mgwarp/$d"; done
-export PYTHONPATH=$HOME/site:$HOME/pkg HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=16
-export PATH=$HOME/site/bin:$PATH
+mkdir -p "$out"
+source bench/gpu_env.sh
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 python -c "import torch, warp; print('torch', torch.__version__, 'warp', warp.__version__)" | tee -a "$out/gpu.txt"
 run() {  # name, timeout, command...

@@ -12,10 +12,8 @@ set -uo pipefail
 repo=$(pwd)
 work=$HOME/gb
 out=${OUT:-/tmp/gb-out}
-mkdir -p "$work" "$out" "$HOME/pkg/mgwarp"
-for f in mgwarp/*; do ln -sfn "$repo/$f" "$HOME/pkg/mgwarp/"; done
-for d in kernels tasks cli configs; do ln -sfn "$repo/$d" "$HOME/pkg/mgwarp/$d"; done
-export PYTHONPATH=$HOME/site:$HOME/pkg HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 PATH=$HOME/site/bin:$PATH
+mkdir -p "$work" "$out"
+source bench/gpu_env.sh
 export PYTORCH_CUDA_ALLOC_CONF=expandable_segments:True
 cfg=${GB_CONFIG:-$repo/configs/gpu_budget.yaml}  # GB_CONFIG: another experiment (a tiny one for a dry run on the CPU)
 read -r -a extra <<< "${GB_OVERRIDES:-}"
