@@ -37,11 +37,17 @@ train_bench() {
   run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
     "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
 }
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [splat-old] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
+    # the same benchmark from an older tree (OLD_TREE: a `git archive REV mgwarp kernels tasks cli configs bench` copy) as the
+    # same-call baseline for a kernel change, e.g. OLD_TREE=.gpuwheels/oldtree (75bbf10, before the @wp.func pieces)
+    splat-old) old=$(cd "${OLD_TREE:?}" && pwd); mkdir -p "$HOME/pkgold/mgwarp"
+             for f in "$old"/mgwarp/*; do ln -sfn "$f" "$HOME/pkgold/mgwarp/"; done
+             for d in kernels tasks cli configs; do ln -sfn "$old/$d" "$HOME/pkgold/mgwarp/$d"; done
+             run splat_old 360 env PYTHONPATH="$HOME/site:$HOME/pkgold" python "$old/bench/splat.py" --device cuda ;;
     splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
     # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages (the
