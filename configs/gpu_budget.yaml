@@ -8,7 +8,8 @@
 #   to 14.6 (docs/results.md, issue 16 runs B/C); lr 3e-4 (not 1e-3) at the paper's width, where no run has yet shown Adam stable;
 # - batch 4 (the paper's 2 is a 24 GB-card limit; batch 8 stopped at the first backward on the H100 with "output gradient
 #   tensor must fit into 32-bit index math", probably the replicate-padded input of the decoder's final 3^3 conv:
-#   8 x 256 x 102^3 > 2^31 elements; batch 4 ran at 24.6 GB), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
+#   8 x 256 x 102^3 > 2^31 elements; batch 4 ran at 24.6 GB; the policy's final convs now run in batch slices past that
+#   limit, models/perceiver.py conv_in_slices, not yet run on a GPU), bf16 autocast (5.76 it/s at batch 2, docs/benchmarks.md);
 # - the paper's augmentation (±12.5 cm, ±45° yaw), kept although it slows memorisation 2-4x: without it a 7-demo CPU run
 #   memorised its demos (96 % batch action accuracy) and got 0 % of a held-out demo's keyframes (docs/results.md);
 # - train.max_minutes: 16 of training (validation passes included) after about 2 minutes of demos; the cosine schedule ends

@@ -449,3 +449,37 @@ def test_translation_offset_head_starts_at_the_centres_and_learns():
         action_loss(pol(x, pr, lang), labels)["offset"].backward()
         opt.step()
     assert float(action_loss(pol(x, pr, lang), labels)["offset"]) < 0.5 * float(first["offset"])
+
+
+def test_convs_past_the_32_bit_index_limit_run_in_batch_slices(monkeypatch):
+    """conv_in_slices equals one conv call in values and gradients, whatever the slice size; the policy's final convs use it,
+    so a tiny limit (every sample its own slice) leaves the policy's outputs and gradients unchanged."""
+    import mgwarp.models.perceiver as perceiver
+
+    torch.manual_seed(0)
+    conv = torch.nn.Conv3d(4, 3, 3, padding=1, padding_mode="replicate").double()
+    x = torch.randn(5, 4, 6, 6, 6, dtype=torch.float64, requires_grad=True)
+    ref = conv(x)
+    w = torch.randn_like(ref)
+    ref_grads = torch.autograd.grad((ref * w).sum(), [x, conv.weight])
+    for limit in (4 * 8**3, 2 * 4 * 8**3, 10**9):  # one sample, two samples per slice, one call
+        out = perceiver.conv_in_slices(conv, x, limit)
+        torch.testing.assert_close(out, ref)
+        for a, b in zip(torch.autograd.grad((out * w).sum(), [x, conv.weight]), ref_grads):
+            torch.testing.assert_close(a, b)
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, translation_offset=True).double()
+    inputs = torch.randn(3, 8, 10, 10, 10, dtype=torch.float64), torch.randn(3, 4, dtype=torch.float64), torch.randn(3, 77, 384, dtype=torch.float64)
+    def run():
+        out = pol(*inputs)
+        loss = out["trans"].square().sum() + out["trans_offset"].sum()
+        return out["trans"], torch.autograd.grad(loss, [pol.final.weight, pol.trans_decoder.weight])
+    ref_out, ref_g = run()
+    calls = []
+    orig = perceiver.conv_in_slices
+    monkeypatch.setattr(perceiver, "MAX_CONV_ELEMENTS", 16 * 12**3)  # one sample of the final conv's input per slice
+    monkeypatch.setattr(perceiver, "conv_in_slices", lambda conv, x, limit=None: calls.append(x.shape[0]) or orig(conv, x, limit))
+    out, g = run()
+    assert calls == [3, 3, 3]
+    torch.testing.assert_close(out, ref_out)
+    for a, b in zip(g, ref_g):
+        torch.testing.assert_close(a, b)

@@ -158,6 +158,23 @@ def _init_like_peract(layer: nn.Module, activation: bool) -> None:
     nn.init.zeros_(layer.bias)
 
 
+# PyTorch's CUDA convolutions index their tensors with 32 bits: a conv whose (replicate-padded) input holds more than
+# 2^31 - 1 elements stops in its backward ("output gradient tensor must fit into 32-bit index math"). At 100^3 the final
+# conv's 2C = 256 input channels pass that at batch 8 (8 x 256 x 102^3); such a conv runs on slices of the batch.
+MAX_CONV_ELEMENTS = 2**31 - 1
+
+
+def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None) -> torch.Tensor:
+    """``conv(x)``, on slices of the batch whose padded input stays within ``limit`` (default MAX_CONV_ELEMENTS) elements
+    each; the same numbers as one call (the batch's samples are independent)."""
+    limit = MAX_CONV_ELEMENTS if limit is None else limit
+    per_sample = x.shape[1] * math.prod(d + 2 * p for d, p in zip(x.shape[2:], conv.padding))
+    n = max(1, limit // per_sample)
+    if n >= x.shape[0]:
+        return conv(x)
+    return torch.cat([conv(part) for part in x.split(n)], 0)
+
+
 def pool_features(x: torch.Tensor) -> torch.Tensor:
     """Channel max-pool + spatial-softmax keypoints: [B, C, ...] -> [B, 4C]."""
     return torch.cat([x.flatten(2).amax(-1), spatial_softmax_3d(x)], -1)
@@ -241,17 +258,18 @@ class PerceiverIOPolicy(nn.Module):
             x = x + ff(x)
         out = self.decoder_attn(tokens, x)[:, self.language_tokens :]  # [B, g^3, 2C]
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
-        final = F.leaky_relu(self.final(torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
-        trans = self.trans_decoder(final).flatten(1)
+        final = F.leaky_relu(conv_in_slices(self.final, torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
+        trans = conv_in_slices(self.trans_decoder, final).flatten(1)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
         out = {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
         if self.offset_decoder is not None:
-            out["trans_offset"] = self.offset_decoder(final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
+            out["trans_offset"] = conv_in_slices(self.offset_decoder, final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
         return out
 
 
 __all__ = [
-    "Attention", "CROSS_HEADS", "DIM_HEAD", "FF_MULT", "GEGLUFeedForward", "patchify_tokens", "PerceiverIOPolicy",
+    "Attention", "conv_in_slices", "CROSS_HEADS", "DIM_HEAD", "FF_MULT", "GEGLUFeedForward", "MAX_CONV_ELEMENTS", "patchify_tokens",
+    "PerceiverIOPolicy",
     "pool_features", "SLOPE", "spatial_softmax_3d", "TEMPERATURE", "upsample_conv", "UpsampleConv",
 ]
