@@ -37,7 +37,7 @@ train_bench() {
   run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
     "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
 }
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [splat-old] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [splat-old] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-batch] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -61,6 +61,8 @@ for s in $stages; do
     train-profile) train_bench train_profile 260 --profile 3 ;;
     tf32) train_bench train_tf32 200 --precision tf32 ;;
     bf16) train_bench train_bf16 300 --precision bf16 ;;
+    # bf16 at each batch size of BATCHES (default "4 8 16"; issue 20: batch on an 80 GB card)
+    bf16-batch) for b in ${BATCHES:-4 8 16}; do train_bench train_bf16_b$b 300 --precision bf16 train.batch_size=$b; done ;;
     # bf16 with train.compile=true (torch.compile of the encoder and policy; compiled in the warm-up steps)
     bf16-compile) train_bench train_bf16_compile 300 --precision bf16 train.compile=true ;;
     eval) run eval 240 python "$repo/bench/eval.py" --config quick --device cuda --episodes 4 "${extra[@]}" ;;
