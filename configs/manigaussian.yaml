@@ -35,6 +35,7 @@ model:
   regressor_blocks: 5
   max_scale: 0.05
   translation_offset: false  # not in the paper: a sub-voxel offset head (decoded target = voxel centre + offset)
+  language_tiling: false     # not in the paper: the instruction's mean token feature tiled onto every voxel token
 loss:
   geo: 0.01
   sem: 0.0001

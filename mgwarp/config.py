@@ -78,6 +78,11 @@ class ModelConfig:
     # not in the paper: a head that places the translation inside its voxel (decoded target = centre + offset), so a coarse
     # grid does not move every target by up to half a voxel; false is PerAct's and ManiGaussian's voxel-centre decoding
     translation_offset: bool = False
+    # not in the paper: the instruction's mean token feature, projected to C, is added to the proprioception that is tiled
+    # onto every voxel token, so each token (and the translation decoder's queries) carries the instruction directly; without
+    # it the instruction reaches the policy only through the latents' cross-attention over 77 language + g^3 voxel tokens,
+    # and a 30-minute CPU run ignored it (docs/results.md); false is PerAct's and ManiGaussian's input
+    language_tiling: bool = False
     sh_degree: int = 1
     semantic_channels: int = 3
     regressor_width: int = 512

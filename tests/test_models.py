@@ -483,3 +483,22 @@ def test_convs_past_the_32_bit_index_limit_run_in_batch_slices(monkeypatch):
     torch.testing.assert_close(out, ref_out)
     for a, b in zip(g, ref_g):
         torch.testing.assert_close(a, b)
+
+
+def test_language_tiling_carries_the_instruction_to_every_voxel_token():
+    """model.language_tiling: with the language tokens' projection zeroed (so the prepended tokens carry nothing of the
+    instruction), the outputs still depend on the instruction when tiling is on, and do not when it is off (PerAct's input)."""
+    x, pr = torch.randn(1, 8, 10, 10, 10).expand(2, -1, -1, -1, -1), torch.randn(1, 4).expand(2, -1)
+    lang = torch.randn(1, 77, 384) + 0.3 * torch.randn(2, 77, 384)  # two instructions
+    for tiling in (True, False):
+        torch.manual_seed(0)
+        pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, language_tiling=tiling)
+        with torch.no_grad():
+            pol.lang.weight.zero_()
+            pol.lang.bias.zero_()
+        out = pol(x, pr, lang)
+        differ = float((out["trans"][0] - out["trans"][1]).abs().max())
+        assert (differ > 1e-4) if tiling else (differ == 0.0), (tiling, differ)
+        if tiling:
+            g = torch.autograd.grad(torch.nn.functional.cross_entropy(out["trans"], torch.tensor([111, 888])), pol.lang_tile.weight)[0]
+            assert float(g.abs().max()) > 0.0

@@ -63,6 +63,7 @@ class ManiGaussianAgent(nn.Module):
             rotation_bins=rotation_bins(m.rotation_resolution),
             proprio_dim=PROPRIO_DIM,
             translation_offset=m.translation_offset,
+            language_tiling=m.language_tiling,
         )
         self.regressor = GaussianRegressor(m.feature_dim, m.regressor_width, m.regressor_blocks, m.sh_degree, m.semantic_channels, m.max_scale)
         self.deformation = DeformationPredictor(m.feature_dim, self.regressor.param_dim, m.regressor_width, m.regressor_blocks)

@@ -3,7 +3,8 @@
 Tokens: the encoder volume [B, C, D^3] is cut into ``patch``^3 patches by a strided Conv3d, run as a matmul (C channels, (D/patch)^3 tokens;
 unpadded, unlike the official conv, so that every voxel reaches a token and the upsampling puts each token back at its patch's centre:
 docs/benchmarks.md), the
-proprioception is projected to C and tiled onto every patch token (2C-d tokens), the instruction's language tokens are projected to
+proprioception is projected to C and tiled onto every patch token (2C-d tokens; with ``language_tiling``, not in the paper, the
+instruction's mean token feature projected to C is added to it), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
 cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
 are read back by a decoder cross-attention whose queries are the tokens.
@@ -196,6 +197,7 @@ class PerceiverIOPolicy(nn.Module):
         rotation_bins: int,
         proprio_dim: int = 4,
         translation_offset: bool = False,
+        language_tiling: bool = False,
     ):
         super().__init__()
         if voxel_size % patch_size or patch_size % 2 == 0:
@@ -214,6 +216,8 @@ class PerceiverIOPolicy(nn.Module):
         self.patchify = nn.Sequential(nn.Conv3d(C, C, patch_size, patch_size), nn.LeakyReLU(SLOPE, inplace=True))
         self.proprio = nn.Sequential(nn.Linear(proprio_dim, C), nn.LeakyReLU(SLOPE, inplace=True))
         self.lang = nn.Linear(language_dim, tok)
+        # model.language_tiling: the instruction's mean token feature -> C, added to the tiled proprioception
+        self.lang_tile = nn.Linear(language_dim, C) if language_tiling else None
         self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok) * 0.02)
         self.latents = nn.Parameter(torch.randn(num_latents, latent_dim) * 0.02)
         self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, 0.0)
@@ -247,7 +251,10 @@ class PerceiverIOPolicy(nn.Module):
             raise ValueError(f"lang: expected [B, {self.language_tokens}, {self.language_dim}], got {list(lang.shape)}")
         g = self.grid
         p = self.patchify[1](patchify_tokens(volume, self.patchify[0]))  # [B, g^3, C]
-        pr = self.proprio(proprio)[:, None, :].expand(-1, p.shape[1], -1)
+        pr = self.proprio(proprio)
+        if self.lang_tile is not None:
+            pr = pr + self.lang_tile(lang.mean(1))
+        pr = pr[:, None, :].expand(-1, p.shape[1], -1)
         vox_tok = torch.cat([p, pr], -1)  # [B, g^3, 2C]
         tokens = torch.cat([self.lang(lang), vox_tok], 1) + self.pos
         x = self.latents[None].expand(B, -1, -1)
