@@ -36,6 +36,7 @@ model:
   max_scale: 0.05
   translation_offset: false  # not in the paper: a sub-voxel offset head (decoded target = voxel centre + offset)
   language_tiling: false     # not in the paper: the instruction's mean token feature tiled onto every voxel token
+  language_film: false       # not in the paper: FiLM of the final volume by the instruction's mean token feature
 loss:
   geo: 0.01
   sem: 0.0001

@@ -83,6 +83,9 @@ class ModelConfig:
     # it the instruction reaches the policy only through the latents' cross-attention over 77 language + g^3 voxel tokens,
     # and a 30-minute CPU run ignored it (docs/results.md); false is PerAct's and ManiGaussian's input
     language_tiling: bool = False
+    # not in the paper: FiLM of the final volume (the translation heatmap's input) by the instruction's mean token feature,
+    # a per-channel scale and shift, so the instruction can select which of the scene's candidates the heatmap marks
+    language_film: bool = False
     sh_degree: int = 1
     semantic_channels: int = 3
     regressor_width: int = 512

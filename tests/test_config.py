@@ -126,7 +126,7 @@ BAD_VALUES = {
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
     "model.language_tokens": "0", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
     "model.latent_dim": "0", "model.self_attention_layers": "-1", "model.attention_heads": "0", "model.dropout": "1.0",
-    "model.rotation_resolution": "7", "model.translation_offset": "sometimes", "model.language_tiling": "often", "model.sh_degree": "4", "model.semantic_channels": "0", "model.regressor_width": "0",
+    "model.rotation_resolution": "7", "model.translation_offset": "sometimes", "model.language_tiling": "often", "model.language_film": "maybe", "model.sh_degree": "4", "model.semantic_channels": "0", "model.regressor_width": "0",
     "model.regressor_blocks": "0", "model.max_scale": "0",
     "loss.geo": "-0.1", "loss.sem": ".nan", "loss.dyna": "-1",
     "optim.name": "sgd", "optim.lr": "0", "optim.weight_decay": "-1", "optim.betas": "[0.9,1.0]", "optim.eps": "0",

@@ -502,3 +502,24 @@ def test_language_tiling_carries_the_instruction_to_every_voxel_token():
         if tiling:
             g = torch.autograd.grad(torch.nn.functional.cross_entropy(out["trans"], torch.tensor([111, 888])), pol.lang_tile.weight)[0]
             assert float(g.abs().max()) > 0.0
+
+
+def test_language_film_starts_as_peract_and_separates_two_instructions():
+    """model.language_film: zero-initialised (the outputs are exactly those without it), and one scene under two
+    instructions (differing by about a fifth of their norm, as MiniLM's three drawer instructions do) with two translation
+    labels is learnt in 150 Adam steps."""
+    x, pr = torch.randn(1, 8, 10, 10, 10).expand(2, -1, -1, -1, -1), torch.randn(1, 4).expand(2, -1)
+    lang = torch.randn(1, 77, 384) + 0.2 * torch.randn(2, 77, 384)
+    y = torch.tensor([111, 888])
+    torch.manual_seed(0)
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, language_film=True)
+    torch.manual_seed(0)
+    plain = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72)
+    plain.load_state_dict({k: v for k, v in pol.state_dict().items() if not k.startswith("lang_film")})
+    torch.testing.assert_close(pol(x, pr, lang)["trans"], plain(x, pr, lang)["trans"], rtol=0, atol=0)
+    opt = torch.optim.Adam(pol.parameters(), lr=1e-3)
+    for _ in range(150):
+        opt.zero_grad()
+        torch.nn.functional.cross_entropy(pol(x, pr, lang)["trans"], y).backward()
+        opt.step()
+    assert pol(x, pr, lang)["trans"].argmax(-1).tolist() == [111, 888]

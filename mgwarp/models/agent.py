@@ -64,6 +64,7 @@ class ManiGaussianAgent(nn.Module):
             proprio_dim=PROPRIO_DIM,
             translation_offset=m.translation_offset,
             language_tiling=m.language_tiling,
+            language_film=m.language_film,
         )
         self.regressor = GaussianRegressor(m.feature_dim, m.regressor_width, m.regressor_blocks, m.sh_degree, m.semantic_channels, m.max_scale)
         self.deformation = DeformationPredictor(m.feature_dim, self.regressor.param_dim, m.regressor_width, m.regressor_blocks)

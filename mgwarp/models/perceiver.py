@@ -198,6 +198,7 @@ class PerceiverIOPolicy(nn.Module):
         proprio_dim: int = 4,
         translation_offset: bool = False,
         language_tiling: bool = False,
+        language_film: bool = False,
     ):
         super().__init__()
         if voxel_size % patch_size or patch_size % 2 == 0:
@@ -218,6 +219,12 @@ class PerceiverIOPolicy(nn.Module):
         self.lang = nn.Linear(language_dim, tok)
         # model.language_tiling: the instruction's mean token feature -> C, added to the tiled proprioception
         self.lang_tile = nn.Linear(language_dim, C) if language_tiling else None
+        # model.language_film: the instruction's mean token feature -> a scale and a shift per channel of the final volume;
+        # zero-initialised (scale 1, shift 0: PerAct's heads at the start)
+        self.lang_film = nn.Linear(language_dim, 2 * C) if language_film else None
+        if self.lang_film is not None:
+            nn.init.zeros_(self.lang_film.weight)
+            nn.init.zeros_(self.lang_film.bias)
         self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok) * 0.02)
         self.latents = nn.Parameter(torch.randn(num_latents, latent_dim) * 0.02)
         self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, 0.0)
@@ -266,6 +273,9 @@ class PerceiverIOPolicy(nn.Module):
         out = self.decoder_attn(tokens, x)[:, self.language_tokens :]  # [B, g^3, 2C]
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
         final = F.leaky_relu(conv_in_slices(self.final, torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
+        if self.lang_film is not None:
+            scale, shift = self.lang_film(lang.mean(1)).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
+            final = final * (1 + scale) + shift
         trans = conv_in_slices(self.trans_decoder, final).flatten(1)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
