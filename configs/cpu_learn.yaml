@@ -3,6 +3,9 @@
 # that learns on 2 CPU cores") found to learn fastest per CPU second. Keys not given here keep the paper's values
 # (configs/manigaussian.yaml), so `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a
 # config-level switch. Measured (session 7, run A): 3,062 steps in 30 min at load 5-6, 6/7 training seeds, 2/10 test episodes.
+# Session 8, demos made with the joint-target ramp: 6/7 and 1/10 (with model.language_tiling, run R2). The test episodes fail
+# because the trained policy ignores the instruction and opens the drawer its scene suggests (docs/results.md, "Why the test
+# episodes fail").
 name: cpu_learn
 device: cpu
 tasks: [open_drawer]
