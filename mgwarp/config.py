@@ -80,8 +80,9 @@ class ModelConfig:
     translation_offset: bool = False
     # not in the paper: the instruction's mean token feature, projected to C, is added to the proprioception that is tiled
     # onto every voxel token, so each token (and the translation decoder's queries) carries the instruction directly; without
-    # it the instruction reaches the policy only through the latents' cross-attention over 77 language + g^3 voxel tokens,
-    # and a 30-minute CPU run ignored it (docs/results.md); false is PerAct's and ManiGaussian's input
+    # it the instruction reaches the policy only through the latents' cross-attention over 77 language + g^3 voxel tokens
+    # (30-minute CPU runs ignored the instruction with and without this: docs/results.md); false is PerAct's and
+    # ManiGaussian's input
     language_tiling: bool = False
     # not in the paper: FiLM of the final volume (the translation heatmap's input) by the instruction's mean token feature,
     # a per-channel scale and shift, so the instruction can select which of the scene's candidates the heatmap marks

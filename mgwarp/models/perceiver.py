@@ -12,7 +12,8 @@ are read back by a decoder cross-attention whose queries are the tokens.
 Heads, as the official ManiGaussian/PerAct code builds them (``Conv3DUpsampleBlock``, ``final``, ``trans_decoder``; C = feature_dim,
 128 in the paper): the decoder's token volume [2C, g^3] goes through a p^3 conv to C (LeakyReLU), trilinear x p upsampling to D^3
 and a p^3 conv (LeakyReLU); that is concatenated with the encoder volume and mapped by a 3^3 conv 2C -> C (LeakyReLU), the final
-volume, and a linear 3^3 conv to one translation logit per voxel. All of them pad by replication, as PerAct's ``Conv3DBlock``. The
+volume (with ``language_film``, not in the paper, scaled and shifted per channel by the instruction's mean token feature), and a
+linear 3^3 conv to one translation logit per voxel. All of them pad by replication, as PerAct's ``Conv3DBlock``. The
 upsample-then-conv pair runs on the token grid (:func:`upsample_conv`: the same numbers, 4.6x fewer multiply-adds). Rotation/gripper/
 collision logits come from an MLP (-> 256 -> 128 -> 3*bins + 2 + 2) over pooled features (channel max-pool and 3D spatial-softmax
 keypoints at temperature 0.01) of the encoder volume, the decoder's token volume and the final volume. Convs and dense layers are
