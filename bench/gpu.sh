@@ -44,9 +44,7 @@ for s in $stages; do
     splat) run splat 360 python "$repo/bench/splat.py" --device cuda ;;
     # the same benchmark from an older tree (OLD_TREE: a `git archive REV mgwarp kernels tasks cli configs bench` copy) as the
     # same-call baseline for a kernel change, e.g. OLD_TREE=.gpuwheels/oldtree (75bbf10, before the @wp.func pieces)
-    splat-old) old=$(cd "${OLD_TREE:?}" && pwd); mkdir -p "$HOME/pkgold/mgwarp"
-             for f in "$old"/mgwarp/*; do ln -sfn "$f" "$HOME/pkgold/mgwarp/"; done
-             for d in kernels tasks cli configs; do ln -sfn "$old/$d" "$HOME/pkgold/mgwarp/$d"; done
+    splat-old) old=$(cd "${OLD_TREE:?}" && pwd); link_layout "$old" "$HOME/pkgold"
              run splat_old 360 env PYTHONPATH="$HOME/site:$HOME/pkgold" python "$old/bench/splat.py" --device cuda ;;
     splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;

@@ -15,7 +15,6 @@ it). The test split and plain ``mg eval RUN`` are unaffected: their scenes are d
 from __future__ import annotations
 
 import sys
-import zlib
 
 import numpy as np
 
@@ -23,10 +22,11 @@ import mgwarp.tasks.base as base
 import mgwarp.tasks.demos as demos
 
 _plan = demos.plan_episode
+_episode_rng = base.episode_rng
 
 
 def _scene_rng(task_name: str, variation: int, seed: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF, 0, zlib.crc32(task_name.encode())])
+    return _episode_rng(task_name, 0, seed)  # every variation draws variation 0's scene
 
 
 def _grouped_plan(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train") -> tuple[int, int]:

@@ -259,9 +259,10 @@ class PerceiverIOPolicy(nn.Module):
             raise ValueError(f"lang: expected [B, {self.language_tokens}, {self.language_dim}], got {list(lang.shape)}")
         g = self.grid
         p = self.patchify[1](patchify_tokens(volume, self.patchify[0]))  # [B, g^3, C]
+        sentence = lang.mean(1) if self.lang_tile is not None or self.lang_film is not None else None  # [B, language_dim]
         pr = self.proprio(proprio)
         if self.lang_tile is not None:
-            pr = pr + self.lang_tile(lang.mean(1))
+            pr = pr + self.lang_tile(sentence)
         pr = pr[:, None, :].expand(-1, p.shape[1], -1)
         vox_tok = torch.cat([p, pr], -1)  # [B, g^3, 2C]
         tokens = torch.cat([self.lang(lang), vox_tok], 1) + self.pos
@@ -275,7 +276,7 @@ class PerceiverIOPolicy(nn.Module):
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
         final = F.leaky_relu(conv_in_slices(self.final, torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
         if self.lang_film is not None:
-            scale, shift = self.lang_film(lang.mean(1)).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
+            scale, shift = self.lang_film(sentence).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
             final = final * (1 + scale) + shift
         trans = conv_in_slices(self.trans_decoder, final).flatten(1)
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
