@@ -37,7 +37,7 @@ train_bench() {
   run "$name" "$limit" python "$repo/bench/train_step.py" --config manigaussian --device cuda --steps 10 --warmup 3 \
     "$@" "tasks=[open_drawer,slide_block]" data.supervision_views=4 "${extra[@]}" --json "$out/$name.json"
 }
-stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [splat-old] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-batch] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
+stages=${*:-voxelize splat tests train}  # usage: bash bench/gpu.sh [voxelize] [splat|splat-gsplat] [splat-old] [splat-trees] [tests] [batch-tests] [train] [heads] [train-profile] [tf32] [bf16] [bf16-batch] [bf16-compile] [eval] [eval-batched] [demos] [demos-batched] [demos-bench] [ablate] [replay]
 for s in $stages; do
   case $s in
     voxelize) run voxelize 120 python "$repo/bench/voxelize.py" --device cuda --repeats 50 ;;
@@ -46,6 +46,13 @@ for s in $stages; do
     # same-call baseline for a kernel change, e.g. OLD_TREE=.gpuwheels/oldtree (75bbf10, before the @wp.func pieces)
     splat-old) old=$(cd "${OLD_TREE:?}" && pwd); link_layout "$old" "$HOME/pkgold"
              run splat_old 360 env PYTHONPATH="$HOME/site:$HOME/pkgold" python "$old/bench/splat.py" --device cuda ;;
+    # A/B of kernel variants in one call: SPLAT_TREES "name=TREE ..." (TREE: '.' for this tree, or a `git archive` copy as for
+    # splat-old), each run SPLAT_ROUNDS times (default 2) in rotating order, logs splat_NAME_rR.log (bench/splat.py --skip
+    # gsplat,gswarp: only our kernels are compared)
+    splat-trees) for r in $(seq 1 ${SPLAT_ROUNDS:-2}); do
+               for nt in ${SPLAT_TREES:?}; do t=$(cd "${nt#*=}" && pwd); link_layout "$t" "$HOME/pkg_${nt%%=*}"
+                 run "splat_${nt%%=*}_r$r" 360 env PYTHONPATH="$HOME/site:$HOME/pkg_${nt%%=*}" python "$t/bench/splat.py" \
+                   --device cuda --skip gsplat,gswarp; done; done ;;
     splat-gsplat) run splat 240 python "$repo/bench/splat.py" --device cuda --skip gswarp ;;  # when device time is short
     tests) run tests_cuda 200 python -m pytest -q -k cuda "$repo/tests/test_kernels.py" "$repo/tests/test_render.py" -p no:cacheprovider ;;
     # batched-worlds physics (mujoco_warp on the GPU): its CUDA test compiles the solver's kernels for the later stages (the

@@ -88,7 +88,7 @@ def generate_demos(
         reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
                            progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
                            batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True),
-                           bounds=d.bounds)
+                           bounds=d.bounds, scene_group=d.instructions_per_scene if split == "train" else 1)
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")

@@ -118,7 +118,10 @@ def pieces(F) -> SimpleNamespace:
 
     - ``splat_alpha(xy, conic, radius, opac, g, o_row, px, py) -> (alpha, G, dx, dy)``: splat ``g`` at pixel centre
       (px, py); alpha = min(ALPHA_MAX, opac * G), G = exp(-d^T conic d / 2), d = pixel - mean. alpha is 0 where the
-      splat is skipped: outside its 3-sigma box (then G is 0 too) or alpha < ALPHA_MIN.
+      splat is skipped: outside its 3-sigma box (then G is 0 too) or alpha < ALPHA_MIN. The blend loops call its two
+      halves, ``splat_offset(xy, radius, g, px, py) -> (inside box, dx, dy)`` and ``splat_gauss(conic, opac, g, o_row,
+      dx, dy) -> (alpha, G)``, and skip a splat outside its box before its exp is evaluated (as the kernels before the
+      pieces did: one call returning from three places was 23-32 % slower in the forward on an H200).
     - ``covariance(q, s) -> mat33``: world covariance (R S)(R S)^T of the normalized quaternion (w, x, y, z) and scales.
     - ``ewa_covariance(Sigma, pcx, pcy, pcz, VM, fx, fy, cx, cy, width, height) -> vec3``: the blurred 2D covariance
       (a, b, c) = J W Sigma W^T J^T + COV_BLUR I of a camera-frame mean, J taken at x/z, y/z clamped to the widened frustum.
@@ -134,6 +137,23 @@ def pieces(F) -> SimpleNamespace:
     mat44 = wp.types.matrix((4, 4), F)
 
     @wp.func(module="unique", inline=True)
+    def splat_offset(xy: wp.array(dtype=vec2), radius: wp.array(dtype=F), g: int, px: F, py: F):
+        m = xy[g]
+        dx = px - m[0]
+        dy = py - m[1]
+        r = radius[g]
+        return wp.abs(dx) <= r and wp.abs(dy) <= r, dx, dy
+
+    @wp.func(module="unique", inline=True)
+    def splat_gauss(conic: wp.array(dtype=vec3), opac: wp.array(dtype=F), g: int, o_row: int, dx: F, dy: F):
+        cn = conic[g]
+        G = wp.exp(F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy)
+        alpha = wp.min(F(ALPHA_MAX), opac[o_row] * G)
+        if alpha < F(ALPHA_MIN):
+            alpha = F(0.0)
+        return alpha, G
+
+    @wp.func(module="unique", inline=True)
     def splat_alpha(
         xy: wp.array(dtype=vec2),
         conic: wp.array(dtype=vec3),
@@ -144,18 +164,11 @@ def pieces(F) -> SimpleNamespace:
         px: F,
         py: F,
     ):
-        m = xy[g]
-        dx = px - m[0]
-        dy = py - m[1]
-        r = radius[g]
-        if wp.abs(dx) > r or wp.abs(dy) > r:
-            return F(0.0), F(0.0), dx, dy
-        cn = conic[g]
-        power = F(-0.5) * (cn[0] * dx * dx + cn[2] * dy * dy) - cn[1] * dx * dy
-        G = wp.exp(power)
-        alpha = wp.min(F(ALPHA_MAX), opac[o_row] * G)
-        if alpha < F(ALPHA_MIN):
-            return F(0.0), G, dx, dy
+        alpha = F(0.0)
+        G = F(0.0)
+        inside, dx, dy = splat_offset(xy, radius, g, px, py)
+        if inside:
+            alpha, G = splat_gauss(conic, opac, g, o_row, dx, dy)
         return alpha, G, dx, dy
 
     @wp.func(module="unique", inline=True)
@@ -244,8 +257,9 @@ def pieces(F) -> SimpleNamespace:
         zero = F(0.0)
         return vec3(wp.max(col[0] + half, zero), wp.max(col[1] + half, zero), wp.max(col[2] + half, zero))
 
-    _pieces_cache[F] = SimpleNamespace(splat_alpha=splat_alpha, covariance=covariance, ewa_covariance=ewa_covariance,
-                                       conic_radius=conic_radius, sh_colour=sh_colour)
+    _pieces_cache[F] = SimpleNamespace(splat_offset=splat_offset, splat_gauss=splat_gauss, splat_alpha=splat_alpha,
+                                       covariance=covariance, ewa_covariance=ewa_covariance, conic_radius=conic_radius,
+                                       sh_colour=sh_colour)
     return _pieces_cache[F]
 
 
@@ -437,7 +451,8 @@ def _blend_kernels(F, FP: int):
     vec3 = wp.types.vector(3, F)
     vec4 = wp.types.vector(4, F)
     vecf = wp.types.vector(FP, F)
-    splat_alpha = pieces(F).splat_alpha
+    splat_offset = pieces(F).splat_offset
+    splat_gauss = pieces(F).splat_gauss
 
     @wp.kernel(module="unique", enable_backward=False)
     def blend_fwd(
@@ -480,7 +495,10 @@ def _blend_kernels(F, FP: int):
         last = s
         for k in range(s, e):
             g = vals[k]
-            alpha, G, dx, dy = splat_alpha(xy, conic, radius, opac, g, g + src_shift, px, py)
+            inside, dx, dy = splat_offset(xy, radius, g, px, py)
+            if not inside:
+                continue
+            alpha, G = splat_gauss(conic, opac, g, g + src_shift, dx, dy)
             if alpha == F(0.0):
                 continue
             Tn = T * (F(1.0) - alpha)
@@ -559,7 +577,10 @@ def _blend_kernels(F, FP: int):
         for kk in range(last - s):
             k = last - 1 - kk
             g = vals[k]
-            alpha, G, dx, dy = splat_alpha(xy, conic, radius, opac, g, g + src_shift, px, py)
+            inside, dx, dy = splat_offset(xy, radius, g, px, py)
+            if not inside:
+                continue
+            alpha, G = splat_gauss(conic, opac, g, g + src_shift, dx, dy)
             if alpha == F(0.0):
                 continue
             T = T / (one - alpha)  # transmittance in front of this splat

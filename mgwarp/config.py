@@ -55,6 +55,9 @@ class DataConfig:
     # pass it to TaskEnv; its default, tasks/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
     bounds: list[float] = field(default_factory=lambda: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6])
     sample_every: int = 10  # start a training sample at every 10th frame (official demo augmentation)
+    # train split: consecutive demos in groups of this many that share one scene (one seed) under different variations,
+    # so the instruction, not the scene, tells them apart (at most each task's variation count); 1: a scene per demo
+    instructions_per_scene: int = 1
     seed: int = 0
     workers: int = 1  # processes for demo generation
     batch_worlds: int = 0  # missing demos made by train/eval: 0 CPU processes; K > 0 waves of K mujoco_warp worlds on `device`
@@ -186,6 +189,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "data.image_size": (8, 4096, True, True),
     "data.supervision_views": (0, 1000, True, True),  # 0: no supervision views (only with the render losses off, below)
     "data.sample_every": (1, INF, True, False),
+    "data.instructions_per_scene": (1, 1024, True, True),
     "data.seed": (0, 2**31 - 1, True, True),
     "data.workers": (1, 1024, True, True),
     "data.batch_worlds": (0, INF, True, False),
@@ -466,6 +470,10 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
     teacher = exp.model.semantic_teacher
     if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
         raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
+    g = exp.data.instructions_per_scene
+    if g > 1 and validation_enabled(exp) and exp.data.train_episodes % g:
+        raise bad("data.train_episodes", f"a multiple of data.instructions_per_scene={g} while validation is on (the "
+                  "validation demos must not share a training demo's scene)", exp.data.train_episodes)
     if exp.data.supervision_views == 0 and (exp.loss.geo > 0 or exp.loss.sem > 0 or exp.loss.dyna > 0):
         raise bad("data.supervision_views", ">= 1 while loss.geo, loss.sem or loss.dyna is on (they render those views)", 0)
     if exp.render.far <= exp.render.near:

@@ -78,8 +78,10 @@ class StepResult:
     frames: int = 0
 
 
-def episode_rng(task_name: str, variation: int, seed: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF, int(variation), zlib.crc32(task_name.encode())])
+def episode_rng(task_name: str, seed: int) -> np.random.Generator:
+    """The scene's random draws: the seed decides the scene, the variation only what the task makes of it (the target,
+    a colour), so episodes of one seed under several variations share their layout (``data.instructions_per_scene``)."""
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(task_name.encode())])
 
 
 @dataclass
@@ -97,7 +99,7 @@ class TaskEnv:
         if not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
         self.variation, self.seed = variation, int(seed)
-        self.rng = episode_rng(self.task.name, variation, seed)
+        self.rng = episode_rng(self.task.name, seed)
         self.handles = {}
         self.frames = []
         self.last = None  # the latest physics frame, recorded or not
@@ -167,12 +169,18 @@ class TaskEnv:
             # one keyframe for PerAct's heuristic (settling first, then acting, made it count three). Also as in RLBench
             # (record_gripper_closing=False), the frames while the fingers move are stepped but not recorded, only the
             # one where they have stopped: recorded, the last of them was a stop, a second keyframe for the change.
+            # A release opens the fingers over several frames (robot.FINGER_OPEN_SPEED); the wait for them to stop
+            # starts when the ramp's last target is set.
             self.open = action.open
-            self.robot.set_gripper_target(self.sim, action.open)
-            for k in range(GRIPPER_FRAMES[1]):
+            ramp = self.robot.release_ramp(self.sim) if action.open else []
+            if not action.open:
+                self.robot.set_gripper_target(self.sim, False)
+            for k in range(len(ramp) + GRIPPER_FRAMES[1]):
+                if k < len(ramp):
+                    self.robot.set_finger_targets(self.sim, ramp[k])
                 self._frame(keep=False)
                 v = np.abs(self.last.joint_velocities)
-                if k + 1 >= GRIPPER_FRAMES[0] and np.all(v < 0.05):  # fingers closed (within 0.1 mm) or open
+                if k + 1 >= len(ramp) + GRIPPER_FRAMES[0] and np.all(v < 0.05):  # fingers closed (within 0.1 mm) or open
                     break
             self._record_last()
         else:

@@ -2,7 +2,9 @@
 (:mod:`mgwarp.data.store`: the layout, index.json, the integrity checks).
 
 Episode k of a task gets the seed ``derive_seed(base, task, k, attempt)`` and a variation drawn from it; an expert failure
-(planning failure or success false) is retried with the next attempt's seed (same variation) and reported, never saved. Files
+(planning failure or success false) is retried with the next attempt's seed (same variation) and reported, never saved.
+With scene groups of G (``data.instructions_per_scene``, train split only), episodes k of one group k // G share the seed of
+the group (one scene) under G different variations, so the instruction, not the scene, tells the demos apart. Files
 are written atomically, so a killed run leaves only whole episodes; a rerun skips the episodes that are complete and rebuilds
 (saying so) any that is not: one that does not open, lacks a dataset of the format, holds invalid values, or does not match
 its size and sha256 in index.json.
@@ -22,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.data.episode import CameraStream, Episode, write_episode
-from mgwarp.data.store import SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, verify_split, write_index
+from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, split_scene_group,
+                               verify_split, write_index)
 from mgwarp.io import check_writable
 
 from . import get_task
@@ -159,11 +162,25 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
     return ep
 
 
-def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train") -> tuple[int, int]:
-    """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only."""
+def check_scene_group(task_name: str, group: int, name: str = "data.instructions_per_scene") -> int:
+    """``group`` when it is an integer from 1 to the task's variation count (a group holds distinct variations)."""
+    v = get_task(task_name).variation_count
+    if isinstance(group, bool) or not isinstance(group, (int, np.integer)) or not 1 <= group <= v:
+        raise ValueError(f"{name}: expected an integer from 1 to {task_name}'s {v} variation(s), got {group!r}")
+    return int(group)
+
+
+def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train", group: int = 1) -> tuple[int, int]:
+    """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only.
+
+    ``group`` G > 1: episode ``index`` is member j = index % G of scene group index // G. The group's seed (and so its
+    scene, :func:`~mgwarp.tasks.base.episode_rng`) is shared; member j gets variation (v0 + j) mod V, v0 drawn from the
+    group's seed. A member's retry gets its own seed, so it leaves the group's scene."""
     task = get_task(task_name)
-    v = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, index, 0, split)))
-    return v, derive_seed(base_seed, task_name, index, attempt, split)
+    g = check_scene_group(task_name, group)
+    unit, member = divmod(index, g) if g > 1 else (index, 0)
+    v0 = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, unit, 0, split)))
+    return (v0 + member) % task.variation_count, derive_seed(base_seed, task_name, unit, attempt, split)
 
 
 def generate_one(job: dict) -> dict:
@@ -172,7 +189,7 @@ def generate_one(job: dict) -> dict:
     path = Path(job["path"])
     failures = []
     for attempt in range(MAX_ATTEMPTS):
-        variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"])
+        variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
         ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
                                  job["sample_every"], timing, job["bounds"])
         if ep is None:
@@ -237,7 +254,8 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
 
         while queue:
             wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
-            plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"]) for job, attempt, _, _ in wave]
+            plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
+                     for job, attempt, _, _ in wave]
             fns = [lambda make_sim, t=job["task"], v=v, s=s, b=job["bounds"]: run_expert_episode(t, v, s, make_sim, b)
                    for (job, _, _, _), (v, s) in zip(wave, plans)]
             t0 = time.perf_counter()
@@ -266,14 +284,15 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
 def generate(
     tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
     cameras: list[str], sample_every: int, progress=None, batch_worlds: int = 0, batch_device: str = "cuda", log=print,
-    bounds=SCENE_BOUNDS,
+    bounds=SCENE_BOUNDS, scene_group: int = 1,
 ) -> list[dict]:
     """Build the missing episodes 0..episodes-1 of each task under ``root/split`` (complete files are kept; an incomplete or
     corrupt one is rebuilt, with one ``log`` line naming it and why), then rewrite the split's index. The one implementation behind ``mg generate-demos`` and the stages that produce missing demos.
 
     ``batch_worlds`` 0: one CPU MuJoCo episode per worker process; K > 0: episodes' physics in batches of K worlds on
     ``batch_device`` (mujoco_warp; see :func:`generate_batched`), ``workers`` unused.
-    ``progress(done, total)`` is called as episodes finish. Returns one plain-data report per built episode.
+    ``scene_group``: the train split's episodes in scene groups of this many (:func:`plan_episode`); the test split's
+    are never grouped. ``progress(done, total)`` is called as episodes finish. Returns one plain-data report per built episode.
     """
     if split not in SPLITS:
         raise ValueError(f"--split: expected {' or '.join(SPLITS)}, got {split!r}")
@@ -288,8 +307,10 @@ def generate(
     if check_worlds(batch_worlds):
         check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
     jobs = []
+    if split != "train" and scene_group != 1:
+        raise ValueError(f"scene groups are for the train split (test episodes each draw their own scene), got {scene_group} for {split}")
     for t in tasks:
-        get_task(t)  # unknown names fail before any work
+        check_scene_group(t, scene_group)  # unknown names and too large groups fail before any work
     check_writable(Path(root) / split, "--out")
     bad = verify_split(root, split, tasks, episodes)
     for p, why in bad.items():
@@ -299,10 +320,16 @@ def generate(
             p = episode_path(root, split, t, k)
             if not p.is_file() or p in bad:
                 jobs.append({"task": t, "index": k, "base_seed": base_seed, "split": split, "path": str(p), "image_size": image_size,
-                             "views": views, "cameras": list(cameras), "sample_every": sample_every, "bounds": list(bounds)})
+                             "views": views, "cameras": list(cameras), "sample_every": sample_every, "bounds": list(bounds),
+                             "group": scene_group})
+    built = any(episode_path(root, split, t, 0).is_file() for t in tasks)
     stored = split_base_seed(root, split)
-    if stored is not None and stored != base_seed and any(episode_path(root, split, t, 0).is_file() for t in tasks):
+    if stored is not None and stored != base_seed and built:
         raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
+    stored = split_scene_group(root, split)
+    if built and stored is not None and stored != scene_group:
+        raise ValueError(f"data.instructions_per_scene: {root / split} was built with {stored}, got {scene_group}; use another "
+                         "--out (or data.root) for another grouping")
     reports = []
     if batch_worlds and jobs:
         reports = generate_batched(jobs, batch_worlds, batch_device, progress)
@@ -319,7 +346,7 @@ def generate(
                 reports.append(r)
                 if progress:
                     progress(len(reports), len(jobs))
-    write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log)
+    write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log, scene_group=scene_group)
     return reports
 
 
@@ -367,7 +394,8 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
     cams = ["front"] + [c for c in d.input_cameras if c != "front"]
     seed = d.seed if split == "train" else exp.eval.seed
     reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
-                       batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds)
+                       batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds,
+                       scene_group=d.instructions_per_scene if split == "train" else 1)
     bad = [r["path"] for r in reports if not r["ok"]]
     if bad:
         raise RuntimeError(f"demo generation failed after retries for: {', '.join(bad)}")

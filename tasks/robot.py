@@ -17,9 +17,14 @@ import math
 import numpy as np
 
 from . import palette
+from .scene import FRAME_DT
 from mgwarp.geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_mul, quat_to_matrix, quat_normalize
 
 FINGER_TRAVEL = 0.04  # per finger: 8 cm opening
+# A release opens the fingers at this speed per finger (m/s; a Franka hand's is of this order) instead of in one frame:
+# a held, turned jar lid let go in one 50 ms frame sprang back up to 23 deg and slid 7 mm, or not, on sub-mm differences
+# (close_jar, docs/tasks.md). Closing keeps the fast stroke every grasp was tuned with.
+FINGER_OPEN_SPEED = 0.1
 # Geometry in the tip frame (metres): finger pads from 1.5 cm past the tip frame back to the palm.
 FINGER_HALF = np.array([0.011, 0.006, 0.027])
 FINGER_Z = -0.012
@@ -41,6 +46,8 @@ class Robot:
     def bind(self, sim) -> None: ...
     def set_pose_target(self, sim, pose, previous=None) -> None: ...
     def set_gripper_target(self, sim, open_: bool) -> None: ...
+    def release_ramp(self, sim) -> list[np.ndarray]: ...
+    def set_finger_targets(self, sim, targets) -> None: ...
     def tip_pose(self, sim) -> np.ndarray: ...
     def finger_positions(self, sim) -> np.ndarray: ...
     def joint_positions(self, sim) -> np.ndarray: ...
@@ -145,8 +152,18 @@ class FloatingGripper(Robot):
         self._last = q
 
     def set_gripper_target(self, sim, open_: bool) -> None:
-        for i in self._qf:
-            sim.target[i] = FINGER_TRAVEL if open_ else 0.0
+        self.set_finger_targets(sim, [FINGER_TRAVEL if open_ else 0.0] * len(self._qf))
+
+    def release_ramp(self, sim) -> list[np.ndarray]:
+        """Per-frame finger targets of a release from where the fingers are now to fully open at FINGER_OPEN_SPEED (the
+        last one is FINGER_TRAVEL exactly; one frame when already open)."""
+        q0 = self.finger_positions(sim)
+        n = max(1, math.ceil(float(np.max(FINGER_TRAVEL - q0)) / (FINGER_OPEN_SPEED * FRAME_DT) - 1e-9))
+        return [q0 + (k + 1) / n * (FINGER_TRAVEL - q0) for k in range(n)]
+
+    def set_finger_targets(self, sim, targets) -> None:
+        for i, t in zip(self._qf, targets, strict=True):
+            sim.target[i] = float(t)
 
     # ----------------------------------------------------------------------------------------------- readings
     def tip_pose(self, sim) -> np.ndarray:

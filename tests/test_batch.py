@@ -63,7 +63,7 @@ def test_structure_signature_groups_scenes():
     def sig(task, index):
         v, s = plan_episode(task, 0, index, 0)
         env = TaskEnv(get_task(task))
-        env.variation, env.seed, env.rng, env.handles = v, s, episode_rng(task, v, s), {}
+        env.variation, env.seed, env.rng, env.handles = v, s, episode_rng(task, s), {}
         scene = Scene()
         robot = env.robot_factory()
         robot.build(scene, HOME_POSE)

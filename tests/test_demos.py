@@ -123,3 +123,43 @@ def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
     cfg.write_text(f"tasks: [slide_block]\ndata:\n  bounds: {box}\n")
     r = CliRunner().invoke(app, ["generate-demos", "--config", str(cfg), "--episodes", "1", "--out", str(tmp_path / "cli")])
     assert r.exit_code == 1 and seen and set(seen) == {tuple(box)}, r.output
+
+
+def test_scene_groups_share_one_scene_under_distinct_instructions(tmp_path):
+    from mgwarp.data.store import write_index, episode_path
+    from mgwarp.tasks import get_task
+    from mgwarp.tasks.base import TaskEnv
+    from mgwarp.tasks.demos import generate
+
+    # Without groups every episode has its own seed; with groups of 3 consecutive episodes share one seed under the
+    # three variations, and the next group draws another.
+    plain = [plan_episode("open_drawer", 5, k, 0) for k in range(6)]
+    assert len({s for _, s in plain}) == 6 and plain == [plan_episode("open_drawer", 5, k, 0, "train", 1) for k in range(6)]
+    grouped = [plan_episode("open_drawer", 5, k, 0, "train", 3) for k in range(6)]
+    for g in (grouped[:3], grouped[3:]):
+        assert len({s for _, s in g}) == 1 and sorted(v for v, _ in g) == [0, 1, 2]
+    assert grouped[0][1] != grouped[3][1]
+    # A retry leaves the group's scene; its variation stays.
+    v1, s1 = plan_episode("open_drawer", 5, 1, 1, "train", 3)
+    assert v1 == grouped[1][0] and s1 != grouped[1][1]
+    # One scene: the seed draws the layout, the variation only the target (so eval and replay rebuild it from the
+    # episode's own (variation, seed)).
+    s = grouped[0][1]
+    poses = []
+    for v, _ in grouped[:3]:
+        env = TaskEnv(get_task("open_drawer"), record=False)
+        env.reset(v, s)
+        poses.append(env.sim.body_q().copy())
+    assert all(np.array_equal(p, poses[0]) for p in poses[1:])
+    assert len({get_task("open_drawer").instruction(v) for v, _ in grouped[:3]}) == 3
+    with pytest.raises(ValueError, match="turn_tap's 2 variation"):
+        plan_episode("turn_tap", 5, 0, 0, "train", 3)
+    # A split built with one grouping is not extended with another (before any work).
+    p = episode_path(tmp_path, "train", "open_drawer", 0)
+    p.parent.mkdir(parents=True)
+    p.write_bytes(b"not an episode")
+    write_index(tmp_path, "train", 0, log=lambda m: None)
+    with pytest.raises(ValueError, match="instructions_per_scene.*built with 1, got 3"):
+        generate(["open_drawer"], 3, "train", tmp_path, 0, 1, SIZE, VIEWS, ["front"], 10, log=lambda m: None, scene_group=3)
+    with pytest.raises(ValueError, match="train split"):
+        generate(["open_drawer"], 3, "test", tmp_path, 0, 1, SIZE, VIEWS, ["front"], 10, log=lambda m: None, scene_group=3)

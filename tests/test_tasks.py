@@ -126,6 +126,34 @@ def test_a_grasp_is_one_keyframe_and_recording_does_not_change_the_physics():
     assert np.array_equal(ends[0][0], ends[1][0]) and ends[0][1] == ends[1][1]
 
 
+def test_a_release_opens_the_fingers_at_their_speed():
+    """A release ramps the finger targets at FINGER_OPEN_SPEED from where the fingers are (a held, turned jar lid let go
+    in one frame sprang back on sub-mm differences), and the motion layer waits for the opening to finish; a grasp still
+    closes in the fast stroke."""
+    from mgwarp.tasks.robot import FINGER_OPEN_SPEED, FINGER_TRAVEL
+    from mgwarp.tasks.scene import FRAME_DT
+
+    env = TaskEnv(get_task("slide_block"), record=False)
+    env.reset(0, 7000)
+    tip = env.tip_pose()
+    n0 = env.frame_count
+    assert env.step(np.concatenate([tip, [0, 0]])).ok  # close on the spot: nothing between the fingers
+    closing = env.frame_count - n0
+    assert np.all(env.robot.finger_positions(env.sim) < 1e-3)
+    ramp = env.robot.release_ramp(env.sim)
+    steps = np.diff(np.stack([env.robot.finger_positions(env.sim)] + ramp), axis=0)
+    assert np.all(steps > 0) and np.all(steps <= FINGER_OPEN_SPEED * FRAME_DT + 1e-12)
+    assert np.allclose(ramp[-1], FINGER_TRAVEL) and len(ramp) >= 7
+    targets = []
+    set_targets = env.robot.set_finger_targets
+    env.robot.set_finger_targets = lambda sim, t: (targets.append(np.array(t, float)), set_targets(sim, t))
+    n0 = env.frame_count
+    assert env.step(np.concatenate([tip, [1, 0]])).ok
+    assert len(targets) == len(ramp) and np.allclose(targets, ramp)
+    assert env.frame_count - n0 > len(ramp) > closing
+    assert np.all(np.abs(env.robot.finger_positions(env.sim) - FINGER_TRAVEL) < 1e-3)
+
+
 def test_joint_targets_ramp_across_a_frames_substeps():
     """Each substep's joint targets lie on the line from the last frame's targets to this frame's (the batch kernel and
     the CPU Sim alike), so the mount moves at the path's speed: given the whole step at the first substep it lurched

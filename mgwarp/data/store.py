@@ -1,8 +1,8 @@
 """The demo store: where episodes live on disk and what is known about them, the one owner of the layout.
 
     <root>/<split>/<task>/episode_XXXX.h5     one demonstration (format: :mod:`mgwarp.data.episode`)
-    <root>/<split>/index.json                 {"split", "base_seed", "episodes": [{task, file, index, variation, seed,
-                                              instruction, frames, keyframes, bytes, sha256}, ...]}
+    <root>/<split>/index.json                 {"split", "base_seed", "instructions_per_scene", "episodes": [{task, file,
+                                              index, variation, seed, instruction, frames, keyframes, bytes, sha256}, ...]}
     <root>/<split>/.verified.json             {file: [bytes, mtime_ns, sha256]} of files that passed the integrity check
 
 Splits are ``train`` (the training and validation demos) and ``test`` (the stored evaluation episodes). Episode k of a task is
@@ -71,9 +71,9 @@ def read_index(root: Path, split: str) -> tuple[dict[str, dict], str | None]:
         return {}, f"{p} is unreadable ({type(e).__name__}); checksums cannot be checked until it is rebuilt"
 
 
-def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print) -> Path:
+def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print, scene_group: int = 1) -> Path:
     """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
-    base seed. ``fresh``: files just written by this process (trusted). Any other file that no longer matches its old index
+    base seed and scene grouping (``data.instructions_per_scene``). ``fresh``: files just written by this process (trusted). Any other file that no longer matches its old index
     entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of the index with one line saying so, so
     the checksum of a corrupted file is never recorded as good."""
     d = split_dir(root, split)
@@ -95,7 +95,8 @@ def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), 
             "bytes": p.stat().st_size, "sha256": file_sha256(p),
         })
     out = d / INDEX
-    atomic_write_text(out, json.dumps({"split": split, "base_seed": base_seed, "episodes": entries}, indent=1))
+    atomic_write_text(out, json.dumps({"split": split, "base_seed": base_seed, "instructions_per_scene": int(scene_group),
+                                       "episodes": entries}, indent=1))
     _cache_store(d, {e["file"]: e["sha256"] for e in entries})
     return out
 
@@ -199,15 +200,25 @@ def check_demos(root: Path, deep: bool = False) -> dict:
     return out
 
 
-def split_base_seed(root: Path, split: str) -> int | None:
-    """The base seed recorded in a split's index.json, or None when there is none (or it is unreadable)."""
+def _index_field(root: Path, split: str, key: str, default=None):
     p = split_dir(root, split) / INDEX
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text()).get("base_seed")
+        return json.loads(p.read_text()).get(key, default)
     except (ValueError, AttributeError):
         return None
+
+
+def split_base_seed(root: Path, split: str) -> int | None:
+    """The base seed recorded in a split's index.json, or None when there is none (or it is unreadable)."""
+    return _index_field(root, split, "base_seed")
+
+
+def split_scene_group(root: Path, split: str) -> int | None:
+    """The scene grouping (``data.instructions_per_scene``) recorded in a split's index.json (1 for an index written
+    before the key existed), or None when there is no readable index."""
+    return _index_field(root, split, "instructions_per_scene", 1)
 
 
 def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) -> int:
@@ -217,6 +228,6 @@ def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) ->
 
 __all__ = [
     "EPISODE_GLOB", "INDEX", "SPLITS", "CorruptDemosError", "check_demos", "episode_index", "episode_path", "episode_problems",
-    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "verify_split",
-    "write_index",
+    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_scene_group",
+    "verify_split", "write_index",
 ]
