@@ -78,6 +78,11 @@ class StepResult:
     frames: int = 0
 
 
+# Version of episode_rng's draws, recorded in a demo split's index.json: stored demos rebuild their scenes from (variation,
+# seed) only under the draw they were made with (1: the variation entered the draw, demos made before 2026-12-15).
+SCENE_DRAW = 2
+
+
 def episode_rng(task_name: str, seed: int) -> np.random.Generator:
     """The scene's random draws: the seed decides the scene, the variation only what the task makes of it (the target,
     a colour), so episodes of one seed under several variations share their layout (``data.instructions_per_scene``)."""

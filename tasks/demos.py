@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.data.episode import CameraStream, Episode, write_episode
-from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, split_scene_group,
-                               verify_split, write_index)
+from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, split_scene_draw,
+                               split_scene_group, verify_split, write_index)
 from mgwarp.io import check_writable
 
 from . import get_task
-from .base import TaskEnv
+from .base import SCENE_DRAW, TaskEnv
 from .keyframes import discover_keyframes
 from .render import EXTRA_CAMERAS, Renderer, extra_camera, rig
 from .scene import FRAME_DT, SCENE_BOUNDS
@@ -170,6 +170,16 @@ def check_scene_group(task_name: str, group: int, name: str = "data.instructions
     return int(group)
 
 
+def check_scene_draw(root: Path, split: str, what: str = "replayed", where: str = "data.root") -> None:
+    """Refuse a stored split whose episodes were made under another scene draw (:data:`~mgwarp.tasks.base.SCENE_DRAW`):
+    their (variation, seed) would rebuild other scenes than the recorded ones, so they cannot be ``what``."""
+    stored = split_scene_draw(root, split)
+    if stored is not None and stored != SCENE_DRAW:
+        raise ValueError(f"{where}: the demos under {Path(root) / split} were made with scene draw {stored} (this version "
+                         f"draws scenes with {SCENE_DRAW}), so their (variation, seed) no longer rebuild their scenes and they "
+                         f"cannot be {what}; make them again under another directory (mg generate-demos --out DIR)")
+
+
 def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train", group: int = 1) -> tuple[int, int]:
     """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only.
 
@@ -308,7 +318,8 @@ def generate(
         check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
     jobs = []
     if split != "train" and scene_group != 1:
-        raise ValueError(f"scene groups are for the train split (test episodes each draw their own scene), got {scene_group} for {split}")
+        raise ValueError(f"data.instructions_per_scene: scene groups are for the train split (test episodes each draw their "
+                         f"own scene), got {scene_group} for {split}")
     for t in tasks:
         check_scene_group(t, scene_group)  # unknown names and too large groups fail before any work
     check_writable(Path(root) / split, "--out")
@@ -326,6 +337,8 @@ def generate(
     stored = split_base_seed(root, split)
     if stored is not None and stored != base_seed and built:
         raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
+    if built:
+        check_scene_draw(root, split, "extended", "--out (or data.root)")
     stored = split_scene_group(root, split)
     if built and stored is not None and stored != scene_group:
         raise ValueError(f"data.instructions_per_scene: {root / split} was built with {stored}, got {scene_group}; use another "
@@ -346,7 +359,8 @@ def generate(
                 reports.append(r)
                 if progress:
                     progress(len(reports), len(jobs))
-    write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log, scene_group=scene_group)
+    write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log, scene_group=scene_group,
+                scene_draw=SCENE_DRAW)
     return reports
 
 

@@ -128,8 +128,8 @@ def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
 def test_scene_groups_share_one_scene_under_distinct_instructions(tmp_path):
     from mgwarp.data.store import write_index, episode_path
     from mgwarp.tasks import get_task
-    from mgwarp.tasks.base import TaskEnv
-    from mgwarp.tasks.demos import generate
+    from mgwarp.tasks.base import SCENE_DRAW, TaskEnv
+    from mgwarp.tasks.demos import check_scene_draw, generate
 
     # Without groups every episode has its own seed; with groups of 3 consecutive episodes share one seed under the
     # three variations, and the next group draws another.
@@ -158,8 +158,14 @@ def test_scene_groups_share_one_scene_under_distinct_instructions(tmp_path):
     p = episode_path(tmp_path, "train", "open_drawer", 0)
     p.parent.mkdir(parents=True)
     p.write_bytes(b"not an episode")
-    write_index(tmp_path, "train", 0, log=lambda m: None)
+    write_index(tmp_path, "train", 0, log=lambda m: None, scene_draw=SCENE_DRAW)
     with pytest.raises(ValueError, match="instructions_per_scene.*built with 1, got 3"):
         generate(["open_drawer"], 3, "train", tmp_path, 0, 1, SIZE, VIEWS, ["front"], 10, log=lambda m: None, scene_group=3)
+    # Demos made under the earlier scene draw (the variation in the rng) are neither extended nor replayed.
+    write_index(tmp_path, "train", 0, log=lambda m: None)
+    with pytest.raises(ValueError, match="scene draw 1 .*cannot be extended"):
+        generate(["open_drawer"], 3, "train", tmp_path, 0, 1, SIZE, VIEWS, ["front"], 10, log=lambda m: None)
+    with pytest.raises(ValueError, match="scene draw 1 .*cannot be replayed"):
+        check_scene_draw(tmp_path, "train")
     with pytest.raises(ValueError, match="train split"):
         generate(["open_drawer"], 3, "test", tmp_path, 0, 1, SIZE, VIEWS, ["front"], 10, log=lambda m: None, scene_group=3)

@@ -159,7 +159,7 @@ def _margins(means, quats, scales, opac, sh, vm, K):
     geo = kr.make_geometry(vm.shape[0], means.shape[0], vm.shape[0], W, H, 0.1, 4.0)
     p = kr.project(geo, means, quats, scales, sh, 1, vm, K)
     jj, ii = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    px, py = ii.reshape(-1, 1) + 0.5, jj.reshape(-1, 1) + 0.5
+    px, py = ii.reshape(-1, 1) + kr.PIXEL_CENTER, jj.reshape(-1, 1) + kr.PIXEL_CENTER
     out = []
     for v in range(vm.shape[0]):
         sl = slice(v * geo.N, (v + 1) * geo.N)

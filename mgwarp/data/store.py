@@ -1,8 +1,9 @@
 """The demo store: where episodes live on disk and what is known about them, the one owner of the layout.
 
     <root>/<split>/<task>/episode_XXXX.h5     one demonstration (format: :mod:`mgwarp.data.episode`)
-    <root>/<split>/index.json                 {"split", "base_seed", "instructions_per_scene", "episodes": [{task, file,
-                                              index, variation, seed, instruction, frames, keyframes, bytes, sha256}, ...]}
+    <root>/<split>/index.json                 {"split", "base_seed", "instructions_per_scene", "scene_draw", "episodes":
+                                              [{task, file, index, variation, seed, instruction, frames, keyframes, bytes,
+                                              sha256}, ...]}
     <root>/<split>/.verified.json             {file: [bytes, mtime_ns, sha256]} of files that passed the integrity check
 
 Splits are ``train`` (the training and validation demos) and ``test`` (the stored evaluation episodes). Episode k of a task is
@@ -71,10 +72,12 @@ def read_index(root: Path, split: str) -> tuple[dict[str, dict], str | None]:
         return {}, f"{p} is unreadable ({type(e).__name__}); checksums cannot be checked until it is rebuilt"
 
 
-def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print, scene_group: int = 1) -> Path:
+def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print, scene_group: int = 1,
+                scene_draw: int | None = None) -> Path:
     """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
-    base seed and scene grouping (``data.instructions_per_scene``). ``fresh``: files just written by this process (trusted). Any other file that no longer matches its old index
-    entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of the index with one line saying so, so
+    base seed, scene grouping (``data.instructions_per_scene``) and the version of the scene draw its episodes were made
+    with (:data:`mgwarp.tasks.base.SCENE_DRAW`). ``fresh``: files just written by this process (trusted). Any other file
+    that no longer matches its old index entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of the index with one line saying so, so
     the checksum of a corrupted file is never recorded as good."""
     d = split_dir(root, split)
     old, _ = read_index(root, split)
@@ -95,8 +98,10 @@ def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), 
             "bytes": p.stat().st_size, "sha256": file_sha256(p),
         })
     out = d / INDEX
-    atomic_write_text(out, json.dumps({"split": split, "base_seed": base_seed, "instructions_per_scene": int(scene_group),
-                                       "episodes": entries}, indent=1))
+    head = {"split": split, "base_seed": base_seed, "instructions_per_scene": int(scene_group)}
+    if scene_draw is not None:
+        head["scene_draw"] = int(scene_draw)
+    atomic_write_text(out, json.dumps(head | {"episodes": entries}, indent=1))
     _cache_store(d, {e["file"]: e["sha256"] for e in entries})
     return out
 
@@ -221,6 +226,12 @@ def split_scene_group(root: Path, split: str) -> int | None:
     return _index_field(root, split, "instructions_per_scene", 1)
 
 
+def split_scene_draw(root: Path, split: str) -> int | None:
+    """The scene draw version recorded in a split's index.json (1 for an index written before the key existed), or None
+    when there is no readable index."""
+    return _index_field(root, split, "scene_draw", 1)
+
+
 def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) -> int:
     """How many of episodes 0..episodes-1 of each task are not on disk yet."""
     return sum(not episode_path(root, split, t, k).is_file() for t in tasks for k in range(episodes))
@@ -228,6 +239,6 @@ def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) ->
 
 __all__ = [
     "EPISODE_GLOB", "INDEX", "SPLITS", "CorruptDemosError", "check_demos", "episode_index", "episode_path", "episode_problems",
-    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_scene_group",
-    "verify_split", "write_index",
+    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_scene_draw",
+    "split_scene_group", "verify_split", "write_index",
 ]

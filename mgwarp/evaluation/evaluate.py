@@ -119,6 +119,9 @@ def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, spl
     if hi == lo:
         raise ValueError("--split val: the run has no validation demos (data.val_episodes=0)")
     hi = min(hi, lo + episodes) if episodes is not None else hi
+    from mgwarp.tasks.demos import check_scene_draw  # Newton: imported when episodes are needed
+
+    check_scene_draw(exp.data.root, "train", f"evaluated with --split {split}")
     files = find_episodes(exp.data.root, "train", tasks, hi)
     specs = []
     for t in tasks:

@@ -148,6 +148,9 @@ def _fresh_job(job: dict) -> dict:
 
 def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) -> list[dict]:
     """Jobs for the first ``episodes`` stored demos per task (their (variation, seed) and keyframe actions)."""
+    from mgwarp.tasks.demos import check_scene_draw
+
+    check_scene_draw(exp.data.root, split)
     files = find_episodes(exp.data.root, split, tasks, episodes)
     jobs = []
     for t in tasks:
