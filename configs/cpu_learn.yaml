@@ -1,22 +1,24 @@
-# A policy that learns on 2 CPU cores (issue 16 §3): open_drawer, 7 demos (all 3 drawers) + 1 held out for validation,
-# the quick.yaml sizes, a 30-minute wall-clock budget, and the settings that the measurements in docs/results.md ("A policy
-# that learns on 2 CPU cores") found to learn fastest per CPU second. Keys not given here keep the paper's values
+# A policy that learns on 2 CPU cores (issue 16 §3): turn_tap, 40 demos as 20 scenes x both taps + 2 held out for
+# validation, the quick.yaml sizes, a 30-minute wall-clock budget, and the settings that the measurements in docs/results.md
+# ("A policy that learns on 2 CPU cores") found to learn fastest per CPU second. Keys not given here keep the paper's values
 # (configs/manigaussian.yaml), so `mg train configs/manigaussian.yaml` is still the paper's method; everything here is a
-# config-level switch. Measured (session 7, run A): 3,062 steps in 30 min at load 5-6, 6/7 training seeds, 2/10 test episodes.
-# Session 8, demos made with the joint-target ramp: 6/7 and 1/10 (with model.language_tiling, run R2). The test episodes fail
-# because the trained policy ignores the instruction and opens the drawer its scene suggests (docs/results.md, "Why the test
-# episodes fail").
+# config-level switch. Measured (session 9, run T40): 3,114 steps in 30 min at load ~2, 40/40 training seeds, 9/10 test
+# episodes. Two switches are not in the paper and made the difference: demos in scene groups (data.instructions_per_scene)
+# and a FiLM of the final volume by the instruction (model.language_film). Without them the policy ignores the instruction
+# (open_drawer, 7 demos: 6/7 training seeds, 1/10 test; docs/results.md, "Why the test episodes fail").
 name: cpu_learn
 device: cpu
-tasks: [open_drawer]
+tasks: [turn_tap]             # open_drawer with the same switches (30 demos): 20 % test (docs/results.md)
 data:
   root: data/cpu_learn
-  train_episodes: 7          # 126 samples; 20 demos (run C) did not raise test success in the same 30 minutes (docs/results.md)
-  val_episodes: 1            # episode_0007: validation only (keyframe walk from frame 0), picks the `best` checkpoint
+  train_episodes: 40         # 364 samples, 20 scenes; 20 demos (10 scenes) gave 19/20 training seeds but 4/10 test
+  val_episodes: 2            # episodes 40-41 (one scene, both taps): validation only, picks the `best` checkpoint
+  instructions_per_scene: 2  # not in the paper: each scene recorded under both instructions, so only the instruction tells
+                             # the two demos apart (with one instruction per scene the policy learned to ignore it)
   image_size: 64
   supervision_views: 4
 model:
-  voxel_size: 40             # 2.5 cm voxels; `mg replay` ceiling on open_drawer at 40^3: 10/10 decoded (seeds 100-109)
+  voxel_size: 40             # 2.5 cm voxels; `mg replay` ceiling at 40^3: open_drawer 10/10 decoded (seeds 100-109)
   encoder_channels: [8, 8, 16, 16]
   feature_dim: 16
   patch_size: 5
@@ -28,6 +30,8 @@ model:
   regressor_blocks: 2
   translation_offset: true   # not in the paper: without it the policy reaches the handle's voxel centre (1-2 cm off the demo's
                              # pose) and never closes the gripper there (0/7 training seeds at 1,800 steps; 6/7 with it)
+  language_film: true        # not in the paper: a FiLM of the final volume by the instruction's mean feature; the plain
+                             # policy's logits differed by 3e-4 between instructions (docs/results.md)
 loss:                        # the Gaussian world model off: same L_act at step 25 with it, about 1.5x the CPU per step
   geo: 0.0
   sem: 0.0
@@ -49,8 +53,8 @@ train:
   preview_every: 1000
   workers: 0
   augment:
-    enabled: false           # mild augmentation (±6 cm, ±20°) halved training-seed success in 30 min (3/7 vs 6/7) for the
-                             # same 2/10 test episodes (docs/results.md, runs A/B)
+    enabled: false           # the paper's (±12.5 %, ±45°), 20 such demos: 1/10 test, 27 % batch action accuracy at
+                             # 30 min (run TA); mild (±6 cm, ±20°) on open_drawer halved training-seed success (runs A/B)
 eval:
   episodes: 10
   max_steps: 10

@@ -62,16 +62,15 @@ def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
 
 
 def pixel_of_thread_ref(tid, tiles_x, tiles_per_view, width, height):
-    """Torch version of :func:`mgwarp.kernels.rasterize.pixel_of_thread`: (tv, v, i, j, pix) of int64 thread ids, pix -1
-    outside the image."""
+    """Torch version of :func:`mgwarp.kernels.rasterize.pixel_of_thread`: (tv, v, i, j, pix) of int64 thread ids (pix is
+    meaningful only inside the image, i < width and j < height)."""
     from .rasterize import TILE, TILE_PIXELS
 
     tv, lp = tid // TILE_PIXELS, tid % TILE_PIXELS
     v, tile = tv // tiles_per_view, tv % tiles_per_view
     i = (tile % tiles_x) * TILE + lp % TILE
     j = (tile // tiles_x) * TILE + lp // TILE
-    pix = torch.where((i < width) & (j < height), (v * height + j) * width + i, torch.full_like(tid, -1))
-    return tv, v, i, j, pix
+    return tv, v, i, j, (v * height + j) * width + i
 
 
 def splat_alpha_ref(px, py, xy, conic, radius, opac):

@@ -83,9 +83,11 @@ def feature_width(F: int) -> int:
 
 @wp.func(module="unique", inline=True)
 def pixel_of_thread(tid: int, tiles_x: int, tiles_per_view: int, width: int, height: int):
-    """(tile of all views tv, view v, column i, row j, flat pixel index) of blend thread ``tid``; the index is -1 for a
-    thread of a partial tile that lies outside the image. Threads are laid out tile-major (TILE_PIXELS consecutive
-    threads = one tile, row-major inside it), so each CUDA warp walks one tile's list."""
+    """(tile of all views tv, view v, column i, row j, flat pixel index) of blend thread ``tid``. A thread of a partial
+    tile lies outside the image (i >= width or j >= height; its index is meaningless): the kernels return on that test
+    first. Threads are laid out tile-major (TILE_PIXELS consecutive threads = one tile, row-major inside it), so each
+    CUDA warp walks one tile's list. Branch-free on purpose: with the index set to -1 outside in here (an ``if`` in the
+    function) the forward blend ran 18-20 % slower on an H100 and an H200 (docs/benchmarks.md)."""
     tv = tid // TILE_PIXELS
     lp = tid - tv * TILE_PIXELS
     v = tv // tiles_per_view
@@ -93,10 +95,7 @@ def pixel_of_thread(tid: int, tiles_x: int, tiles_per_view: int, width: int, hei
     tyi = tile // tiles_x
     i = (tile - tyi * tiles_x) * TILE + lp % TILE
     j = tyi * TILE + lp // TILE
-    pix = -1
-    if i < width and j < height:
-        pix = (v * height + j) * width + i
-    return tv, v, i, j, pix
+    return tv, v, i, j, (v * height + j) * width + i
 
 
 @wp.func(module="unique", inline=True)
@@ -480,7 +479,7 @@ def _blend_kernels(F, FP: int):
         out_last: wp.array(dtype=wp.int32),
     ):
         tv, v, i, j, pix = pixel_of_thread(wp.tid(), tiles_x, tiles_per_view, width, height)
-        if pix < 0:
+        if i >= width or j >= height:
             return
         px = F(i) + F(PIXEL_CENTER)
         py = F(j) + F(PIXEL_CENTER)
@@ -551,7 +550,7 @@ def _blend_kernels(F, FP: int):
         d_feat: wp.array(dtype=vecf),
     ):
         tv, v, i, j, pix = pixel_of_thread(wp.tid(), tiles_x, tiles_per_view, width, height)
-        if pix < 0:
+        if i >= width or j >= height:
             return
         px = F(i) + F(PIXEL_CENTER)
         py = F(j) + F(PIXEL_CENTER)

@@ -45,8 +45,11 @@ def test_quick_config_is_smaller_and_valid():
 
 def test_cpu_learn_config_loads_by_name_and_keeps_a_held_out_demo():
     c = load_experiment("cpu_learn")
-    assert c.tasks == ["open_drawer"]
+    assert c.tasks == ["turn_tap"]
     assert c.data.val_episodes >= 1 and c.train.val_every >= 1  # the `best` checkpoint is chosen on a demo never trained on
+    # scene groups of both instructions, validation on whole groups (load-time check), the instruction FiLM on
+    assert c.data.instructions_per_scene == 2 and c.model.language_film
+    assert c.data.train_episodes % 2 == 0 and c.data.val_episodes % 2 == 0
     assert c.optim.name == "adam" and (c.loss.geo, c.loss.sem, c.loss.dyna) == (0.0, 0.0, 0.0)
 
 

@@ -111,9 +111,9 @@ def test_pixel_of_thread_matches_reference_and_covers_each_pixel_once():
     want = ref.pixel_of_thread_ref(torch.arange(n), tiles_x, tiles_x * tiles_y, W, H)
     for c, w in enumerate(want):
         np.testing.assert_array_equal(got[:, c], w.numpy())
-    pix = got[:, 4]
-    assert (pix == -1).sum() == n - V * H * W
-    assert np.array_equal(np.sort(pix[pix >= 0]), np.arange(V * H * W))  # every pixel of every view exactly once
+    inside = (got[:, 2] < W) & (got[:, 3] < H)  # the kernels' test: the other threads return at once
+    assert (~inside).sum() == n - V * H * W
+    assert np.array_equal(np.sort(got[inside, 4]), np.arange(V * H * W))  # every pixel of every view exactly once
     # a tile's threads share its tile index and lie inside its 16x16 square
     tv, i, j = got[:, 0], got[:, 2], got[:, 3]
     t = tv % (tiles_x * tiles_y)
