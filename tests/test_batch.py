@@ -20,7 +20,7 @@ from mgwarp.tasks.scene import Scene
 
 TASK = "slide_block"
 # Episode indices (base seed 0) of three short experts: in [A, B] B ends first, in [C, A] A ends first.
-A, B, C = 7, 1, 11
+A, B, C = 0, 9, 4
 
 
 def _episode(index):
