@@ -119,8 +119,8 @@ def pieces(F) -> SimpleNamespace:
       (px, py); alpha = min(ALPHA_MAX, opac * G), G = exp(-d^T conic d / 2), d = pixel - mean. alpha is 0 where the
       splat is skipped: outside its 3-sigma box (then G is 0 too) or alpha < ALPHA_MIN. The blend loops call its two
       halves, ``splat_offset(xy, radius, g, px, py) -> (inside box, dx, dy)`` and ``splat_gauss(conic, opac, g, o_row,
-      dx, dy) -> (alpha, G)``, and skip a splat outside its box before its exp is evaluated (as the kernels before the
-      pieces did: one call returning from three places was 23-32 % slower in the forward on an H200).
+      dx, dy) -> (alpha, G)``, and skip a splat outside its box before its exp is evaluated (6 % of the forward blend on
+      an H100 against one ``splat_alpha`` call per splat, docs/benchmarks.md).
     - ``covariance(q, s) -> mat33``: world covariance (R S)(R S)^T of the normalized quaternion (w, x, y, z) and scales.
     - ``ewa_covariance(Sigma, pcx, pcy, pcz, VM, fx, fy, cx, cy, width, height) -> vec3``: the blurred 2D covariance
       (a, b, c) = J W Sigma W^T J^T + COV_BLUR I of a camera-frame mean, J taken at x/z, y/z clamped to the widened frustum.

@@ -21,10 +21,11 @@ from .scene import FRAME_DT
 from mgwarp.geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_mul, quat_to_matrix, quat_normalize
 
 FINGER_TRAVEL = 0.04  # per finger: 8 cm opening
-# A release opens the fingers at this speed per finger (m/s; a Franka hand's is of this order) instead of in one frame:
+# A release opens the fingers at this speed per finger (m/s), over several frames instead of in one:
 # a held, turned jar lid let go in one 50 ms frame sprang back up to 23 deg and slid 7 mm, or not, on sub-mm differences
-# (close_jar, docs/tasks.md). Closing keeps the fast stroke every grasp was tuned with.
-FINGER_OPEN_SPEED = 0.1
+# (close_jar, docs/tasks.md); at 0.1 m/s one lid of 40 (seed 109) still unwound. Closing keeps the fast stroke every
+# grasp was tuned with.
+FINGER_OPEN_SPEED = 0.05
 # Geometry in the tip frame (metres): finger pads from 1.5 cm past the tip frame back to the palm.
 FINGER_HALF = np.array([0.011, 0.006, 0.027])
 FINGER_Z = -0.012
