@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.data.episode import CameraStream, Episode, write_episode
-from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_base_seed, split_scene_draw,
-                               split_scene_group, verify_split, write_index)
+from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_settings, verify_split,
+                               write_index)
 from mgwarp.io import check_writable
 
 from . import get_task
@@ -173,7 +173,8 @@ def check_scene_group(task_name: str, group: int, name: str = "data.instructions
 def check_scene_draw(root: Path, split: str, what: str = "replayed", where: str = "data.root") -> None:
     """Refuse a stored split whose episodes were made under another scene draw (:data:`~mgwarp.tasks.base.SCENE_DRAW`):
     their (variation, seed) would rebuild other scenes than the recorded ones, so they cannot be ``what``."""
-    stored = split_scene_draw(root, split)
+    settings = split_settings(root, split)
+    stored = None if settings is None else settings["scene_draw"]
     if stored is not None and stored != SCENE_DRAW:
         raise ValueError(f"{where}: the demos under {Path(root) / split} were made with scene draw {stored} (this version "
                          f"draws scenes with {SCENE_DRAW}), so their (variation, seed) no longer rebuild their scenes and they "
@@ -188,7 +189,7 @@ def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split
     group's seed. A member's retry gets its own seed, so it leaves the group's scene."""
     task = get_task(task_name)
     g = check_scene_group(task_name, group)
-    unit, member = divmod(index, g) if g > 1 else (index, 0)
+    unit, member = divmod(index, g)
     v0 = task.sample_variation(np.random.default_rng(derive_seed(base_seed, task_name, unit, 0, split)))
     return (v0 + member) % task.variation_count, derive_seed(base_seed, task_name, unit, attempt, split)
 
@@ -333,16 +334,15 @@ def generate(
                 jobs.append({"task": t, "index": k, "base_seed": base_seed, "split": split, "path": str(p), "image_size": image_size,
                              "views": views, "cameras": list(cameras), "sample_every": sample_every, "bounds": list(bounds),
                              "group": scene_group})
-    built = any(episode_path(root, split, t, 0).is_file() for t in tasks)
-    stored = split_base_seed(root, split)
-    if stored is not None and stored != base_seed and built:
-        raise ValueError(f"--seed: {root / split} was built with base seed {stored}, got {base_seed}; use another --out for another seed")
-    if built:
+    settings = split_settings(root, split)
+    if settings is not None and any(episode_path(root, split, t, 0).is_file() for t in tasks):
+        if settings["base_seed"] is not None and settings["base_seed"] != base_seed:
+            raise ValueError(f"--seed: {root / split} was built with base seed {settings['base_seed']}, got {base_seed}; use "
+                             "another --out for another seed")
         check_scene_draw(root, split, "extended", "--out (or data.root)")
-    stored = split_scene_group(root, split)
-    if built and stored is not None and stored != scene_group:
-        raise ValueError(f"data.instructions_per_scene: {root / split} was built with {stored}, got {scene_group}; use another "
-                         "--out (or data.root) for another grouping")
+        if settings["instructions_per_scene"] != scene_group:
+            raise ValueError(f"data.instructions_per_scene: {root / split} was built with {settings['instructions_per_scene']}, "
+                             f"got {scene_group}; use another --out (or data.root) for another grouping")
     reports = []
     if batch_worlds and jobs:
         reports = generate_batched(jobs, batch_worlds, batch_device, progress)

@@ -77,7 +77,8 @@ def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), 
     """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
     base seed, scene grouping (``data.instructions_per_scene``) and the version of the scene draw its episodes were made
     with (:data:`mgwarp.tasks.base.SCENE_DRAW`). ``fresh``: files just written by this process (trusted). Any other file
-    that no longer matches its old index entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of the index with one line saying so, so
+    that no longer matches its old index entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of
+    the index with one line saying so, so
     the checksum of a corrupted file is never recorded as good."""
     d = split_dir(root, split)
     old, _ = read_index(root, split)
@@ -205,31 +206,24 @@ def check_demos(root: Path, deep: bool = False) -> dict:
     return out
 
 
-def _index_field(root: Path, split: str, key: str, default=None):
+def split_settings(root: Path, split: str) -> dict | None:
+    """What a split's index.json records of how its episodes were made: ``base_seed``, ``instructions_per_scene`` and
+    ``scene_draw`` (1 each for an index written before those keys existed), or None when there is no readable index."""
     p = split_dir(root, split) / INDEX
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text()).get(key, default)
+        data = json.loads(p.read_text())
+        return {"base_seed": data.get("base_seed"), "instructions_per_scene": data.get("instructions_per_scene", 1),
+                "scene_draw": data.get("scene_draw", 1)}
     except (ValueError, AttributeError):
         return None
 
 
 def split_base_seed(root: Path, split: str) -> int | None:
     """The base seed recorded in a split's index.json, or None when there is none (or it is unreadable)."""
-    return _index_field(root, split, "base_seed")
-
-
-def split_scene_group(root: Path, split: str) -> int | None:
-    """The scene grouping (``data.instructions_per_scene``) recorded in a split's index.json (1 for an index written
-    before the key existed), or None when there is no readable index."""
-    return _index_field(root, split, "instructions_per_scene", 1)
-
-
-def split_scene_draw(root: Path, split: str) -> int | None:
-    """The scene draw version recorded in a split's index.json (1 for an index written before the key existed), or None
-    when there is no readable index."""
-    return _index_field(root, split, "scene_draw", 1)
+    settings = split_settings(root, split)
+    return None if settings is None else settings["base_seed"]
 
 
 def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) -> int:
@@ -239,6 +233,6 @@ def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) ->
 
 __all__ = [
     "EPISODE_GLOB", "INDEX", "SPLITS", "CorruptDemosError", "check_demos", "episode_index", "episode_path", "episode_problems",
-    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_scene_draw",
-    "split_scene_group", "verify_split", "write_index",
+    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_settings",
+    "verify_split", "write_index",
 ]
