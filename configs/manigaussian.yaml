@@ -62,6 +62,7 @@ train:
   val_every: 1000             # validation pass on data.val_episodes' keyframes (and at the end); picks the `best` checkpoint
   preview_every: 1000
   workers: 2
+  threads: 1                  # torch's CPU threads (set by the trainer: a run's numbers depend on it)
   precision: fp32  # fp32 | tf32 | bf16 (CUDA)
   compile: false  # torch.compile the encoder and policy (fuses the 100^3 elementwise ops; compiled at the first step)
   augment:

@@ -142,20 +142,10 @@ def run_variant(job: VariantJob) -> dict:
     return summary
 
 
-def _run_variant_plain(d: dict, threads: int | None = None) -> dict:
-    """A variant in a worker process (pool or Ray task) that owns ``threads`` cores: torch's intra-op pool is sized to them."""
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(max(1, threads))
+def _run_variant_plain(d: dict) -> dict:
+    """A variant in a worker process (pool or Ray task). Its torch thread count is the run's ``train.threads`` (the trainer
+    sets it), never the worker's share of the cores: a run's numbers are the same wherever it runs."""
     return run_variant(VariantJob(**d))
-
-
-def _cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[int], workers: int = 1, backend: str = "local",
@@ -201,7 +191,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
                 collect(job, run_variant(job))
         else:
             n = min(workers, len(todo))
-            args = [(j.__dict__, max(1, _cpus() // n)) for j in todo]
+            args = [(j.__dict__,) for j in todo]
             # An executor, not mp.Pool: a Pool's workers are daemonic and may not start the trainer's data-loader workers.
             # On an error or Ctrl-C the queued variants are dropped and the running ones (interrupted too: one process
             # group) are waited for, so they leave their checkpoints for the resume.
@@ -233,14 +223,11 @@ def _ray_prepare(d: dict, cwd: str) -> None:
 
 def _ray_variant(d: dict, cwd: str) -> dict:
     """One variant as a Ray task: the driver's working directory (relative config, data.root and run_root mean what they mean
-    for the local backend), torch threads = the task's CPUs, and an interruption returned (Ray would turn a
+    for the local backend), torch threads = the run's train.threads, and an interruption returned (Ray would turn a
     KeyboardInterrupt raised in a task into a cancellation) so the driver reports it as the local backend does."""
-    import ray
-
-    threads = int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1))
     with _in_dir(cwd):
         try:
-            return {"summary": _run_variant_plain(d, threads)}
+            return {"summary": _run_variant_plain(d)}
         except KeyboardInterrupt as e:
             return {"interrupted": str(e) or f"variant {d['variant']} seed {d['seed']} interrupted"}
 

@@ -137,6 +137,8 @@ class TrainConfig:
     val_every: int = 1000  # validation pass (data.val_episodes' keyframes) every N steps and at the end; 0: none
     preview_every: int = 1000
     workers: int = 2  # dataloader workers
+    threads: int = 1  # torch's CPU threads in the training process: set by the trainer, not the environment, because the
+    # reductions (and so a run's numbers) depend on it; two processes on a shared 2-core machine ran 2.5x faster at one each
     precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
     compile: bool = False  # torch.compile the 3D encoder and the PerceiverIO policy (compiled at the first step)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -232,6 +234,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "train.preview_every": (1, INF, True, False),
     "train.val_every": (0, INF, True, False),
     "train.workers": (0, 1024, True, True),
+    "train.threads": (1, 1024, True, True),
     "eval.episodes": (1, INF, True, False),
     "eval.max_steps": (2, INF, True, False),  # it also scales the proprioception's time channel, which needs two ends
     "eval.seed": (0, 2**31 - 1, True, True),

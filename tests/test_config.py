@@ -135,7 +135,7 @@ BAD_VALUES = {
     "optim.name": "sgd", "optim.lr": "0", "optim.weight_decay": "-1", "optim.betas": "[0.9,1.0]", "optim.eps": "0",
     "optim.schedule": "step", "optim.warmup_steps": "-1",
     "train.seed": "-1", "train.steps": "0", "train.max_minutes": "-1", "train.batch_size": "0", "train.dyna_warmup": "-1", "train.checkpoint_every": "0",
-    "train.keep_checkpoints": "0", "train.log_every": "0", "train.preview_every": "0", "train.val_every": "-2", "train.workers": "-1",
+    "train.keep_checkpoints": "0", "train.log_every": "0", "train.preview_every": "0", "train.val_every": "-2", "train.workers": "-1", "train.threads": "0",
     "train.precision": "fp8", "train.compile": "3",
     "train.augment.enabled": "maybe", "train.augment.translation": "1.5", "train.augment.yaw": "-1", "train.augment.yaw_step": "0",
     "train.augment.tries": "0",

@@ -193,6 +193,8 @@ class Trainer:
         t = exp.train  # its ranges were checked when the experiment loaded (mgwarp.config.validate)
         if t.precision in ("bf16", "tf32") and self.device.type != "cuda":
             raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {self.device}")
+        if self.device.type == "cpu":
+            torch.set_num_threads(t.threads)  # a run's numbers depend on the thread count: fixed by the run, not inherited
         if self.device.type == "cuda":
             # fixed shapes every step: let cuDNN time its 3D-conv algorithms once (CUDA runs are not bitwise anyway: atomics)
             torch.backends.cudnn.benchmark = True
