@@ -1,16 +1,34 @@
-"""Shared CLI plumbing: user errors become one line on stderr and exit code 2 (``--debug`` shows the traceback)."""
+"""Shared CLI plumbing: user errors become one line on stderr and exit code 2 (``--debug`` shows the traceback); Warp's
+start, quiet unless ``--verbose`` or ``--debug``."""
 
 from __future__ import annotations
 
 import functools
+import os
 import sys
 
 import typer
 
-state = {"debug": False}
+state = {"debug": False, "verbose": False}
 
-# Verbs that run Warp: Warp starts quietly in them (its "no CUDA driver" warning is mg info's to report).
-WARP_VERBS = {"generate-demos", "train", "eval", "ablate", "render", "quickstart"}
+# Verbs that run Warp and start it before their body. train, generate-demos and quickstart are not here: they call
+# start_warp() themselves once the experiment is loaded, so a bad config is one line before Warp or torch is imported.
+WARP_VERBS = {"eval", "ablate", "render"}
+
+
+def set_verbosity(debug: bool, verbose: bool) -> None:
+    """Record the global flags. Either one lets Warp print its start banner and module loads: the environment variable
+    carries that to kernels/_bridge.py, mgwarp.procs and every worker process (they inherit the environment)."""
+    state["debug"], state["verbose"] = debug, verbose
+    if debug or verbose:
+        os.environ["MGWARP_WARP_VERBOSE"] = "1"
+
+
+def start_warp() -> bool:
+    """Start Warp (quietly: its "no CUDA driver" warning is mg info's to report). Returns whether it sees a CUDA device."""
+    from mgwarp.procs import init_warp_quietly
+
+    return init_warp_quietly()
 
 
 def guarded(verb: str):
@@ -21,9 +39,7 @@ def guarded(verb: str):
         def inner(*args, **kwargs):
             try:
                 if verb in WARP_VERBS:
-                    from mgwarp.procs import init_warp_quietly
-
-                    init_warp_quietly()
+                    start_warp()
                 return fn(*args, **kwargs)
             except (ValueError, FileNotFoundError, KeyError, PermissionError) as e:
                 if state["debug"]:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded
+from ._common import guarded, start_warp
 
 
 def register(app: typer.Typer) -> None:
@@ -47,10 +47,12 @@ def generate_demos(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from mgwarp.config import load_experiment
+
+    exp = load_experiment(config) if config is not None else load_experiment(None)
+    start_warp()  # after the experiment's checks: a bad file is one line, before Warp and Newton are imported
     from mgwarp.tasks import list_tasks
     from mgwarp.tasks.render import EXTRA_CAMERAS
 
-    exp = load_experiment(config) if config is not None else load_experiment(None)
     d = exp.data
     task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
     from mgwarp.config import train_split_episodes

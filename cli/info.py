@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded
+from ._common import guarded, start_warp
 
 
 def register(app: typer.Typer) -> None:
@@ -56,16 +56,18 @@ def quickstart(
     from rich.console import Console
 
     from mgwarp.config import absolute_paths, load_experiment
-    from mgwarp.evaluation.evaluate import evaluate
     from mgwarp.io import check_writable
     from mgwarp.runs import create_run_dir, latest_run
+
+    exp = load_experiment(config, overrides or [])
+    check_writable(Path(exp.run_root) / exp.name, "run_root")
+    start_warp()  # only now: a bad override is one line, before Warp, Newton and torch are imported
+    from mgwarp.evaluation.evaluate import evaluate
     from mgwarp.tasks.demos import ensure_demos
     from mgwarp.checkpoint import read_checkpoint, resume_checkpoint
     from mgwarp.training.trainer import Trainer
 
     console = Console()
-    exp = load_experiment(config, overrides or [])
-    check_writable(Path(exp.run_root) / exp.name, "run_root")
     console.rule("1/3 demos")
     ensure_demos(exp, "train", log=console.print)
     ensure_demos(exp, "test", log=console.print)

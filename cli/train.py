@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded
+from ._common import guarded, start_warp
 
 
 def register(app: typer.Typer) -> None:
@@ -55,28 +55,31 @@ def train(
     gpus: int = typer.Option(None, "--gpus", help="Train with N processes under torchrun (DDP, one GPU each; gloo processes when device=cpu). "
                              "train.batch_size is per process: the effective batch is N times it."),
 ) -> None:
+    # Everything checkable without Warp or torch comes first (config and mgwarp.runs import neither): a bad experiment
+    # file or override is one line in a fraction of a second.
     from mgwarp.config import load_experiment
     from mgwarp.runs import create_run_dir, open_run_dir
-    from mgwarp.training import distributed
 
-    info = distributed.from_env()
     if gpus is not None and gpus < 1:
         raise ValueError(f"--gpus: expected at least 1, got {gpus}")
-    if gpus is not None and info.enabled and gpus != info.world_size:
-        raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
-
-    from mgwarp.checkpoint import checkpoint_candidates
-
     if resume is not None:
         run = open_run_dir(resume)
-        if not checkpoint_candidates(run):
-            raise FileNotFoundError(f"--resume: {run} has no checkpoint yet (expected {run / 'checkpoints' / 'last.safetensors'})")
         exp = load_experiment(run / "config.yaml", overrides or [])
         config = str(run / "config.yaml")
     else:
         exp = load_experiment(experiment, overrides or [])
         config = experiment
     check_outputs(exp, run if resume is not None else None)
+
+    start_warp()
+    from mgwarp.checkpoint import checkpoint_candidates
+    from mgwarp.training import distributed
+
+    if resume is not None and not checkpoint_candidates(run):
+        raise FileNotFoundError(f"--resume: {run} has no checkpoint yet (expected {run / 'checkpoints' / 'last.safetensors'})")
+    info = distributed.from_env()
+    if gpus is not None and info.enabled and gpus != info.world_size:
+        raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
 
     if gpus is not None and gpus > 1 and not info.enabled:  # the launcher: check, make the demos once, then torchrun
         distributed.check_gpus(gpus, exp.device)

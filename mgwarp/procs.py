@@ -61,12 +61,15 @@ _warp_ready = False
 
 
 def init_warp_quietly() -> bool:
-    """``wp.init()`` without Warp's "no CUDA driver" warning on a CPU machine (``mg info`` reports the driver instead); any
-    other message of the start is passed through. Returns whether Warp sees a CUDA device."""
+    """``wp.init()`` without Warp's "no CUDA driver" warning on a CPU machine (``mg info`` reports the driver instead) and,
+    unless ``MGWARP_WARP_VERBOSE`` is set, without its start banner; any other message of the start is passed through.
+    Returns whether Warp sees a CUDA device."""
     global _warp_ready
     import warp as wp
 
     if not _warp_ready:
+        if not os.environ.get("MGWARP_WARP_VERBOSE"):  # mg --verbose / --debug set it
+            wp.config.log_level = wp.LOG_WARNING  # no start banner on stdout (Warp 1.19 has no config.quiet; this is it)
         sys.stderr.flush()
         saved = os.dup(2)
         with tempfile.TemporaryFile() as tmp:
