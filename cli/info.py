@@ -114,5 +114,6 @@ def voxel_picture(exp) -> str:
                    "cpu")["voxels"][0].numpy()
     grid[:3] = (grid[:3] + 1.0) / 2.0  # the grid's colours are in [-1, 1]; the picture's in [0, 1]
     h = 3 * max(64, exp.data.image_size)
-    sheet = tile([upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)])
+    sheet = tile([upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)],
+                 labels=["front rgb", "front depth", "voxels: top | front | side"])
     return str(save_png(Path(exp.run_root) / exp.name / "voxels.png", sheet))

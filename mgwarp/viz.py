@@ -1,4 +1,4 @@
-"""Small image helpers: voxel grids and depth maps as pictures (PNG via Pillow), tiled side by side."""
+"""Small image helpers: voxel grids and depth maps as pictures (PNG via Pillow), tiled side by side, captioned."""
 
 from __future__ import annotations
 
@@ -56,14 +56,36 @@ def upscale(img: np.ndarray, height: int) -> np.ndarray:
     return np.repeat(np.repeat(img, k, 0), k, 1)
 
 
-def tile(images: list[np.ndarray], pad: int = 4) -> np.ndarray:
-    """Images of one height (after upscale) side by side with a dark gap."""
+GAP = 0.05  # the dark grey between panels and behind captions
+
+
+def caption(img: np.ndarray, text: str, height: int = 16) -> np.ndarray:
+    """``img`` [H, W, 3] in [0, 1] under a dark strip holding ``text`` (Pillow's default font), cut to fit the width with
+    an ellipsis. A strip rather than text over the picture: the caption hides none of it."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    w = img.shape[1]
+    strip = Image.new("RGB", (w, height), (round(GAP * 255),) * 3)
+    draw = ImageDraw.Draw(strip)
+    font = ImageFont.load_default(size=height - 5)  # a bitmap font where Pillow lacks FreeType
+    while len(text) > 1 and draw.textlength(text, font=font) > w - 4:
+        text = text[:-2] + "…"
+    draw.text((2, 1), text, fill=(235, 235, 235), font=font)
+    return np.concatenate([np.asarray(strip, dtype=np.float64) / 255.0, img], axis=0)
+
+
+def tile(images: list[np.ndarray], pad: int = 4, labels: list[str] | None = None) -> np.ndarray:
+    """Images of one height (after upscale) side by side with a dark gap; ``labels``: a caption above each."""
+    if labels is not None:
+        if len(labels) != len(images):
+            raise ValueError(f"tile: {len(labels)} labels for {len(images)} images")
+        images = [caption(im, text) for im, text in zip(images, labels)]
     h = max(im.shape[0] for im in images)
     parts = []
     for im in images:
         if im.shape[0] != h:
             im = np.pad(im, ((0, h - im.shape[0]), (0, 0), (0, 0)))
-        parts += [im, np.full((h, pad, 3), 0.05)]
+        parts += [im, np.full((h, pad, 3), GAP)]
     return np.concatenate(parts[:-1], axis=1)
 
 
@@ -77,5 +99,5 @@ def save_png(path: str | Path, img: np.ndarray) -> Path:
 
 
 __all__ = [
-    "depth_to_rgb", "save_png", "tile", "to_uint8", "upscale", "voxel_projections",
+    "caption", "depth_to_rgb", "GAP", "save_png", "tile", "to_uint8", "upscale", "voxel_projections",
 ]

@@ -252,6 +252,31 @@ def _final_state(tr):
     return {k: v.clone() for k, v in tr.model.state_dict().items()}
 
 
+def test_preview_panels_are_captioned(demos, tmp_path):
+    """previews/*.png: the three panels side by side, each under a dark strip holding its caption (light text)."""
+    from PIL import Image
+
+    from mgwarp.training.trainer import PREVIEW_PANELS, Trainer
+    from mgwarp.viz import caption
+
+    exp = exp_for(demos, tmp_path, "train.steps=2", "train.log_every=1", "train.checkpoint_every=1000", "train.preview_every=1",
+                  "loss.geo=0.5", "loss.sem=0", "loss.dyna=0.5", "train.dyna_warmup=0")
+    tr = Trainer(exp, create_run_dir(exp, ["test"]))
+    tr.run()
+    pngs = sorted((tr.run_dir / "previews").glob("step_*.png"))
+    assert pngs, "no sample of either step had a next keyframe"
+    img = np.asarray(Image.open(pngs[-1]), dtype=np.float64) / 255.0
+    h, pad, strip = 128, 4, caption(np.zeros((1, 8, 3)), "").shape[0] - 1
+    assert len(PREVIEW_PANELS) == 3 and img.shape == (strip + h, 3 * h + 2 * pad, 3)
+    for i in range(3):
+        band = img[:strip, i * (h + pad) : i * (h + pad) + h]
+        assert band.max() > 0.7 and (band < 0.1).mean() > 0.5, i  # some text on a mostly dark strip
+
+    small = np.full((8, 20, 3), 0.5)
+    out = caption(small, "a caption far wider than twenty pixels")
+    assert out.shape == (strip + 8, 20, 3) and np.array_equal(out[strip:], small)  # cut to fit; the picture untouched
+
+
 def test_interrupted_and_resumed_run_matches_uninterrupted(demos, tmp_path):
     """SIGINT after step 3 of 6: the run checkpoints and stops; --resume finishes it; weights, optimizer and logs equal a straight run."""
     from mgwarp.training.trainer import Trainer

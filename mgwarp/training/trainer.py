@@ -9,7 +9,7 @@ predictor stay off for the first ``train.dyna_warmup`` steps); the loss; backwar
 Outputs in the run directory: ``metrics.csv`` (interval means every ``train.log_every`` steps of the losses and of the heads'
 accuracies on the training batches, :mod:`~mgwarp.training.metrics`; ``val_*`` columns from the validation pass every
 ``train.val_every`` steps and at the end, :mod:`~mgwarp.training.validation`, which also writes ``checkpoints/best.safetensors``;
-TensorBoard events too when ``tensorboard`` is importable), ``previews/step_XXXXXXX.png`` every ``train.preview_every`` steps (ground truth | current render |
+TensorBoard events too when ``tensorboard`` is importable), ``previews/step_XXXXXXX.png`` every ``train.preview_every`` steps (captioned ground truth | current render |
 predicted future render, all from one supervision view of the next keyframe), ``checkpoints/`` every ``train.checkpoint_every``
 steps and at the end. Ctrl-C finishes the current step, writes a checkpoint and stops (a second Ctrl-C aborts at once);
 ``--resume`` continues from ``checkpoints/last.safetensors`` and, on CPU, reproduces the uninterrupted run exactly.
@@ -72,6 +72,9 @@ from .optim import make_optimizer, make_scheduler
 from .validation import VAL_COLUMNS, Validator, score, split_train_val, summary_line
 
 LOG_TERMS = ["loss", "act", "trans", "rot", "grip", "collide", "offset", "geo", "sem", "dyna", *ACCURACY_TERMS]
+# The preview's panels, captioned in the PNG: one supervision view of the next keyframe, its image, the current keyframe's
+# Gaussians rendered there, and the Gaussians the world model predicts for the next keyframe.
+PREVIEW_PANELS = ("ground truth (next)", "current render", "predicted next")
 
 
 def loss_weights(exp: Experiment, step: int) -> dict[str, float]:
@@ -335,7 +338,7 @@ class Trainer:
             self.model.train(was_training)
         imgs = [targets["next_rgb"][b], wm["render"].rgb[0, 0], wm["future_render"].rgb[0, 0]]
         h = max(128, self.exp.data.image_size)
-        sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs])
+        sheet = tile([upscale(np.clip(x.float().cpu().numpy(), 0, 1), h) for x in imgs], labels=list(PREVIEW_PANELS))
         return save_png(self.run_dir / "previews" / f"step_{step:07d}.png", sheet)
 
     # ------------------------------------------------------------------------------------------------------ validation
@@ -482,4 +485,4 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-__all__ = ["FrozenEncoders", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "step_seed"]
+__all__ = ["FrozenEncoders", "PREVIEW_PANELS", "Trainer", "all_parameters_used", "loss_weights", "prepare_batch", "step_seed"]
