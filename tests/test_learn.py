@@ -46,6 +46,36 @@ LEARN = [
 ]
 
 
+def test_symmetric_rotation_accuracy_accepts_the_flipped_grasp():
+    """acc_rot_sym: the label turned 180 degrees about the gripper's approach axis (local z) is the same grasp; its per-axis
+    bins differ, so acc_rot_z calls it wrong. A 90-degree turn, or a 15-degree error, is wrong either way."""
+    from mgwarp.geometry import euler_xyz_to_matrix, matrix_to_quat
+    from mgwarp.models.actions import quat_to_discrete_euler
+    from mgwarp.training.metrics import _bins_to_matrix, action_accuracy, symmetric_rotation_error
+
+    rng = np.random.default_rng(3)
+    bins = torch.as_tensor(rng.integers(0, 72, (20, 3)))
+    ref = euler_xyz_to_matrix(np.radians(bins.numpy() * 5.0 - 180.0))
+    assert np.allclose(_bins_to_matrix(bins, 72).numpy(), ref, atol=1e-12)  # the torch twin of mgwarp.geometry's
+    R = euler_xyz_to_matrix(np.radians([170.0, 10.0, 35.0]))  # a downward-ish grasp
+    turn = lambda deg: R @ euler_xyz_to_matrix(np.radians([0.0, 0.0, deg]))  # noqa: E731 (about the tip's own z)
+    label = torch.as_tensor(quat_to_discrete_euler(matrix_to_quat(R), 5.0))[None]
+    cand = torch.stack([torch.as_tensor(quat_to_discrete_euler(matrix_to_quat(turn(d)), 5.0)) for d in (0.0, 180.0, 90.0, 15.0)])
+    err = symmetric_rotation_error(cand, label.expand(4, 3), 72)
+    assert err[0] < 1e-4 and err[1] < 5.0 and abs(float(err[2]) - 90.0) < 5.0 and abs(float(err[3]) - 15.0) < 5.0
+    rot = torch.zeros(4, 3, 72)
+    rot.scatter_(2, cand[:, :, None], 1.0)
+    D = 4
+    trans = torch.zeros(4, D**3)
+    trans[:, 0] = 1.0
+    labels = {"trans": torch.zeros(4, dtype=torch.long), "rot": label.expand(4, 3), "grip": torch.zeros(4, dtype=torch.long),
+              "collide": torch.zeros(4, dtype=torch.long)}
+    out = {"trans": trans, "rot": rot, "grip": torch.tensor([[1.0, 0.0]] * 4), "collide": torch.tensor([[1.0, 0.0]] * 4)}
+    acc = action_accuracy(out, labels, [0, 0, 0, 1, 1, 1], reduce=False)
+    assert acc["acc_rot_sym"].tolist() == [1, 1, 0, 0] and acc["acc_action_sym"].tolist() == [1, 1, 0, 0]
+    assert acc["acc_rot_z"].tolist()[1] == 0 and acc["acc_action"].tolist() == [1, 0, 0, 0]
+
+
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     """Two open_drawer demos (train split) as mg generate-demos makes them."""

@@ -12,6 +12,10 @@ For a batch of logits and the labels of :func:`~mgwarp.models.actions.encode_act
 - ``acc_action``: the whole action is right to within what execution tolerates: translation within one voxel, every rotation
   axis within +-1 bin and the gripper exact (ignore-collisions is left out: it changes the motion planner's path, not the goal).
   Validation picks the ``best`` checkpoint by it.
+- ``acc_rot_sym``: the predicted orientation is within two bins' angle (10 degrees at 5-degree bins, geodesic) of the label's
+  or of the label turned 180 degrees about the gripper's approach axis (its local z): a parallel gripper is the same grasp
+  either way, and the per-axis Euler bins of the two differ on every axis, so ``acc_rot_z`` counts a right grasp as wrong;
+  ``acc_action_sym``: ``acc_action`` with ``acc_rot_sym`` for the rotation.
 
 Everything stays on the logits' device (no host sync); the trainer reads the values at its log steps.
 """
@@ -26,9 +30,36 @@ import torch
 ACCURACY_TERMS = [
     "acc_trans", "acc_trans_1vox", "acc_trans_2cm",
     "acc_rot_x", "acc_rot_y", "acc_rot_z", "acc_rot_x_1bin", "acc_rot_y_1bin", "acc_rot_z_1bin",
-    "acc_grip", "acc_collide", "acc_action",
+    "acc_grip", "acc_collide", "acc_action", "acc_rot_sym", "acc_action_sym",
 ]
+SYM_TOLERANCE_BINS = 2.0  # acc_rot_sym's geodesic tolerance, in rotation bins
 AXES = "xyz"
+
+
+def _bins_to_matrix(bins: torch.Tensor, n_bins: int) -> torch.Tensor:
+    """Euler bins [B, 3] -> rotation matrices [B, 3, 3]: angles ``bin * res - 180`` degrees, extrinsic xyz,
+    ``R = Rz(c) Ry(b) Rx(a)`` (:func:`mgwarp.geometry.euler_xyz_to_matrix`, in torch)."""
+    e = torch.deg2rad(bins.double() * (360.0 / n_bins) - 180.0)
+    ca, cb, cc = e.cos().unbind(-1)
+    sa, sb, sc = e.sin().unbind(-1)
+    rows = [
+        torch.stack([cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa], -1),
+        torch.stack([sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa], -1),
+        torch.stack([-sb, cb * sa, cb * ca], -1),
+    ]
+    return torch.stack(rows, -2)
+
+
+def symmetric_rotation_error(pred_bins: torch.Tensor, true_bins: torch.Tensor, n_bins: int) -> torch.Tensor:
+    """Geodesic angle (degrees) [B] between the predicted orientation and the nearer of the label's and the label turned
+    180 degrees about its own z axis (the parallel gripper's symmetry)."""
+    P, T = _bins_to_matrix(pred_bins, n_bins), _bins_to_matrix(true_bins, n_bins)
+    flip = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=T.dtype, device=T.device))
+    errs = []
+    for target in (T, T @ flip):  # T @ Rz(pi): the same grasp, fingers swapped
+        cos = ((P.transpose(-1, -2) @ target).diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+        errs.append(torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0))))
+    return torch.minimum(*errs)
 
 
 def _voxel_index(flat: torch.Tensor, D: int) -> torch.Tensor:
@@ -67,6 +98,9 @@ def action_accuracy(out: dict, labels: dict, bounds, reduce: bool = True) -> dic
     res["acc_grip"] = grip_ok.float()
     res["acc_collide"] = (out["collide"].detach().argmax(-1) == labels["collide"]).float()
     res["acc_action"] = (one_vox & rot_ok & grip_ok).float()
+    sym_ok = symmetric_rotation_error(rot.argmax(-1), labels["rot"], bins) <= SYM_TOLERANCE_BINS * 360.0 / bins + 1e-6
+    res["acc_rot_sym"] = sym_ok.float()
+    res["acc_action_sym"] = (one_vox & sym_ok & grip_ok).float()
     return {k: v.mean() for k, v in res.items()} if reduce else res
 
 
@@ -81,4 +115,4 @@ def fmt_pct(x: float) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.0f}%"
 
 
-__all__ = ["ACCURACY_TERMS", "action_accuracy", "fmt_pct", "per_sample_psnr"]
+__all__ = ["ACCURACY_TERMS", "SYM_TOLERANCE_BINS", "action_accuracy", "fmt_pct", "per_sample_psnr", "symmetric_rotation_error"]
