@@ -140,6 +140,72 @@ def test_gaussians_of_a_keyframe(demo, tmp_path):
         page.close()
 
 
+# ------------------------------------------------------------------------------------------------ the opening camera
+
+
+def _page_xy(position, target, points, fov_deg: float, aspect: float):
+    """Where ``points`` land on the page (x: 0..1 from the left, y: 0..1 from the top) for three.js's perspective camera at
+    ``position`` looking at ``target``, z up, vertical field of view ``fov_deg``."""
+    position, target = np.asarray(position, np.float64), np.asarray(target, np.float64)
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(points, np.float64) - position
+    depth = rel @ forward
+    assert np.all(depth > 0), "a point behind the camera"
+    t = np.tan(np.radians(fov_deg) / 2)
+    return ((rel @ right) / (depth * t * aspect) + 1) / 2, (1 - (rel @ up) / (depth * t)) / 2
+
+
+def test_opening_camera_frames_its_points_left_of_the_panel():
+    from mgwarp.evaluation.viewer import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, frame_points
+
+    rng = np.random.default_rng(0)
+    for direction in [(1.0, -0.5, 0.75), (1.0, -0.3, 0.6), (-0.2, 1.0, 0.4), (0.3, 0.1, 2.0)]:
+        pts = rng.uniform((-0.3, -0.5, 0.7), (0.7, 0.5, 1.4), (300, 3)) * rng.uniform(0.5, 3.0)
+        pos, target = frame_points(pts, direction)
+        back = (pos - target) / np.linalg.norm(pos - target)
+        assert np.allclose(back, np.asarray(direction) / np.linalg.norm(direction))
+        x, y = _page_xy(pos, target, pts, FOV_DEG, PAGE_ASPECT)
+        assert x.min() > 0 and x.max() < FREE_WIDTH and y.min() > 0 and y.max() < 1, direction  # all seen, none under the panel
+        # as near as that allows: along one axis the points span the whole allowed range (the margin's 8 % less)
+        spans = [(x.max() - x.min()) / FREE_WIDTH, y.max() - y.min()]
+        assert max(spans) > 0.91, (direction, spans)
+
+
+def test_page_opens_framed_on_the_workspace(demo):
+    """A demo's page opens on its scene: the whole workspace's table top in view left of the panel, the camera as near as
+    that allows; a body that flew off (a diverged evaluation) does not move the camera out."""
+    pytest.importorskip("viser", reason="viser not installed (pip install -e '.[view]')")
+    import dataclasses
+
+    from mgwarp.evaluation.viewer import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, REPLAY_DIRECTION, ReplayPage, frame_points
+
+    path, ep = demo
+    r = v.load_demo(path)
+    b = np.asarray(r.bounds, np.float64)
+    pts = v.occupied_points(r)
+    assert np.all(pts.min(0)[:2] <= b[:2]) and np.all(pts.max(0)[:2] >= b[3:5])  # the table covers the workspace
+    assert pts.max(0)[2] >= r.body_q[:, r.body_names.index("gripper_palm"), 2].max()  # the gripper's whole path
+    q = r.body_q.copy()
+    q[-1, r.body_names.index("drawer_bottom"), :3] = (50.0, -80.0, 30.0)
+    far = v.occupied_points(dataclasses.replace(r, body_q=q))
+    assert np.all(far >= b[:3] - 0.2 - 1e-9) and np.all(far <= b[3:] + 0.2 + 1e-9)
+
+    page = ReplayPage(r, port=_free_port())
+    try:
+        cam = page.server.initial_camera
+        pos, target = frame_points(pts, REPLAY_DIRECTION)
+        assert np.allclose(cam.position, pos) and np.allclose(cam.look_at, target) and np.isclose(cam.fov, np.radians(FOV_DEG))
+        table_top = [[x, y, 0.752] for x in (b[0], b[3]) for y in (b[1], b[4])]
+        x, y = _page_xy(cam.position, cam.look_at, table_top, FOV_DEG, PAGE_ASPECT)
+        assert x.min() > 0 and x.max() < FREE_WIDTH and y.min() > 0 and y.max() < 1
+        assert (x.max() - x.min()) / FREE_WIDTH > 0.6  # the workspace spans most of the free width (it was 40 % before)
+    finally:
+        page.close()
+
+
 # ------------------------------------------------------------------------------------------------ a real browser
 
 

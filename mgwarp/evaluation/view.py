@@ -90,10 +90,32 @@ class Replay:
     steps: list[dict] = field(default_factory=list)  # evaluation: per step frame, predicted [8], reached [7]
     outcome: dict | None = None  # evaluation: recorded success/reason/steps and the replay's
     image_size: int = 128
+    bounds: tuple | None = None  # the workspace (x0, y0, z0, x1, y1, z1) the page opens framed on; None: every box
 
     @property
     def num_frames(self) -> int:
         return int(self.body_q.shape[0])
+
+
+def occupied_points(replay: Replay, reach: float = 0.2) -> np.ndarray:
+    """[N, 3]: every corner of every box over every frame, moved into ``replay.bounds`` grown by ``reach`` metres: what the
+    page opens framed on. The workspace bounds alone reach 0.85 m above the table, mostly empty air; ``reach`` keeps
+    the whole table (it covers the workspace with a 10-15 cm margin) but not a body that left the scene (a diverged one)."""
+    pts = []
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
+    for b in replay.boxes:
+        local = (quat_to_matrix(b.quat) @ (signs * b.half).T).T + b.pos  # [8, 3] in its body's frame
+        if b.body < 0:
+            pts.append(local)
+        else:
+            q = replay.body_q[:, b.body]  # [T, 7]
+            q = q[np.isfinite(q).all(1)]  # an evaluation's last frame may hold a diverged (non-finite) state
+            pts.append((np.einsum("tij,kj->tki", quat_to_matrix(q[:, 3:7]), local) + q[:, None, :3]).reshape(-1, 3))
+    pts = np.concatenate(pts) if pts else np.zeros((1, 3))
+    if replay.bounds is not None:
+        b = np.asarray(replay.bounds, np.float64)
+        pts = np.clip(pts, b[:3] - reach, b[3:] + reach)
+    return pts
 
 
 def xyzw_to_wxyz(q) -> np.ndarray:
@@ -185,7 +207,7 @@ def load_demo(path: str | Path) -> Replay:
     return Replay(
         title=f"demo {path.name}", task=ep.task, variation=ep.variation, seed=ep.seed, instruction=ep.instruction, dt=ep.dt,
         body_names=names, boxes=boxes, body_q=body_q, keyframes=np.asarray(ep.keyframes), targets=np.asarray(ep.actions[:, :8], np.float64),
-        cameras=cams, source=source, image_size=size,
+        cameras=cams, source=source, image_size=size, bounds=tuple(env.bounds),
     )
 
 
@@ -220,12 +242,12 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     for k in ("task", "variation", "seed", "actions", "success", "reason", "steps"):
         if k not in rec:
             raise ValueError(f"{eval_dir / 'episodes.jsonl'}:{episode + 1}: record has no {k!r}")
-    size, views = 128, 0
+    size, views, bounds = 128, 0, None
     cfg = eval_dir.parent.parent / "config.yaml"
     if cfg.is_file():
 
         exp = load_experiment(cfg)
-        size, views = exp.data.image_size, exp.data.supervision_views
+        size, views, bounds = exp.data.image_size, exp.data.supervision_views, tuple(exp.data.bounds)
     env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]))
     names, boxes = scene_boxes(env.sim.model)
     steps, success, reason = [], False, "max steps reached"
@@ -256,7 +278,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
         body_names=names, boxes=boxes, body_q=np.stack([f.body_q for f in env.frames]).astype(np.float64),
         keyframes=np.asarray([s["frame"] for s in steps], np.int64), targets=np.asarray([s["predicted"] for s in steps], np.float64).reshape(-1, 8),
         cameras=_rig_cameras(size, views), source="the recorded actions executed again on CPU MuJoCo", steps=steps, outcome=outcome,
-        image_size=size,
+        image_size=size, bounds=bounds if bounds is not None else tuple(env.bounds),
     )
 
 
@@ -439,5 +461,6 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
 
 __all__ = [
     "Box", "Camera", "eval_records", "export_usd", "gaussian_set", "GaussianScene", "GaussianSet", "load_demo",
-    "load_eval_episode", "load_gaussians", "render_frame", "Replay", "REPLAY_TOLERANCE_M", "scene_boxes", "xyzw_to_wxyz",
+    "load_eval_episode", "load_gaussians", "occupied_points", "render_frame", "Replay", "REPLAY_TOLERANCE_M", "scene_boxes",
+    "xyzw_to_wxyz",
 ]

@@ -19,10 +19,70 @@ import time
 
 import numpy as np
 
-from .view import GaussianScene, GaussianSet, Replay, render_frame, xyzw_to_wxyz
+from .view import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
 
 HOST = "127.0.0.1"  # local only: reach it from elsewhere through an SSH tunnel (ssh -L PORT:127.0.0.1:PORT host)
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+
+# The opening camera (frame_points). Vertical field of view: viser's default, 75 degrees, stretches the table's near edge.
+FOV_DEG = 50.0
+# The page it is framed for: 1280 x 800 (what --screenshot takes), the GUI panel over its right quarter.
+PAGE_ASPECT = 1280 / 800
+FREE_WIDTH = 0.75
+# From the front (+x, where the front camera is), a little to the right and about 34 degrees up: the table's width across
+# the page, its depth foreshortened into the height.
+REPLAY_DIRECTION = (1.0, -0.5, 0.75)
+GAUSSIANS_DIRECTION = (1.0, -0.3, 0.6)  # the three groups in a row along y: more from the front, lower
+
+
+def frame_points(points, direction, fov_deg: float = FOV_DEG, aspect: float = PAGE_ASPECT, free: float = FREE_WIDTH,
+                 margin: float = 0.92) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position, look-at target) seeing ``points`` [N, 3] from ``direction`` (target -> camera, any length), z up, as
+    near as it can with every point inside ``margin`` of the page's height and of the width left of the panel (``free`` of
+    the page, from its left edge).
+
+    The camera orbits its target, which the page shows in its middle: the target is moved across the view (along the
+    screen's right and up, at the points' middle depth) so that the points sit in the middle of the free part, left of the
+    panel, instead of the middle of the page, where the panel would cover their right side or leave the left unused."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    centre = (pts.min(0) + pts.max(0)) / 2
+    back = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    right = np.cross(-back, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, -back)
+    rel = pts - centre
+    toward = rel @ back  # how much nearer the camera than the centre each point is
+    t = np.tan(np.radians(fov_deg) / 2)
+    # per screen axis: the points' offsets, the view's half-extent at depth 1, the allowed range in normalised coordinates
+    axes = [(rel @ right, t * aspect, (free - 1) - free * margin, (free - 1) + free * margin), (rel @ up, t, -margin, margin)]
+
+    def shifts(d: float):
+        """The range of target shifts along each axis that keeps every point in its allowed range at distance d (None: none)."""
+        depth = d - toward
+        out = []
+        for u, k, lo, hi in axes:
+            a, b = np.max(u - k * depth * hi), np.min(u - k * depth * lo)  # the shift s must satisfy a <= s <= b
+            if a > b:
+                return None
+            out.append((a + b) / 2)
+        return out
+
+    near = float(np.max(toward)) + 1e-3
+    lo, hi = near, near + 1.0
+    while shifts(hi) is None:
+        lo, hi = hi, 2 * hi
+    for _ in range(50):  # the least distance that fits: feasibility only grows with distance
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if shifts(mid) is not None else (mid, hi)
+    sx, sy = shifts(hi)
+    target = centre + right * sx + up * sy
+    return target + back * hi, target
+
+
+def frame_box(lo, hi, direction, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`frame_points` of the box ``[lo, hi]``'s eight corners."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    return frame_points([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], direction, **kw)
 
 
 def _node(name: str) -> str:
@@ -66,8 +126,9 @@ class _Page:
     def url(self) -> str:
         return f"http://{HOST}:{self.server.get_port()}"
 
-    def look_at(self, position, target) -> None:
+    def look_at(self, position, target, fov_deg: float = FOV_DEG) -> None:
         """Initial camera of every (new) browser tab."""
+        self.server.initial_camera.fov = float(np.radians(fov_deg))
         self.server.initial_camera.position = tuple(float(x) for x in position)
         self.server.initial_camera.look_at = tuple(float(x) for x in target)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -104,7 +165,7 @@ class ReplayPage(_Page):
         self._lock = threading.RLock()
         self.frame = -1
         self._gui(gui)
-        self.look_at((1.25, -0.75, 1.35), (0.2, 0.0, 0.85))
+        self.look_at(*frame_points(occupied_points(r), REPLAY_DIRECTION))
         self.set_frame(0)
         self._player = threading.Thread(target=self._play_loop, daemon=True)
         self._player.start()
@@ -284,7 +345,8 @@ class GaussiansPage(_Page):
         with gui.add_folder("camera image (click a frustum)"):
             self.camera_caption = gui.add_markdown("no camera selected")
             self.camera_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label=None, visible=False)
-        self.look_at((2.6, -0.2, 2.2), (0.2, self.gap, 0.8))  # the middle group
+        # the three groups' boxes, side by side along y (their layout's default), seen from the front
+        self.look_at(*frame_box(b[:3], b[3:] + (0.0, 2 * self.gap, 0.0), GAUSSIANS_DIRECTION))
         self.redraw()
 
     def select(self, k: int) -> None:
@@ -426,5 +488,6 @@ def wait_for_canvas(driver, timeout: float = 60.0) -> None:
 
 
 __all__ = [
-    "chrome", "GaussiansPage", "HOST", "png", "ReplayPage", "screenshot", "SPEEDS", "wait_for_canvas",
+    "chrome", "FOV_DEG", "frame_box", "frame_points", "FREE_WIDTH", "GAUSSIANS_DIRECTION", "GaussiansPage", "HOST", "PAGE_ASPECT",
+    "png", "REPLAY_DIRECTION", "ReplayPage", "screenshot", "SPEEDS", "wait_for_canvas",
 ]
