@@ -14,6 +14,10 @@ def register(app: typer.Typer) -> None:
                 "own training demos' episodes); write success tables.")(evaluate)
     app.command("ablate", help="Train and evaluate the loss variants of the paper's Table 2 and print the table.")(ablate)
     app.command("render", help="Ground truth | current render | predicted future render for keyframes of a demo, with PSNR.")(render)
+    from .compare import compare  # registered here with the other result verbs (cli/app.py lists modules)
+
+    app.command("compare", help="Two evaluations side by side: success per task and pooled with 95 % intervals, the "
+                "difference and whether it is significant at the episodes evaluated.")(compare)
 
 
 @guarded("eval")
@@ -26,7 +30,10 @@ def evaluate(
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated tasks (default: the run's tasks)."),
     episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test, every demo for train/val)."),
     max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps); the time feature keeps the run's eval.max_steps."),
-    seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed); a new seed builds its own test split."),
+    seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed). Another seed's test split "
+                             "is built under DATA_ROOT/test-seedN/ (integrity-checked like every split); results in eval/CKPT-seedN."),
+    seeds: str = typer.Option(None, "--seeds", help="Comma-separated base seeds: each seed's test split evaluated as --seed does, "
+                              "then the counts pooled over them (eval/CKPT-seeds-A-B-...)."),
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
     video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),
     device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
@@ -36,29 +43,59 @@ def evaluate(
 ) -> None:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-    from rich.table import Table
 
-    from mgwarp.evaluation.evaluate import evaluate as run_eval
+    from mgwarp.evaluation.evaluate import check_eval_args, evaluate as run_eval, evaluate_seeds, parse_seeds
     from mgwarp.runs import open_run_dir
 
+    seed_list = parse_seeds(seeds) if seeds is not None else None
+    check_eval_args(episodes, max_steps, workers, seed, batch_worlds, split, seed_list)  # bad options: one line, exit 2
     run_dir = open_run_dir(run)
     task_list = [t.strip() for t in tasks.split(",") if t.strip()] if tasks else None
+    if tasks is not None and not task_list:
+        raise ValueError(f"--tasks: expected comma-separated task names, got {tasks!r}")
     console = Console()
-    with Progress(TextColumn("[bold]eval[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
-        tid = bar.add_task("eval", total=None)
-        summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
-                                    progress=lambda done, total: bar.update(tid, completed=done, total=total),
-                                    batch_worlds=batch_worlds, split=split)
-    table = Table(title=f"success (%) — {run_dir} @ step {summary['checkpoint_step']}, {split} episodes")
+    with Progress(TextColumn("[bold]eval[/] {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console) as bar:
+        if seed_list is None:
+            tid = bar.add_task("", total=None)
+            summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
+                                        progress=lambda done, total: bar.update(tid, completed=done, total=total),
+                                        batch_worlds=batch_worlds, split=split)
+        else:
+            ids = {sd: bar.add_task(f"seed {sd}", total=None) for sd in seed_list}
+            summary, out_dir, per_seed = evaluate_seeds(
+                run_dir, seed_list, ckpt, task_list, episodes, max_steps, workers, video, device,
+                progress=lambda sd, done, total: bar.update(ids[sd], completed=done, total=total), batch_worlds=batch_worlds)
+    if seed_list is None:
+        where = f"{split} episodes" + (f", base seed {summary['seed']}" if split == "test" else "")
+        console.print(success_table(summary, f"success — {run_dir} @ step {summary['checkpoint_step']}, {where}"))
+    else:
+        for sd, s, d in per_seed:
+            console.print(success_table(s, f"success — base seed {sd} ({d})"))
+        console.print(success_table(summary, f"success pooled over base seeds {', '.join(map(str, seed_list))} — {run_dir} "
+                                             f"@ step {summary['checkpoint_step']}"))
+    from mgwarp.evaluation.tables import INTERVAL_NOTE
+
+    console.print(INTERVAL_NOTE, style="dim")
+    console.print(f"episodes, tables and videos: {out_dir}", soft_wrap=True)
+
+
+def success_table(summary: dict, title: str):
+    """A rich table of a summary: per task, category and the Average its successes/episodes, rate and 95 % interval."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    from mgwarp.evaluation import tables
+
+    table = Table(title=title)
     table.add_column("task")
+    table.add_column("successes", justify="right")
     table.add_column("success %", justify="right")
-    for t, v in summary["tasks"].items():
-        table.add_row(t, f"{v:.1f}")
-    for c, v in summary["categories"].items():
-        table.add_row(f"[{c}]", f"{v:.1f}", style="cyan")
-    table.add_row("Average", f"{summary['average']:.1f}", style="bold")
-    console.print(table)
-    console.print(f"episodes, tables and videos: {out_dir}")
+    table.add_column(f"{tables.CONFIDENCE} interval", justify="left")
+    for name, count, pct, ci in tables.text_rows(summary):
+        style = "bold" if name == "Average" else ("cyan" if name.startswith("[") else None)
+        table.add_row(escape(name), count, pct, escape(ci), style=style)
+    return table
 
 
 @guarded("ablate")
@@ -98,13 +135,22 @@ def _print_table2(console, rows, root, loss_list) -> None:
 
     from mgwarp.evaluation import tables
 
-    table = Table(title=f"Table 2 — {root}")
-    cols = ["variant", *loss_list, *tables.CATEGORIES, "Average"]
+    table = Table(title=f"Table 2 — {root} (mean ± std over training seeds)")
+    cols = ["variant", *loss_list, *tables.GROUPS, "seeds"]
     for col in cols:
         table.add_column(col, justify="left" if col == "variant" else "center")
     for r in rows:
         table.add_row(*[tables.cell(r.get(col, "")) for col in cols])
     console.print(table)
+    pooled = Table(title=f"pooled over the seeds: successes/episodes, success %, {tables.CONFIDENCE} interval")
+    cols = ["variant", *tables.GROUPS]
+    for col in cols:
+        pooled.add_column(col, justify="left" if col == "variant" else "center")
+    for r in tables.table2_pooled_rows(rows):
+        pooled.add_row(*[tables.cell(r.get(col, "")).replace("  ", "\n", 1) for col in cols])
+    console.print(pooled)
+    console.print("The pooled interval covers the test episodes' sampling, not the spread between training seeds. "
+                  + tables.INTERVAL_NOTE, style="dim")
     console.print(f"tables (md, csv, json) and bar plot: {root}/table2.*")
 
 

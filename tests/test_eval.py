@@ -36,8 +36,8 @@ def trained_run(tmp_path_factory):
 def _records(out_dir):
     recs = [json.loads(line) for line in (out_dir / "episodes.jsonl").read_text().splitlines()]
     for r in recs:
-        r.pop("seconds")  # wall time may differ between runs, and the video path exists only with --video
-        r.pop("video", None)
+        assert "seconds" not in r  # wall time: timing.jsonl
+        r.pop("video", None)  # the video path exists only with --video
     return recs
 
 
@@ -46,14 +46,19 @@ def test_eval_writes_tables_and_repeats_exactly(trained_run):
 
     summary, out = evaluate(trained_run, video=True)  # builds the missing Newton test split first
     assert (trained_run.parent.parent.parent / "data" / "test" / "open_drawer" / "episode_0000.h5").is_file()
-    for name in ("episodes.jsonl", "summary.json", "success.md", "success.csv"):
+    for name in ("episodes.jsonl", "timing.jsonl", "summary.json", "success.md", "success.csv"):
         assert (out / name).is_file()
     recs = _records(out)
+    timing = [json.loads(line) for line in (out / "timing.jsonl").read_text().splitlines()]
+    assert [(t["task"], t["index"]) for t in timing] == [("open_drawer", 0)] and timing[0]["seconds"] > 0
     assert len(recs) == 1 and recs[0]["task"] == "open_drawer" and recs[0]["category"] == "Occlusion"
     assert 1 <= recs[0]["steps"] <= 2 and recs[0]["reason"]
     assert all(len(a) == 9 for a in recs[0]["actions"])
     assert summary["checkpoint_step"] == 2 and set(summary["tasks"]) == {"open_drawer"}
-    assert "| Average |" in (out / "success.md").read_text()
+    k = int(recs[0]["success"])
+    st = summary["stats"]["tasks"]["open_drawer"]
+    assert (st["successes"], st["episodes"]) == (k, 1) and st["lo"] < st["hi"]
+    assert f"| Average | {k}/1 |" in (out / "success.md").read_text()
     assert (out / "videos" / "open_drawer_0000.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     first = _records(out)
     summary2, _ = evaluate(trained_run, video=False)

@@ -76,7 +76,7 @@ def _strip(records):
     out = []
     for r in records:
         r = dict(r)
-        r.pop("seconds")
+        r.pop("seconds", None)  # run_batched's records hold it; episodes.jsonl does not (timing.jsonl)
         r.pop("video", None)
         out.append(r)
     return out
