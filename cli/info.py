@@ -92,9 +92,11 @@ def quickstart(
         console.print(f"run {run}: already trained ({step} steps)")
     console.rule("3/3 eval")
     summary, out_dir = evaluate(run)
-    for t, v in summary["tasks"].items():
-        console.print(f"  {t:<18} {v:5.1f} %")
-    console.print(f"  {'average':<18} {summary['average']:5.1f} %")
+    from mgwarp.evaluation.tables import INTERVAL_NOTE, text_lines
+
+    for line in text_lines(summary):  # successes/episodes, rate and Wilson 95 % interval per task, category, Average
+        console.print(f"  {line}", markup=False)
+    console.print(f"  {INTERVAL_NOTE}", markup=False, style="dim")
     console.print(f"run directory: {run} (config, metrics.csv, previews/, checkpoints/); eval tables and episodes: {out_dir}")
 
 

@@ -9,7 +9,6 @@ not touched again, one with a checkpoint resumes training from it, the rest star
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -126,7 +125,7 @@ def run_variant(job: VariantJob) -> dict:
     run = Path(job.run_dir)
     done = summary_path(run)
     if done.is_file():
-        return json.loads(done.read_text())
+        return tables.read_summary(done.parent)
     exp = load_experiment(job.config, job.overrides)
     from mgwarp.tasks.demos import ensure_demos
 
@@ -179,7 +178,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
     for job in jobs:  # finished variants are read here, whatever the backend: nothing is started for them
         finished = summary_path(Path(job.run_dir))
         if finished.is_file():
-            collect(job, json.loads(finished.read_text()))
+            collect(job, tables.read_summary(finished.parent))
         else:
             todo.append(job)
     if todo and backend == "ray":
@@ -326,16 +325,24 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect,
 
 
 def write_tables(root: Path, rows: list[dict], losses: list[str], seeds: list[int]) -> None:
-    cols = ["variant", *losses, *tables.CATEGORIES, "Average", "seeds"]
-    header = f"Table 2 (mgwarp): success % per category, mean ± std over seeds {seeds}\n\n"
-    atomic_write_text(root / "table2.md", header + tables.to_markdown(rows, cols))
-    atomic_write_text(root / "table2.csv", tables.to_csv(rows, cols))
-    atomic_write_text(root / "table2.json", tables.to_json([{k: (list(v) if isinstance(v, tuple) else v) for k, v in r.items()} for r in rows]))
+    """table2.md (the mean ± std table, then the counts pooled over the seeds with their intervals, and the footnote),
+    table2.csv (both, one column per number: :func:`~mgwarp.evaluation.tables.table2_csv`), table2.json (the rows, with
+    ``pooled``) and the bar plot."""
+    cols = ["variant", *losses, *tables.GROUPS, "seeds"]
+    header = f"Table 2 (mgwarp): success % per category, mean ± std over training seeds {seeds}\n\n"
+    pooled = (f"\nPooled over the seeds: successes/episodes, success % and its {tables.CONFIDENCE} interval\n\n"
+              + tables.to_markdown(tables.table2_pooled_rows(rows), ["variant", *tables.GROUPS, "seeds"]))
+    note = ("\nThe pooled interval covers the sampling of the test episodes only, not the spread between training seeds "
+            "(the std shows that). " + tables.INTERVAL_NOTE + "\n")
+    atomic_write_text(root / "table2.md", header + tables.to_markdown(rows, cols) + pooled + note)
+    atomic_write_text(root / "table2.csv", tables.table2_csv(rows, losses))
+    atomic_write_text(root / "table2.json", tables.table2_json(rows))
     bar_plot(root / "table2.png", rows)
 
 
 def bar_plot(path: Path, rows: list[dict]) -> Path:
-    """Grouped bars (variants) per category and the average, drawn with Pillow (no plotting dependency)."""
+    """Grouped bars (variants) per category and the average (the mean over seeds), whiskers the interval of the count
+    pooled over the seeds; drawn with Pillow (no plotting dependency)."""
     from PIL import Image, ImageDraw
 
 
@@ -361,6 +368,12 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
             h = plot_h * v[0] / 100
             x = x0 + r * bw
             d.rectangle([x, H - pad - h, x + bw - 2, H - pad], fill=colors[r % len(colors)])
+            st = row.get("pooled", {}).get(name)
+            if st:  # whisker: the pooled count's interval
+                xm, ylo, yhi = x + (bw - 2) / 2, H - pad - plot_h * st["lo"] / 100, H - pad - plot_h * st["hi"] / 100
+                d.line([(xm, ylo), (xm, yhi)], fill="black")
+                d.line([(xm - 2, ylo), (xm + 2, ylo)], fill="black")
+                d.line([(xm - 2, yhi), (xm + 2, yhi)], fill="black")
         d.text((x0, H - pad + 8), name, fill="black")
     for r, row in enumerate(rows):
         d.rectangle([W - 200, top + 14 * r, W - 190, top + 14 * r + 10], fill=colors[r % len(colors)])

@@ -80,6 +80,12 @@ def test_sweep_interrupted_then_resumed(tmp_path, monkeypatch):
     assert "| none |" in md and "| geo |" in md and (root / "table2.png").read_bytes()[:4] == b"\x89PNG"
     rows = json.loads((root / "table2.json").read_text())
     assert [x["variant"] for x in rows] == ["none", "geo"] and rows[1]["geo"] is True and len(rows[1]["Average"]) == 2
+    k = geo["stats"]["average"]["successes"]
+    assert rows[1]["pooled"]["Average"]["successes"] == k and rows[1]["pooled"]["Average"]["episodes"] == 1
+    pooled_md = md.split("Pooled over the seeds")[1]
+    geo_line = next(line for line in pooled_md.splitlines() if line.startswith("| geo |"))
+    assert f"| {k}/1  {100.0 * k:.1f} % [" in geo_line and "Wilson 95 %" in pooled_md  # the Occlusion and Average cells
+    assert "Average successes" in (root / "table2.csv").read_text().splitlines()[0]
     assert "Table 2" in r.output
 
 

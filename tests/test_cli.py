@@ -58,7 +58,7 @@ def test_quickstart_runs_the_pipeline_and_resumes(tmp_path):
     runs = list((tmp_path / "runs" / "quick").glob("2*"))
     assert len(runs) == 1 and (runs[0] / "eval" / "last" / "success.md").is_file()
     assert (tmp_path / "runs" / "quick" / "voxels.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "average" in r.output
+    assert "Average" in r.output and "/1" in r.output and "Wilson" in r.output  # counts and intervals
     r = runner.invoke(app, ["quickstart", *ov])
     assert r.exit_code == 0 and "already trained (2 steps)" in r.output
     assert len(list((tmp_path / "runs" / "quick").glob("2*"))) == 1
