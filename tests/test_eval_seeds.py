@@ -60,7 +60,7 @@ def test_option_errors_are_one_line_before_any_work(tmp_path):
         (["--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
         (["--max-steps", "0"], "--max-steps: expected an integer >= 1, got 0"),
         (["--workers", "0"], "--workers: expected an integer >= 1, got 0"),
-        (["--batch-worlds", "-1"], "--batch-worlds: expected an integer >= 0, got -1"),
+        (["--batch-worlds", "-1"], "--batch-worlds: expected 0 (no batched worlds) or a positive number of worlds, got -1"),
     ]:
         r = _invoke("eval", missing, *args)
         assert r.exit_code == 2, (args, r.output)

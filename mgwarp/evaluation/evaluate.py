@@ -141,10 +141,12 @@ def check_eval_args(episodes=None, max_steps=None, workers=None, seed=None, batc
     and what it expects, before any policy is loaded or episode built."""
     if split not in SPLITS:
         raise ValueError(f"--split: expected one of {', '.join(SPLITS)}, got {split!r}")
-    for name, v, lo in (("--episodes", episodes, 1), ("--max-steps", max_steps, 1), ("--workers", workers, 1),
-                        ("--batch-worlds", batch_worlds, 0)):
+    for name, v, lo in (("--episodes", episodes, 1), ("--max-steps", max_steps, 1), ("--workers", workers, 1)):
         if v is not None:
             _check_int(name, v, lo)
+    if batch_worlds is not None and (isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer))
+                                     or batch_worlds < 0):  # worded as mgwarp.tasks.batch.check_worlds, without Newton
+        raise ValueError(f"--batch-worlds: expected 0 (no batched worlds) or a positive number of worlds, got {batch_worlds!r}")
     if seed is not None and seeds is not None:
         raise ValueError(f"--seed/--seeds: expected one of them, got --seed {seed} and --seeds {','.join(map(str, seeds))}")
     for name, v in (("--seed", seed), ("--seeds", seeds)):
