@@ -27,14 +27,17 @@ def ensure_demos(exp, config: str) -> None:
     ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2). Every stored
     file is checked first (sizes, checksums, values; cached by mtime): a corrupt one is refused, naming it and the command
     that rebuilds it."""
-    from mgwarp.data.store import find_episodes
-    from mgwarp.tasks.demos import ensure_demos as make_missing
+    from mgwarp.config import train_split_episodes
+    from mgwarp.data.store import find_episodes, missing_episodes, refuse_corrupt, verify_split
 
     rebuild = f"mg generate-demos --config {config} --out {exp.data.root} --split train"
-    make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr), refuse=rebuild)
-    from mgwarp.config import train_split_episodes
+    n = train_split_episodes(exp)  # training + validation demos
+    refuse_corrupt(verify_split(Path(exp.data.root), "train", exp.tasks, n), rebuild)
+    if missing_episodes(Path(exp.data.root), "train", exp.tasks, n):  # the demo stage (Newton, Warp) only when needed
+        from mgwarp.tasks.demos import ensure_demos as make_missing
 
-    find_episodes(exp.data.root, "train", exp.tasks, train_split_episodes(exp))  # training + validation demos
+        make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr), refuse=rebuild)
+    find_episodes(exp.data.root, "train", exp.tasks, n)
 
 
 def check_outputs(exp, run: Path | None) -> None:
@@ -71,7 +74,10 @@ def train(
         config = experiment
     check_outputs(exp, run if resume is not None else None)
 
-    start_warp()
+    from mgwarp.kernels import BACKEND
+
+    if BACKEND == "warp":  # MGWARP_KERNELS=torch (or no warp-lang): training imports neither Warp nor Newton
+        start_warp()
     from mgwarp.checkpoint import checkpoint_candidates
     from mgwarp.training import distributed
 

@@ -22,6 +22,7 @@ model:
   feature_dim: 128
   language_encoder: all-minilm-l6-v2   # CLIP in the official code (weights not available offline)
   language_tokens: 77
+  language_features: ""               # not in the paper: precomputed features of the instructions (bench/language_features.py)
   semantic_teacher: mobilenet_v2       # Stable Diffusion in the official code (weights not available offline)
   patch_size: 5
   num_latents: 2048

@@ -1,16 +1,28 @@
 """Warp kernels behind mgwarp's hot paths. Torch tensors in and out; runs on Warp's ``cpu`` and ``cuda`` devices.
 
 The package's face is this module (and its submodules camera, lifting, voxelize, rasterize); ``_bridge`` (torch <-> Warp
-arrays, streams) and ``_torch_ref`` (the kernels' torch references, for tests and benchmarks) are its insides.
+arrays, streams), ``_tensors`` (torch-only checks and uploads), ``_backend`` (Warp or torch) and ``_torch_ref`` (the
+kernels' torch references, for tests and benchmarks) are its insides.
+
+``MGWARP_KERNELS=torch`` (or a machine without warp-lang) runs lifting and voxelization on their torch references and never
+imports Warp (:mod:`._backend`); :data:`BACKEND` says which is in use.
 """
 
-from ._bridge import check_float_tensor, upload
-from ._bridge import init as init_warp
+from ._backend import BACKEND
+from ._tensors import check_float_tensor, upload
 from .camera import intrinsics_from_fov, invert_rigid, look_at, project
 from .lifting import LiftResult, lift_points
 from .voxelize import CHANNELS
 
+
+def init_warp() -> None:
+    """Initialise Warp once (imports it)."""
+    from ._bridge import init
+
+    init()
+
+
 __all__ = [
-    "CHANNELS", "LiftResult", "check_float_tensor", "init_warp", "intrinsics_from_fov", "invert_rigid", "lift_points", "look_at",
-    "project", "upload",
+    "BACKEND", "CHANNELS", "LiftResult", "check_float_tensor", "init_warp", "intrinsics_from_fov", "invert_rigid", "lift_points",
+    "look_at", "project", "upload",
 ]

@@ -1,4 +1,5 @@
-"""Torch <-> Warp plumbing shared by the kernel modules: zero-copy views, device mapping, argument checks."""
+"""Torch <-> Warp plumbing shared by the Warp kernel modules: zero-copy views, device mapping, launches (the argument checks
+and uploads, which need no Warp, are in ``_tensors``)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import torch
 import warp as wp
 
 from warp._src.types import array_t as _array_t  # the launch descriptor wp.from_torch(return_ctype=True) builds
+
+from ._tensors import check_float_tensor, upload  # noqa: F401  (torch only: they live where Warp is not needed)
 
 _initialized = False
 
@@ -90,31 +93,3 @@ def to_ctype(t: torch.Tensor, dtype=None):
     if nd == 0:
         return _array_t(t.data_ptr(), 0, 1, (1,), (esz,))
     return _array_t(t.data_ptr(), 0, nd, tuple(t.shape[:nd]), tuple(st * esz for st in t.stride()[:nd]))
-
-
-def upload(x, dev, dtype=torch.float32) -> torch.Tensor:
-    """A small host array/tensor as a contiguous tensor on ``dev`` (``dtype`` None keeps its own) without a sync.
-
-    A blocking host-to-device copy waits for the whole CUDA stream, so a few per step keep the GPU queue empty; this
-    copies through pinned memory, non-blocking (torch keeps the pinned buffer alive until the copy has run)."""
-    t = torch.as_tensor(x).detach()
-    if dtype is not None:
-        t = t.to(dtype)
-    dev = torch.device(dev)
-    if dev.type != "cuda" or t.device.type != "cpu":
-        return t.to(dev).contiguous()
-    return t.contiguous().pin_memory().to(dev, non_blocking=True)
-
-
-def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int | None = None) -> torch.Tensor:
-    """Raise ValueError naming ``name`` unless t is a floating torch tensor of the expected shape."""
-    if not isinstance(t, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
-    if not t.is_floating_point():
-        raise ValueError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
-    if ndim is not None and t.ndim != ndim:
-        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {list(t.shape)}")
-    if last_dims is not None and tuple(t.shape[t.ndim - len(last_dims):]) != tuple(last_dims):
-        want = ", ".join(["..."] + [str(d) for d in last_dims])
-        raise ValueError(f"{name}: expected shape [{want}], got {list(t.shape)}")
-    return t

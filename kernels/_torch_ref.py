@@ -1,4 +1,5 @@
-"""Plain torch references of the Warp kernels, for tests and benchmarks (same contract, no Warp)."""
+"""Plain torch references of the Warp kernels, for tests and benchmarks (same contract, no Warp). Lifting's and voxelization's
+also run where Warp is not (MGWARP_KERNELS=torch, kernels/_backend.py): training on a machine without warp-lang."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from .camera import PIXEL_CENTER
 
 
 def lift_points_ref(depth, K, cam_to_world, rgb=None, max_depth=None):
-    """Torch version of :func:`mgwarp.kernels.lifting.lift_points`."""
+    """Torch version of :func:`mgwarp.kernels.lifting.lift_points` (what it runs under ``MGWARP_KERNELS=torch``), with the
+    kernel's arithmetic: the rigid transform as sums of products, left to right, not a matrix product."""
     C, H, W = depth.shape
     dev = depth.device
     j, i = torch.meshgrid(torch.arange(H, device=dev), torch.arange(W, device=dev), indexing="ij")
@@ -17,8 +19,9 @@ def lift_points_ref(depth, K, cam_to_world, rgb=None, max_depth=None):
     z = depth
     fx, fy = K[:, 0, 0, None, None], K[:, 1, 1, None, None]
     cx, cy = K[:, 0, 2, None, None], K[:, 1, 2, None, None]
-    pc = torch.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1).reshape(C, H * W, 3)
-    pw = pc @ cam_to_world[:, :3, :3].transpose(1, 2) + cam_to_world[:, None, :3, 3]
+    x, y = (u - cx) / fx * z, (v - cy) / fy * z
+    T = cam_to_world[:, :3, :, None, None]  # [C, 3, 4, 1, 1]
+    pw = torch.stack([T[:, r, 0] * x + T[:, r, 1] * y + T[:, r, 2] * z + T[:, r, 3] for r in range(3)], -1).reshape(C, H * W, 3)
     limit = float("inf") if max_depth is None else max_depth
     valid = ((z > 0) & (z <= limit) & torch.isfinite(z)).reshape(C, H * W)
     pw = torch.where(valid[..., None], pw, torch.zeros_like(pw))
@@ -27,7 +30,9 @@ def lift_points_ref(depth, K, cam_to_world, rgb=None, max_depth=None):
 
 
 def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
-    """Torch ``scatter_reduce`` version of :func:`mgwarp.kernels.voxelize.voxelize` (points [B, N, 3])."""
+    """Torch ``index_add`` version of :func:`mgwarp.kernels.voxelize.voxelize` (points [B, N, 3]); what ``voxelize`` runs
+    under ``MGWARP_KERNELS=torch``. Without a host sync (no boolean indexing: a dropped point's sums go to a discarded row),
+    and with the Warp kernels' arithmetic (sums in point order on the CPU, means as sum * (1 / count))."""
     B, N, _ = points.shape
     D = resolution
     dev = points.device
@@ -40,21 +45,22 @@ def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
         keep &= torch.arange(N, device=dev)[None] < torch.as_tensor(counts, device=dev)[:, None]
     if valid is not None:
         keep &= valid.bool()
-    idx = torch.floor((points - lo) / (hi - lo) * D).long().clamp(0, D - 1)
+    idx = torch.floor((points - lo) / (hi - lo) * D).clamp(0, D - 1).long()
     flat = (idx[..., 0] * D + idx[..., 1]) * D + idx[..., 2]
     flat = flat + torch.arange(B, device=dev)[:, None] * D**3
-    feats = torch.cat([colors, points, torch.ones_like(points[..., :1])], -1)[keep]
-    flat = flat[keep]
-    sums = torch.zeros(B * D**3, 7, dtype=points.dtype, device=dev)
-    sums.scatter_reduce_(0, flat[:, None].expand(-1, 7), feats, reduce="sum")
+    flat = torch.where(keep, flat, torch.full_like(flat, B * D**3))  # the discarded row
+    feats = torch.cat([colors, points, torch.ones_like(points[..., :1])], -1)
+    sums = torch.zeros(B * D**3 + 1, 7, dtype=points.dtype, device=dev)
+    sums.index_add_(0, flat.reshape(-1), feats.reshape(-1, 7))
+    sums = sums[:-1]
     count = sums[:, 6:]
-    mean = torch.where(count > 0, sums[:, :6] / count.clamp(min=1), torch.zeros_like(sums[:, :6]))
-    occ = (count > 0).to(points.dtype)
+    occ = count > 0
+    mean = torch.where(occ, sums[:, :6] * (1.0 / torch.where(occ, count, torch.ones_like(count))), torch.zeros_like(sums[:, :6]))
     ar = torch.arange(D, device=dev, dtype=points.dtype) / D
     gx, gy, gz = torch.meshgrid(ar, ar, ar, indexing="ij")
     index = torch.stack([gx, gy, gz]).reshape(1, 3, D**3).expand(B, 3, D**3)
     mean = mean.view(B, D**3, 6).transpose(1, 2)
-    occ = occ.view(B, D**3, 1).transpose(1, 2)
+    occ = occ.to(points.dtype).view(B, D**3, 1).transpose(1, 2)
     return torch.cat([mean, index, occ], 1).reshape(B, 10, D, D, D)
 
 

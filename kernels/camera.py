@@ -19,20 +19,23 @@ import math
 
 import numpy as np
 import torch
-import warp as wp
+
+from ._backend import USE_WARP
 
 PIXEL_CENTER = 0.5
 
 # Rotates an OpenCV camera frame into an OpenGL one (flip y and z); it is its own inverse.
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
+if USE_WARP:  # MGWARP_KERNELS=torch: no Warp (kernels/_backend.py)
+    import warp as wp
 
-@wp.func
-def unproject_pixel(i: int, j: int, z: float, fx: float, fy: float, cx: float, cy: float):
-    """Camera-frame point seen at pixel (i, j) with forward depth z."""
-    u = float(i) + PIXEL_CENTER
-    v = float(j) + PIXEL_CENTER
-    return wp.vec3((u - cx) / fx * z, (v - cy) / fy * z, z)
+    @wp.func
+    def unproject_pixel(i: int, j: int, z: float, fx: float, fy: float, cx: float, cy: float):
+        """Camera-frame point seen at pixel (i, j) with forward depth z."""
+        u = float(i) + PIXEL_CENTER
+        v = float(j) + PIXEL_CENTER
+        return wp.vec3((u - cx) / fx * z, (v - cy) / fy * z, z)
 
 
 def intrinsics_from_fov(fov_y_deg: float, width: int, height: int) -> np.ndarray:

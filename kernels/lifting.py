@@ -1,14 +1,16 @@
-"""Lift RGB-D images to world-space point clouds (Warp kernel, torch in and out)."""
+"""Lift RGB-D images to world-space point clouds (Warp kernel, torch in and out; its torch reference under
+``MGWARP_KERNELS=torch``, kernels/_backend.py)."""
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import torch
-import warp as wp
 
-from . import _bridge
-from .camera import check_intrinsics, check_pose, unproject_pixel
+from . import _tensors
+from ._backend import USE_WARP
+from ._torch_ref import lift_points_ref
+from .camera import check_intrinsics, check_pose
 
 
 class LiftResult(NamedTuple):
@@ -23,42 +25,47 @@ class LiftResult(NamedTuple):
     valid: torch.Tensor  # [C, H*W] bool
 
 
-@wp.kernel
-def _lift_kernel(
-    depth: wp.array3d(dtype=wp.float32),
-    rgb: wp.array3d(dtype=wp.vec3),
-    Ks: wp.array(dtype=wp.mat33),
-    cam_to_world: wp.array(dtype=wp.mat44),
-    max_depth: float,
-    has_rgb: int,
-    points: wp.array2d(dtype=wp.vec3),
-    colors: wp.array2d(dtype=wp.vec3),
-    valid: wp.array2d(dtype=wp.bool),
-):
-    c, j, i = wp.tid()
-    width = depth.shape[2]
-    n = j * width + i
-    z = depth[c, j, i]
-    if not (z > 0.0 and z <= max_depth and z < 1.0e30):
-        points[c, n] = wp.vec3(0.0)
+if USE_WARP:  # MGWARP_KERNELS=torch: no Warp, lift_points runs lift_points_ref
+    import warp as wp
+
+    from . import _bridge
+    from .camera import unproject_pixel
+
+    @wp.kernel
+    def _lift_kernel(
+        depth: wp.array3d(dtype=wp.float32),
+        rgb: wp.array3d(dtype=wp.vec3),
+        Ks: wp.array(dtype=wp.mat33),
+        cam_to_world: wp.array(dtype=wp.mat44),
+        max_depth: float,
+        has_rgb: int,
+        points: wp.array2d(dtype=wp.vec3),
+        colors: wp.array2d(dtype=wp.vec3),
+        valid: wp.array2d(dtype=wp.bool),
+    ):
+        c, j, i = wp.tid()
+        width = depth.shape[2]
+        n = j * width + i
+        z = depth[c, j, i]
+        if not (z > 0.0 and z <= max_depth and z < 1.0e30):
+            points[c, n] = wp.vec3(0.0)
+            if has_rgb != 0:
+                colors[c, n] = wp.vec3(0.0)
+            valid[c, n] = False
+            return
+        K = Ks[c]
+        pc = unproject_pixel(i, j, z, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        T = cam_to_world[c]
+        points[c, n] = wp.vec3(
+            T[0, 0] * pc[0] + T[0, 1] * pc[1] + T[0, 2] * pc[2] + T[0, 3],
+            T[1, 0] * pc[0] + T[1, 1] * pc[1] + T[1, 2] * pc[2] + T[1, 3],
+            T[2, 0] * pc[0] + T[2, 1] * pc[1] + T[2, 2] * pc[2] + T[2, 3],
+        )
         if has_rgb != 0:
-            colors[c, n] = wp.vec3(0.0)
-        valid[c, n] = False
-        return
-    K = Ks[c]
-    pc = unproject_pixel(i, j, z, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    T = cam_to_world[c]
-    points[c, n] = wp.vec3(
-        T[0, 0] * pc[0] + T[0, 1] * pc[1] + T[0, 2] * pc[2] + T[0, 3],
-        T[1, 0] * pc[0] + T[1, 1] * pc[1] + T[1, 2] * pc[2] + T[1, 3],
-        T[2, 0] * pc[0] + T[2, 1] * pc[1] + T[2, 2] * pc[2] + T[2, 3],
-    )
-    if has_rgb != 0:
-        colors[c, n] = rgb[c, j, i]
-    valid[c, n] = True
+            colors[c, n] = rgb[c, j, i]
+        valid[c, n] = True
 
-
-_lift_launch = _bridge.CachedLaunch(_lift_kernel)
+    _lift_launch = _bridge.CachedLaunch(_lift_kernel)
 
 
 def lift_points(
@@ -76,18 +83,18 @@ def lift_points(
     ``K`` may live on the host (as a dataset yields it) with the images on a GPU: it is then checked on the host and
     uploaded without a stream sync. A device ``K`` costs one read-back (a sync) for its check.
     """
-    _bridge.check_float_tensor(depth, "depth", ndim=3)
+    _tensors.check_float_tensor(depth, "depth", ndim=3)
     C, H, W = depth.shape
     if C == 0 or H == 0 or W == 0:
         raise ValueError(f"depth: expected a non-empty [C, H, W] tensor, got {list(depth.shape)}")
-    _bridge.check_float_tensor(K, "K")
+    _tensors.check_float_tensor(K, "K")
     check_intrinsics(K)
     if K.shape[0] != C:
         raise ValueError(f"K: expected {C} cameras to match depth, got {K.shape[0]}")
-    _bridge.check_float_tensor(cam_to_world, "cam_to_world")
+    _tensors.check_float_tensor(cam_to_world, "cam_to_world")
     check_pose(cam_to_world, "cam_to_world", C)
     if rgb is not None:
-        _bridge.check_float_tensor(rgb, "rgb")
+        _tensors.check_float_tensor(rgb, "rgb")
         if tuple(rgb.shape) != (C, H, W, 3):
             raise ValueError(f"rgb: expected shape [{C}, {H}, {W}, 3] to match depth, got {list(rgb.shape)}")
     if max_depth is not None and not (max_depth > 0):
@@ -95,12 +102,14 @@ def lift_points(
 
     dev = depth.device
     f32 = torch.float32
-    ct = _bridge.to_ctype
     # Locals keep converted inputs alive until the launch is queued (descriptors hold no reference).
     depth_f = depth.to(f32).contiguous()
     rgb_f = rgb.to(dev, f32).contiguous() if rgb is not None else None
-    K_f = _bridge.upload(K, dev)
+    K_f = _tensors.upload(K, dev)
     c2w_f = cam_to_world.to(dev, f32).contiguous()
+    if not USE_WARP:
+        return LiftResult(*lift_points_ref(depth_f, K_f, c2w_f, rgb_f, max_depth))
+    ct = _bridge.to_ctype
     points = torch.empty((C, H * W, 3), dtype=f32, device=dev)
     valid = torch.empty((C, H * W), dtype=torch.bool, device=dev)
     colors = torch.empty((C, H * W, 3), dtype=f32, device=dev) if rgb is not None else None

@@ -34,10 +34,15 @@ from types import SimpleNamespace
 from typing import NamedTuple
 
 import torch
-import warp as wp
 
-from . import _bridge
-from .camera import PIXEL_CENTER
+from ._backend import require_warp
+
+require_warp("Gaussian splatting (mgwarp.render: the Gaussian losses loss.geo/sem/dyna, previews, mg render)")
+
+import warp as wp  # noqa: E402
+
+from . import _bridge  # noqa: E402
+from .camera import PIXEL_CENTER  # noqa: E402
 
 TILE = 16  # tile side in pixels; one tile = 256 pixels = one CUDA block of the blending kernels
 TILE_PIXELS = TILE * TILE

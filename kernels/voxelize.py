@@ -1,88 +1,96 @@
-"""Scatter-mean voxelization of coloured point clouds into PerAct/ManiGaussian's 10-channel grid (Warp kernels)."""
+"""Scatter-mean voxelization of coloured point clouds into PerAct/ManiGaussian's 10-channel grid (Warp kernels; their torch
+reference under ``MGWARP_KERNELS=torch``, kernels/_backend.py)."""
 
 from __future__ import annotations
 
 import math
 
 import torch
-import warp as wp
 
-from . import _bridge
+from . import _tensors
+from ._backend import USE_WARP
+from ._torch_ref import voxelize_ref
 
 #: Output channels of :func:`voxelize`, in order.
 CHANNELS = ("r", "g", "b", "x", "y", "z", "index_x", "index_y", "index_z", "occupancy")
 NUM_CHANNELS = len(CHANNELS)
 
 
-@wp.func
-def voxel_coord(p: float, lo: float, hi: float, res: int) -> int:
-    """Voxel index of coordinate p along one axis, or -1 outside [lo, hi]; p == hi goes into the last voxel."""
-    if not (p >= lo and p <= hi):  # also rejects NaN
-        return -1
-    k = int(wp.floor((p - lo) / (hi - lo) * float(res)))
-    return wp.clamp(k, 0, res - 1)
+if USE_WARP:  # MGWARP_KERNELS=torch: no Warp, voxelize runs voxelize_ref
+    import warp as wp
 
+    from . import _bridge
 
-@wp.kernel
-def _scatter_kernel(
-    points: wp.array2d(dtype=wp.vec3),
-    colors: wp.array2d(dtype=wp.vec3),
-    valid: wp.array2d(dtype=wp.bool),
-    counts: wp.array(dtype=wp.int32),
-    bounds: wp.array2d(dtype=wp.float32),
-    res: int,
-    grid: wp.array3d(dtype=wp.float32),
-    owner: wp.array2d(dtype=wp.int32),
-):
-    b, n = wp.tid()
-    owner[b, n] = -1
-    if n >= counts[b] or not valid[b, n]:
-        return
-    p = points[b, n]
-    ix = voxel_coord(p[0], bounds[b, 0], bounds[b, 3], res)
-    iy = voxel_coord(p[1], bounds[b, 1], bounds[b, 4], res)
-    iz = voxel_coord(p[2], bounds[b, 2], bounds[b, 5], res)
-    if ix < 0 or iy < 0 or iz < 0:
-        return
-    v = (ix * res + iy) * res + iz
-    c = colors[b, n]
-    wp.atomic_add(grid, b, 0, v, c[0])
-    wp.atomic_add(grid, b, 1, v, c[1])
-    wp.atomic_add(grid, b, 2, v, c[2])
-    wp.atomic_add(grid, b, 3, v, p[0])
-    wp.atomic_add(grid, b, 4, v, p[1])
-    wp.atomic_add(grid, b, 5, v, p[2])
-    # The first point into a voxel owns it and turns its sums into means afterwards: O(N) work, not O(D^3).
-    if wp.atomic_add(grid, b, 9, v, 1.0) == 0.0:
-        owner[b, n] = v
+    @wp.func
+    def voxel_coord(p: float, lo: float, hi: float, res: int) -> int:
+        """Voxel index of coordinate p along one axis, or -1 outside [lo, hi]; p == hi goes into the last voxel."""
+        if not (p >= lo and p <= hi):  # also rejects NaN
+            return -1
+        k = int(wp.floor((p - lo) / (hi - lo) * float(res)))
+        return wp.clamp(k, 0, res - 1)
 
+    @wp.kernel
+    def _scatter_kernel(
+        points: wp.array2d(dtype=wp.vec3),
+        colors: wp.array2d(dtype=wp.vec3),
+        valid: wp.array2d(dtype=wp.bool),
+        counts: wp.array(dtype=wp.int32),
+        bounds: wp.array2d(dtype=wp.float32),
+        res: int,
+        grid: wp.array3d(dtype=wp.float32),
+        owner: wp.array2d(dtype=wp.int32),
+    ):
+        b, n = wp.tid()
+        owner[b, n] = -1
+        if n >= counts[b] or not valid[b, n]:
+            return
+        p = points[b, n]
+        ix = voxel_coord(p[0], bounds[b, 0], bounds[b, 3], res)
+        iy = voxel_coord(p[1], bounds[b, 1], bounds[b, 4], res)
+        iz = voxel_coord(p[2], bounds[b, 2], bounds[b, 5], res)
+        if ix < 0 or iy < 0 or iz < 0:
+            return
+        v = (ix * res + iy) * res + iz
+        c = colors[b, n]
+        wp.atomic_add(grid, b, 0, v, c[0])
+        wp.atomic_add(grid, b, 1, v, c[1])
+        wp.atomic_add(grid, b, 2, v, c[2])
+        wp.atomic_add(grid, b, 3, v, p[0])
+        wp.atomic_add(grid, b, 4, v, p[1])
+        wp.atomic_add(grid, b, 5, v, p[2])
+        # The first point into a voxel owns it and turns its sums into means afterwards: O(N) work, not O(D^3).
+        if wp.atomic_add(grid, b, 9, v, 1.0) == 0.0:
+            owner[b, n] = v
 
-@wp.kernel
-def _mean_kernel(owner: wp.array2d(dtype=wp.int32), grid: wp.array3d(dtype=wp.float32)):
-    b, n = wp.tid()
-    v = owner[b, n]
-    if v < 0:
-        return
-    inv = 1.0 / grid[b, 9, v]
-    for ch in range(6):
-        grid[b, ch, v] = grid[b, ch, v] * inv
-    grid[b, 9, v] = 1.0
+    @wp.kernel
+    def _mean_kernel(owner: wp.array2d(dtype=wp.int32), grid: wp.array3d(dtype=wp.float32)):
+        b, n = wp.tid()
+        v = owner[b, n]
+        if v < 0:
+            return
+        inv = 1.0 / grid[b, 9, v]
+        for ch in range(6):
+            grid[b, ch, v] = grid[b, ch, v] * inv
+        grid[b, 9, v] = 1.0
 
+    @wp.kernel
+    def _init_kernel(res: int, grid: wp.array3d(dtype=wp.float32)):
+        """Every voxel: zero sums and occupancy, and PerAct's index channels (voxel index / D)."""
+        b, v = wp.tid()
+        ix = v // (res * res)
+        iy = (v // res) % res
+        iz = v % res
+        inv = 1.0 / float(res)
+        for ch in range(6):
+            grid[b, ch, v] = 0.0
+        grid[b, 6, v] = float(ix) * inv
+        grid[b, 7, v] = float(iy) * inv
+        grid[b, 8, v] = float(iz) * inv
+        grid[b, 9, v] = 0.0
 
-@wp.kernel
-def _init_kernel(res: int, grid: wp.array3d(dtype=wp.float32)):
-    """Every voxel: zero sums and occupancy, and PerAct's index channels (voxel index / D)."""
-    b, v = wp.tid()
-    ix = v // (res * res)
-    iy = (v // res) % res
-    iz = v % res
-    inv = 1.0 / float(res)
-    for ch in range(6):
-        grid[b, ch, v] = 0.0
-    grid[b, 6, v] = float(ix) * inv
-    grid[b, 7, v] = float(iy) * inv
-    grid[b, 8, v] = float(iz) * inv
-    grid[b, 9, v] = 0.0
+    _init_launch = _bridge.CachedLaunch(_init_kernel)
+    _scatter_launch = _bridge.CachedLaunch(_scatter_kernel)
+    _mean_launch = _bridge.CachedLaunch(_mean_kernel)
 
 
 def _index_grid(res: int) -> torch.Tensor:
@@ -102,11 +110,6 @@ def _cached(key, make):
             _const_cache.clear()
         t = _const_cache[key] = make()
     return t
-
-
-_init_launch = _bridge.CachedLaunch(_init_kernel)
-_scatter_launch = _bridge.CachedLaunch(_scatter_kernel)
-_mean_launch = _bridge.CachedLaunch(_mean_kernel)
 
 
 def check_bounds(bounds, batch: int, device) -> torch.Tensor:
@@ -153,8 +156,8 @@ def voxelize(
     ``out``: an optional preallocated float32 [B, 10, D, D, D] grid on the points' device to fill in place (a training
     loop reuses one buffer; on CPU a fresh 40 MB grid per call costs more in page faults than the whole scatter).
     """
-    _bridge.check_float_tensor(points, "points", last_dims=(3,))
-    _bridge.check_float_tensor(colors, "colors", last_dims=(3,))
+    _tensors.check_float_tensor(points, "points", last_dims=(3,))
+    _tensors.check_float_tensor(colors, "colors", last_dims=(3,))
     if points.ndim == 2:
         points, colors = points[None], colors[None]
         if valid is not None:
@@ -187,11 +190,14 @@ def voxelize(
 
     D = resolution
     shape = (B, NUM_CHANNELS, D, D, D)
+    if out is not None and (tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous()):
+        raise ValueError(f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}")
+    if not USE_WARP:
+        grid = voxelize_ref(points.to(torch.float32), colors.to(torch.float32), b, D, counts_t, valid_t)
+        return grid if out is None else out.copy_(grid)
     if out is None:
         grid = torch.empty((B, NUM_CHANNELS, D * D * D), dtype=torch.float32, device=dev)
     else:
-        if tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous():
-            raise ValueError(f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}")
         grid = out.view(B, NUM_CHANNELS, D * D * D)
     ct = _bridge.to_ctype
     g = ct(grid)

@@ -70,6 +70,9 @@ class ModelConfig:
     feature_dim: int = 128  # representation volume channels
     language_encoder: str = "all-minilm-l6-v2"
     language_tokens: int = 77
+    # "" (the paper's way): the live encoder. A file (bench/language_features.py writes it): the encoder's precomputed
+    # features of the demos' instructions, checked against the encoder and token count, so training loads no text model
+    language_features: str = ""
     semantic_teacher: str = "mobilenet_v2"
     patch_size: int = 5  # voxel patches per PerceiverIO token
     num_latents: int = 2048
@@ -470,6 +473,10 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
     lang = exp.model.language_encoder
     if not (lang == "all-minilm-l6-v2" or (lang.startswith("hf:") and len(lang) > 3)):
         raise bad("model.language_encoder", "'all-minilm-l6-v2' or 'hf:<directory of a saved text model>'", lang)
+    feats = exp.model.language_features
+    if feats and not Path(feats).expanduser().is_file():
+        raise bad("model.language_features", "'' (the live encoder) or an existing file of precomputed features "
+                  "(bench/language_features.py writes one)", feats)
     teacher = exp.model.semantic_teacher
     if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
         raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
@@ -514,11 +521,13 @@ def train_split_episodes(exp: Experiment) -> int:
 
 
 def absolute_paths(exp: Experiment) -> Experiment:
-    """A copy with data.root and run_root made absolute (against the current directory): what a run's config.yaml stores,
-    so the run is evaluated and resumed from anywhere."""
+    """A copy with data.root, run_root and model.language_features (when set) made absolute (against the current
+    directory): what a run's config.yaml stores, so the run is evaluated and resumed from anywhere."""
     out = copy.deepcopy(exp)
     out.data.root = str(Path(exp.data.root).expanduser().absolute())
     out.run_root = str(Path(exp.run_root).expanduser().absolute())
+    if exp.model.language_features:
+        out.model.language_features = str(Path(exp.model.language_features).expanduser().absolute())
     return out
 
 

@@ -127,7 +127,7 @@ BAD_VALUES = {
     "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
     "data.instructions_per_scene": "0", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
-    "model.language_tokens": "0", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
+    "model.language_tokens": "0", "model.language_features": "/nonexistent/features.safetensors", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
     "model.latent_dim": "0", "model.self_attention_layers": "-1", "model.attention_heads": "0", "model.dropout": "1.0",
     "model.rotation_resolution": "7", "model.translation_offset": "sometimes", "model.language_tiling": "often", "model.language_film": "maybe", "model.sh_degree": "4", "model.semantic_channels": "0", "model.regressor_width": "0",
     "model.regressor_blocks": "0", "model.max_scale": "0",

@@ -19,7 +19,6 @@ from torch import nn
 
 from mgwarp.config import Experiment
 from mgwarp.models.actions import rotation_bins
-import mgwarp.render as splat  # through the module: tests count its rasterize calls
 from mgwarp.timing import NO_TIMER
 
 from .encoder import UNet3D
@@ -72,6 +71,9 @@ class ManiGaussianAgent(nn.Module):
 
     def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
         """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
+        # Imported here, through the module (tests count its rasterize calls): the splatting kernels need Warp, which a run
+        # with the Gaussian losses off never imports (MGWARP_KERNELS=torch, mgwarp/kernels/_backend.py)
+        import mgwarp.render as splat
 
         r = self.exp.render
         size = self.exp.data.image_size

@@ -55,10 +55,11 @@ from mgwarp.config import Experiment, validation_enabled
 from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
 from mgwarp.data.store import find_episodes
 from mgwarp.device import resolve_device
+from mgwarp.kernels import BACKEND as KERNELS
 from mgwarp.kernels import upload
 from mgwarp.models.actions import encode_action
 from mgwarp.models.agent import Branches, ManiGaussianAgent
-from mgwarp.models.language import make_language_encoder
+from mgwarp.models.language import make_frozen_language
 from mgwarp.models.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
 from mgwarp.timing import NO_TIMER, StageTimer
@@ -83,10 +84,12 @@ def loss_weights(exp: Experiment, step: int) -> dict[str, float]:
 
 
 class FrozenEncoders:
-    """The frozen language encoder (always) and semantic teacher (only when L_sem is on), with their caches."""
+    """The frozen language encoder (always; its precomputed features when ``model.language_features`` names a file) and
+    semantic teacher (only when L_sem is on), with their caches."""
 
     def __init__(self, exp: Experiment, device: torch.device):
-        self.language = make_language_encoder(exp.model.language_encoder, exp.model.language_tokens)
+        m = exp.model
+        self.language = make_frozen_language(m.language_encoder, m.language_tokens, m.language_features)
         self.teacher = None
         if exp.loss.sem > 0:
             self.teacher = TeacherCache(make_teacher(exp.model.semantic_teacher).to(device), exp.model.semantic_channels)
@@ -194,6 +197,10 @@ class Trainer:
         if self.dist.enabled:  # under torchrun: join the group; rank r's device is cuda:LOCAL_RANK (or the CPU)
             self.dist, self.device = distributed.setup(device or exp.device)
         t = exp.train  # its ranges were checked when the experiment loaded (mgwarp.config.validate)
+        if KERNELS != "warp" and (exp.loss.geo > 0 or exp.loss.sem > 0 or exp.loss.dyna > 0):
+            raise ValueError(f"loss.geo/sem/dyna = {exp.loss.geo}/{exp.loss.sem}/{exp.loss.dyna}: the Gaussian losses render with "
+                             "Warp's splatting kernels, but the kernels run on torch here (MGWARP_KERNELS=torch or no warp-lang); "
+                             "set them to 0 or install warp-lang")
         if t.precision in ("bf16", "tf32") and self.device.type != "cuda":
             raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {self.device}")
         if self.device.type == "cpu":
@@ -212,6 +219,8 @@ class Trainer:
         self.frozen = FrozenEncoders(exp, self.device)
         # rank 0 alone validates (it writes the best checkpoint); validation runs the unwrapped module in eval mode
         self.validator = Validator(exp, val_episodes, self.frozen, self.device) if val_episodes and self.dist.is_main else None
+        if hasattr(self.frozen.language, "require"):  # precomputed features: every instruction of the demos, checked now
+            self.frozen.language.require(self.dataset.instructions + (self.validator.dataset.instructions if self.validator else []))
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
         if t.compile:
