@@ -44,17 +44,16 @@ def compare(
     table = Table(title="success: A vs B", box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     for col, just in (("task", "left"), ("", "left"), ("successes", "right"), ("%", "right"),
                       (f"{tables.CONFIDENCE} interval", "left"), ("A − B", "right"), ("p", "right"),
-                      (f"at {100 * alpha:g} %", "left")):
+                      (f"sig. {100 * alpha:g} %", "left")):
         table.add_column(col, justify=just, no_wrap=True)
     rows = [*res["tasks"], res["pooled"]]
     for i, r in enumerate(rows):
         style = "bold" if r["task"] == "pooled" else None
         a, b = r["a"], r["b"]
         table.add_row(r["task"], "A", f"{a['successes']}/{a['episodes']}", f"{a['rate']:.1f}", escape(tables.interval(a)),
-                      f"{r['diff']:+.1f} pp", p_text(r), "significant" if r["significant"] else "not", style=style)
+                      f"{r['diff']:+.1f} pp", p_text(r), "yes" if r["significant"] else "no", style=style)
         table.add_row("", "B", f"{b['successes']}/{b['episodes']}", f"{b['rate']:.1f}", escape(tables.interval(b)), "",
-                      f"{r['paired']['p']:.3g} M" if r["paired"] else "", "" if r["significant"] else "significant", style=style,
-                      end_section=i < len(rows) - 1)  # the verdict reads down its two lines: "not / significant"
+                      f"{r['paired']['p']:.3g} M" if r["paired"] else "", "", style=style, end_section=i < len(rows) - 1)
     console.print(table)
     pooled = res["pooled"]
     console.print(f"pooled: A − B = {pooled['diff']:+.1f} pp, p = {p_text(pooled)}: {verdict(pooled, alpha)}"
