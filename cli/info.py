@@ -48,6 +48,8 @@ def info() -> None:
 def quickstart(
     overrides: list[str] = typer.Argument(None, help="Dotted overrides of configs/quick.yaml, e.g. train.steps=50."),
     config: str = typer.Option("quick", "--config", help="Experiment YAML file or shipped name."),
+    pretrained: bool = typer.Option(True, "--pretrained/--no-pretrained",
+                                    help="Also evaluate the policy shipped with mgwarp (configs/cpu_learn.yaml, trained 30 min on 2 CPU cores)."),
 ) -> None:
     """generate-demos -> train -> eval on ``configs/quick.yaml``: the whole pipeline, resumable at every stage.
 
@@ -68,12 +70,13 @@ def quickstart(
     from mgwarp.training.trainer import Trainer
 
     console = Console()
-    console.rule("1/3 demos")
+    parts = 4 if pretrained else 3
+    console.rule(f"1/{parts} demos")
     ensure_demos(exp, "train", log=console.print)
     ensure_demos(exp, "test", log=console.print)
     picture = voxel_picture(exp)
     console.print(f"demos under {exp.data.root} (first front view voxelized: {picture})")
-    console.rule("2/3 train")
+    console.rule(f"2/{parts} train")
     run = latest_run(exp)
     if run is not None and absolute_paths(load_experiment(run / "config.yaml")) != absolute_paths(exp):
         run = None  # the latest run under this name had other settings: never reuse its directory
@@ -90,7 +93,7 @@ def quickstart(
             raise typer.Exit(130)
     else:
         console.print(f"run {run}: already trained ({step} steps)")
-    console.rule("3/3 eval")
+    console.rule(f"3/{parts} eval")
     summary, out_dir = evaluate(run)
     from mgwarp.evaluation.tables import INTERVAL_NOTE, text_lines
 
@@ -98,6 +101,26 @@ def quickstart(
         console.print(f"  {line}", markup=False)
     console.print(f"  {INTERVAL_NOTE}", markup=False, style="dim")
     console.print(f"run directory: {run} (config, metrics.csv, previews/, checkpoints/); eval tables and episodes: {out_dir}")
+    if pretrained:
+        shipped_policy(exp, console)
+
+
+def shipped_policy(exp, console, name: str = "cpu_learn_turn_tap") -> dict:
+    """Step 4 of the quickstart: the policy shipped in mgwarp.pretrained, evaluated closed-loop on its test episodes (built
+    here when missing, under data.root's parent), so a newcomer sees a policy that works beside the few-step one above."""
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.evaluation.tables import text_lines
+    from mgwarp.pretrained import card, install_run
+
+    info = card(name)
+    console.rule("4/4 a policy that learned")
+    console.print(f"{name}: {info['what']} Reproduce it with `{info['command']}` ({info['measured']}).", markup=False)
+    run = install_run(name, Path(exp.run_root) / "pretrained" / name, Path(exp.data.root).parent / info["data_root"])
+    summary, out_dir = evaluate(run)
+    for line in text_lines(summary):
+        console.print(f"  {line}", markup=False)
+    console.print(f"eval tables and episodes of the shipped policy: {out_dir}")
+    return summary
 
 
 def voxel_picture(exp) -> str:

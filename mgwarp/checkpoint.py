@@ -200,6 +200,17 @@ def resume_checkpoint(run_dir: str | Path, log=print) -> Path | None:
     return None
 
 
+def export_weights(src: str | Path, dst: str | Path, extra_meta: dict | None = None) -> Path:
+    """A checkpoint's model weights alone (no optimizer, RNG or scheduler state: a third of the size), in the checkpoint
+    format with its own checksum, for a policy to ship or share; :func:`load_checkpoint` reads it without an optimizer."""
+    tensors, meta = read_checkpoint(src)
+    model = {k: v for k, v in tensors.items() if k.startswith("model.")}
+    out = {"format": FORMAT, "step": meta["step"], "optimizer": json.dumps({"scalars": {}, "param_groups": []}),
+           "scheduler": "{}", "weights_only": "1", "tensors_sha256": tensors_sha256(model), **(extra_meta or {})}
+    atomic_write_bytes(Path(dst), st_save(model, metadata=out))
+    return Path(dst)
+
+
 def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, scheduler=None, restore_rng: bool = True) -> int:
     """Restore model (strict), optimizer, scheduler and RNG from ``path``; returns the step it was saved at."""
     tensors, meta = read_checkpoint(path)
@@ -211,6 +222,8 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
         raise ValueError(f"{path}: checkpoint does not match the model (missing {missing[:5]}, unexpected {unexpected[:5]}, shape "
                          f"{shape[:3]}); was it made with another model config or an older mgwarp architecture?")
     model.load_state_dict(msd)
+    if meta.get("weights_only") == "1" and (optimizer is not None or scheduler is not None or restore_rng):
+        raise CheckpointError(f"{path}: a weights-only checkpoint (export_weights) holds no optimizer, scheduler or RNG state to resume")
     if optimizer is not None:
         sd = _join_optimizer(tensors, json.loads(meta["optimizer"]))
         optimizer.load_state_dict(sd)
@@ -226,6 +239,6 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
 
 
 __all__ = [
-    "checkpoint_candidates", "checkpoint_path", "CheckpointError", "FORMAT", "load_checkpoint", "read_best",
+    "checkpoint_candidates", "checkpoint_path", "CheckpointError", "export_weights", "FORMAT", "load_checkpoint", "read_best",
     "read_checkpoint", "resume_checkpoint", "save_best", "save_checkpoint", "tensors_sha256",
 ]

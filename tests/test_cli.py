@@ -53,13 +53,13 @@ def test_quickstart_runs_the_pipeline_and_resumes(tmp_path):
           "data.image_size=16", "data.supervision_views=2", "model.voxel_size=10", "model.encoder_channels=[4,4]",
           "model.feature_dim=8", "model.num_latents=8", "model.latent_dim=16", "model.regressor_width=16", "model.regressor_blocks=1",
           "train.steps=2", "eval.episodes=1", "eval.max_steps=2", "loss.sem=0"]
-    r = runner.invoke(app, ["quickstart", *ov])
+    r = runner.invoke(app, ["quickstart", "--no-pretrained", *ov])  # the shipped policy's step: tests/test_pretrained.py
     assert r.exit_code == 0, r.output + (r.stderr or "")
     runs = list((tmp_path / "runs" / "quick").glob("2*"))
     assert len(runs) == 1 and (runs[0] / "eval" / "last" / "success.md").is_file()
     assert (tmp_path / "runs" / "quick" / "voxels.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "Average" in r.output and "/1" in r.output and "Wilson" in r.output  # counts and intervals
-    r = runner.invoke(app, ["quickstart", *ov])
+    r = runner.invoke(app, ["quickstart", "--no-pretrained", *ov])
     assert r.exit_code == 0 and "already trained (2 steps)" in r.output
     assert len(list((tmp_path / "runs" / "quick").glob("2*"))) == 1
     r = runner.invoke(app, ["quickstart", "train.steps=x"])

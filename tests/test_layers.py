@@ -19,7 +19,7 @@ LAYERS = [
     ["mgwarp.data.episode", "mgwarp.data.store", "mgwarp.data.fixture"],
     ["mgwarp.tasks"],
     ["mgwarp.data.dataset", "mgwarp.data"],
-    ["mgwarp.render", "mgwarp.checkpoint", "mgwarp.runs"],
+    ["mgwarp.render", "mgwarp.checkpoint", "mgwarp.runs", "mgwarp.pretrained"],
     ["mgwarp.models"],
     ["mgwarp.training", "mgwarp.evaluation"],  # side by side: neither imports the other (SIBLINGS)
     ["mgwarp.ablate"],
