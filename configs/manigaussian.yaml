@@ -1,4 +1,5 @@
-# ManiGaussian (ECCV 2024) as in the paper and the official code. Every key of the schema is spelled out here.
+# ManiGaussian (ECCV 2024) as in the paper (where the official code differs, e.g. its constant learning rate, the paper's
+# value is kept: docs/fidelity.md). Every key of the schema is spelled out here.
 name: manigaussian
 run_root: runs
 device: auto
