@@ -235,8 +235,8 @@ def cmd_train(a) -> int:
     trainer = Trainer(exp, run, resume=resume)
     start = trainer.step
     dev = trainer.device
-    device_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
-    record = {"stage_id": manifest["stage_id"], "start_step": start, "steps": exp.train.steps, "device": f"{dev} {device_name}",
+    device_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else ""
+    record = {"stage_id": manifest["stage_id"], "start_step": start, "steps": exp.train.steps, "device": f"{dev} {device_name}".strip(),
               "kernels": BACKEND, "overrides": overrides, "minutes": a.minutes, "t0": t0}
     why = {"stop": None}
 
@@ -283,7 +283,7 @@ def cmd_train(a) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     t_train = time.time()
-    print(f"lease: run {run}, {dev} ({device_name}), kernels {BACKEND}, step {start} of {exp.train.steps}, "
+    print(f"lease: run {run}, {record['device']}, kernels {BACKEND}, step {start} of {exp.train.steps}, "
           f"{len(trainer.dataset)} samples; stop at {time.strftime('%H:%M:%S', time.localtime(deadline))}"
           + (f" or after {max_steps} steps" if max_steps is not None else ""), flush=True)
     if start >= exp.train.steps:
@@ -298,9 +298,11 @@ def cmd_train(a) -> int:
     rate = done / max(r["train_s"], 1e-9)
     row, val = r.get("last_row") or {}, r.get("last_val") or {}
     imported = [m for m, v in r["imported"].items() if v]
+    logged = row and row.get("loss") and int(row["step"]) > start
     print(f"lease summary: step {start} -> {r['end_step']} of {exp.train.steps} ({done} steps in {r['train_s']:.0f} s, "
-          f"{rate:.2f} it/s incl. validation, {r['device']}, kernels {BACKEND}); stopped: {why['stop']}; loss {row.get('loss')} "
-          f"acc_action {row.get('acc_action')}" + (f"; val acc_action {val.get('val_acc_action')} at step {val.get('step')}" if val else "")
+          f"{rate:.2f} it/s incl. validation, {r['device']}, kernels {BACKEND}); stopped: {why['stop']}"
+          + (f"; step {row['step']}: loss {row['loss']} acc_action {row['acc_action']} ({row['it_per_s']} it/s)" if logged else "")
+          + (f"; val acc_action {val.get('val_acc_action')} at step {val.get('step')}" if val else "")
           + f"; imported: {', '.join(imported) or 'no warp/newton/mujoco/transformers'}; $OUT: "
           + " ".join(f for f in OUT_FILES if (out / f).is_file()), flush=True)
     return 0

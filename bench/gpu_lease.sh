@@ -33,10 +33,11 @@ case $cmd in
     cd "$repo"
     source bench/gpu_env.sh  # mgwarp's package layout under $HOME/pkg (no install on the device) + offline Hugging Face
     log=$home/train_$(date +%s).log
-    # the trainer stops itself at the deadline (gpu_lease.py); SIGINT 10 s before the call's end is the backstop (a
-    # checkpoint after the current step), SIGKILL 15 s later the last resort
-    limit=$(( ${minutes%.*} * 60 - 10 ))
-    timeout -s INT -k 15 "$limit" "$py" "$here/gpu_lease.py" train "$minutes" > "$log" 2>&1
+    # the trainer stops itself at the deadline (MINUTES after the call began less LEASE_MARGIN_S, gpu_lease.py); SIGINT
+    # 10 s before MINUTES is the backstop (a checkpoint after the current step), SIGKILL 30 s later the last resort: with
+    # `train 9` in a 600 s call everything has ended by 560 s
+    limit=$(awk -v m="$minutes" 'BEGIN { x = int(m * 60 - 10); print (x < 5 ? 5 : x) }')
+    timeout -s INT -k 30 "$limit" "$py" "$here/gpu_lease.py" train "$minutes" > "$log" 2>&1
     rc=$?
     tail -c 60000 "$log" | tr '\r' '\n' | grep -v '^\s*$' > "$out/train.log"
     echo "== train.log (tail; all of it in \$OUT/train.log)"

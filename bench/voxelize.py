@@ -1,4 +1,5 @@
-"""Lift + voxelize one 128x128 front RGB-D view into a 100^3 grid: Warp kernels against the torch scatter_reduce reference.
+"""Lift + voxelize one 128x128 front RGB-D view into a 100^3 grid: Warp kernels against the torch reference (index_add;
+what MGWARP_KERNELS=torch runs).
 
     python bench/voxelize.py [--device cpu|cuda] [--repeats 30] [--batch 1]
 
@@ -84,7 +85,7 @@ def main():
     print(f"lift+voxelize {B}x{a.size}^2 -> {a.voxels}^3 on {name}")
     print(f"grid max |ours - ref| on the same points = {err:.2e}; occupancy differing after both lifts: {moved} voxels")
     print(f"{'impl':<30}{'median ms':>10}{'speed-up':>10}")
-    print(f"{'torch scatter_reduce (ref)':<30}{t_ref:>10.3f}{1.0:>9.2f}x")
+    print(f"{'torch index_add (ref)':<30}{t_ref:>10.3f}{1.0:>9.2f}x")
     print(f"{'warp, new grid per call':<30}{t_ours:>10.3f}{t_ref / t_ours:>9.2f}x")
     print(f"{'warp, reused grid (out=)':<30}{t_reuse:>10.3f}{t_ref / t_reuse:>9.2f}x")
 

@@ -9,8 +9,10 @@ import csv
 import importlib.util
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -214,6 +216,22 @@ def test_two_leases_dry_run_resume_and_land(encoder, demos, tmp_path, monkeypatc
     assert [int(r["step"]) for r in rows if r["loss"]] == [1, 2, 3, 4, 5]
     assert [json.loads(x)["end_step"] for x in (run / "leases.jsonl").read_text().splitlines()] == [3, 5]
     assert lease.main(["status"]) == 0
+
+    # a call ended by SIGTERM (what a limit may send): the trainer finishes its step, the checkpoint reaches $OUT
+    out3 = tmp_path / "out3"
+    env = dict(os.environ, HOME=str(tmp_path / "machine3"), OUT=str(out3), LEASE_STAGE=str(stage), MGWARP_KERNELS="torch",
+               LEASE_OVERRIDES="train.steps=1000000", OMP_NUM_THREADS="1")
+    p = subprocess.Popen([sys.executable, str(ROOT / "bench" / "gpu_lease.py"), "train", "5"], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    for line in p.stdout:
+        if line.startswith("lease: run "):
+            break
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    tail = p.communicate(timeout=120)[0]
+    assert p.returncode == 0, tail[-2000:]
+    s3 = json.loads((out3 / "summary.json").read_text())
+    assert s3["stopped"] == "signal SIGTERM" and s3["start_step"] == 5 and s3["last_step"] == s3["end_step"] > 5, s3
 
     # the uninterrupted run of the same experiment, here, through the torch kernels: the same weights
     from mgwarp.checkpoint import read_checkpoint
