@@ -13,7 +13,7 @@ state = {"debug": False, "verbose": False}
 
 # Verbs that run Warp and start it before their body. train, generate-demos and quickstart are not here: they call
 # start_warp() themselves once the experiment is loaded, so a bad config is one line before Warp or torch is imported.
-WARP_VERBS = {"eval", "ablate", "render"}
+WARP_VERBS = {"eval", "render"}  # train, generate-demos, quickstart and ablate start it after loading the experiment
 
 
 def set_verbosity(debug: bool, verbose: bool) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ._common import guarded
+from ._common import guarded, start_warp
 
 
 def register(app: typer.Typer) -> None:
@@ -113,6 +113,8 @@ def ablate(
     from mgwarp import ablate as ab
 
     loss_list, seed_list = ab.parse_losses(losses), ab.parse_seeds(seeds)
+    ab.plan(config, overrides or [], loss_list, seed_list)  # every variant's experiment checked before Warp starts
+    start_warp()
     console = Console()
     try:
         rows, root = ab.run_sweep(config, overrides or [], loss_list, seed_list, workers, backend, address,

@@ -36,6 +36,14 @@ def test_bad_config_is_one_line_before_heavy_imports(tmp_path, args):
     assert r.stdout == "imported:  exit: 2\n", r.stdout  # nothing else on stdout (no Warp banner), none of warp/newton/torch
 
 
+def test_ablate_bad_config_is_one_line_before_heavy_imports(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nbogus_key: 1\n")
+    r = _python(PROBE.format(heavy=HEAVY), "ablate", "--config", str(bad), "--losses", "geo")
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("mg ablate: error: "), r.stderr
+    assert r.stdout == "imported:  exit: 2\n", r.stdout
+
+
 def test_mg_train_bad_config_prints_one_line_and_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nbogus_key: 1\n")
