@@ -40,7 +40,7 @@ case $cmd in
     timeout -s INT -k 30 "$limit" "$py" "$here/gpu_lease.py" train "$minutes" > "$log" 2>&1
     rc=$?
     tail -c 60000 "$log" | tr '\r' '\n' | grep -v '^\s*$' > "$out/train.log"
-    echo "== train.log (tail; all of it in \$OUT/train.log)"
+    echo "== train.log (its last 60 kB are in \$OUT/train.log)"
     grep -v '^lease summary' "$out/train.log" | tail -n 25
     nvidia-smi --query-gpu=name,memory.used,utilization.gpu --format=csv,noheader 2>/dev/null
     echo "rc=$rc; \$OUT: $(ls "$out" | tr '\n' ' ')"
