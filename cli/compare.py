@@ -23,7 +23,7 @@ def compare(
     from rich.table import Table
 
     from mgwarp.evaluation import tables
-    from mgwarp.evaluation.compare import NOTE, compare as run_compare, p_text, verdict
+    from mgwarp.evaluation.compare import NOTE, compare as run_compare, fmt_p, p_text, verdict
     from mgwarp.io import atomic_write_text, check_writable
 
     if not 0 < alpha < 1:
@@ -43,17 +43,17 @@ def compare(
     # two lines per task (A, then B) keep the table within 80 columns
     table = Table(title="success: A vs B", box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     for col, just in (("task", "left"), ("", "left"), ("successes", "right"), ("%", "right"),
-                      (f"{tables.CONFIDENCE} interval", "left"), ("A − B", "right"), ("p", "right"),
-                      (f"sig. {100 * alpha:g} %", "left")):
+                      (f"{tables.CONFIDENCE} interval", "left"), ("A−B pp", "right"), ("p", "right"),
+                      (f"<{100 * alpha:g}%", "left")):
         table.add_column(col, justify=just, no_wrap=True)
     rows = [*res["tasks"], res["pooled"]]
     for i, r in enumerate(rows):
         style = "bold" if r["task"] == "pooled" else None
         a, b = r["a"], r["b"]
         table.add_row(r["task"], "A", f"{a['successes']}/{a['episodes']}", f"{a['rate']:.1f}", escape(tables.interval(a)),
-                      f"{r['diff']:+.1f} pp", p_text(r), "yes" if r["significant"] else "no", style=style)
+                      f"{r['diff']:+.1f}", p_text(r), "yes" if r["significant"] else "no", style=style)
         table.add_row("", "B", f"{b['successes']}/{b['episodes']}", f"{b['rate']:.1f}", escape(tables.interval(b)), "",
-                      f"{r['paired']['p']:.3g} M" if r["paired"] else "", "", style=style, end_section=i < len(rows) - 1)
+                      f"{fmt_p(r['paired']['p'])} M" if r["paired"] else "", "", style=style, end_section=i < len(rows) - 1)
     console.print(table)
     pooled = res["pooled"]
     console.print(f"pooled: A − B = {pooled['diff']:+.1f} pp, p = {p_text(pooled)}: {verdict(pooled, alpha)}"

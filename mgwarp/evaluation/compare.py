@@ -117,8 +117,13 @@ def verdict(row: dict, alpha: float) -> str:
 
 
 def p_text(row: dict) -> str:
-    """The verdict's p-value and its test: ``0.0285 z`` (two-proportion z-test) or ``0.486 F`` (Fisher's exact)."""
-    return f"{row['p']:.3g} {'F' if row['test'] == 'fisher' else 'z'}"
+    """The verdict's p-value and its test: ``0.0285 z`` (two-proportion z-test) or ``0.486 F`` (Fisher's exact);
+    below 0.001 ``<0.001`` (the table stays within 80 columns; the JSON has the value)."""
+    return f"{fmt_p(row['p'])} {'F' if row['test'] == 'fisher' else 'z'}"
+
+
+def fmt_p(p: float) -> str:
+    return "<0.001" if p < 0.001 else f"{p:.3g}"
 
 
 NOTE = ("p: two-sided test of equal rates of independent samples, the verdict's: z the pooled two-proportion z-test, F "
