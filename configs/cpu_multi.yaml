@@ -1,8 +1,9 @@
-# Issue 26 §1: one policy for three tasks (open_drawer, meat_off_grill, turn_tap: gpu_budget.yaml's) on 2 CPU cores within
-# 60 minutes of training. configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no
-# augmentation, Gaussian losses off); what differs is the data (60 demos per task = 30 scenes under two instructions each)
-# and the budget. Keys not given keep the paper's values (configs/manigaussian.yaml). Measured results: docs/results.md,
-# "Three tasks, one policy, on 2 CPU cores".
+# Issue 26 §1: one policy for three tasks (open_drawer, meat_off_grill, turn_tap: gpu_budget.yaml's) on 2 CPU cores.
+# configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no augmentation, Gaussian losses
+# off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only) and
+# the budget. Keys not given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, "Three tasks,
+# one policy, on 2 CPU cores"): these settings, 30 min, 1,918 steps: 32/75 test episodes (42.7 % [32.1, 53.9]); with the
+# official sampling (data.sample_every: 10) and 60 min: 15/75. Issue 26's goal (>= 60 % per task) is not reached yet.
 name: cpu_multi
 device: cpu
 tasks: [open_drawer, meat_off_grill, turn_tap]
@@ -13,6 +14,8 @@ data:
   instructions_per_scene: 2  # not in the paper (docs/results.md: without it the policy ignored the instruction)
   image_size: 64
   supervision_views: 4
+  sample_every: 100000       # not the official 10: one walk per demo from frame 0, so the samples are the keyframe states the
+                             # policy meets in closed loop (720 samples, not 3,845); 42.7 % against 20.0 % (p = 0.003)
   workers: 2
 model:
   voxel_size: 40
@@ -37,8 +40,8 @@ optim:
   warmup_steps: 20
   schedule: cosine
 train:
-  steps: 20000               # a cap: the 60-minute budget ends the run, and the cosine schedule with it
-  max_minutes: 60
+  steps: 20000               # a cap: the time budget ends the run, and the cosine schedule with it
+  max_minutes: 30            # as measured; 60 minutes with these settings is not measured yet
   batch_size: 2
   dyna_warmup: 40
   checkpoint_every: 600
