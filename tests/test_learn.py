@@ -32,7 +32,9 @@ BASE_SEED = 1  # its episodes 0 and 1 are variations 0 and 2 (different drawers,
 # error per axis, and a model fitted to two demos does not reproduce them from states that far off (measured: both
 # episodes failed after 100 % label accuracy). The offset head (model.translation_offset) puts the replayed targets back
 # inside their voxels, as configs/cpu_learn.yaml does; with the joint-target ramp's demos 500 steps left one of the 8
-# translation labels unlearnt (7/8 within a voxel), 700 learn them all. 32 px front camera, no supervision views.
+# translation labels unlearnt (7/8 within a voxel), and 700 learnt them all on CI's machine but, on a 2-core AMD EPYC
+# (other float rounding, the same at the landed 2f76ce6), left acc_rot_x at 0.75 in eval mode; 1,000 pass there, with margin
+# for other machines. 32 px front camera, no supervision views.
 LEARN = [
     f"tasks=[{TASK}]", "device=cpu", f"data.seed={BASE_SEED}", "data.image_size=32", "data.supervision_views=0", f"data.train_episodes={DEMOS}",
     "data.val_episodes=0", "data.sample_every=1000",  # one walk per demo from frame 0: the keyframe samples eval meets
@@ -41,7 +43,7 @@ LEARN = [
     "model.regressor_width=16", "model.regressor_blocks=1", "model.translation_offset=true",
     "loss.geo=0", "loss.sem=0", "loss.dyna=0", "train.augment.enabled=false",
     "optim.lr=3e-3", "optim.schedule=constant", "optim.warmup_steps=1", "train.batch_size=4", "train.workers=0",
-    "train.steps=700", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
+    "train.steps=1000", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
     "eval.max_steps=6", "eval.workers=1",
 ]
 
