@@ -16,27 +16,12 @@ import torch
 from typer.testing import CliRunner
 
 from mgwarp.config import load_experiment
-from mgwarp.data.fixture import write_fixture_demos
-from mgwarp.runs import create_run_dir
-from tiny import TINY_MODEL
-
-TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
-    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
-    "eval.episodes=1", "eval.max_steps=2", "eval.seed=7",
-]
+from tiny import train_tiny_run
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from mgwarp.training.trainer import Trainer
-
-    root = tmp_path_factory.mktemp("eval_seeds")
-    write_fixture_demos(root / "data", ["open_drawer"], episodes=1, image_size=16, views=2)  # training data only
-    exp = load_experiment("quick", TINY + [f"data.root={root / 'data'}", f"run_root={root / 'runs'}"])
-    run = create_run_dir(exp, ["test"])
-    assert Trainer(exp, run).run()["status"] == "finished"
-    return run
+    return train_tiny_run(tmp_path_factory.mktemp("eval_seeds"), ["eval.seed=7"])
 
 
 def _invoke(*args):
