@@ -2,7 +2,7 @@
 # configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no augmentation, Gaussian losses
 # off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only) and
 # the budget. Keys not given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, "Three tasks,
-# one policy, on 2 CPU cores"): these settings, 30 min, 1,918 steps: 32/75 test episodes (42.7 % [32.1, 53.9]); with the
+# one policy"): these settings, 60 min, 3,533 steps: 42/75 test episodes (56.0 % [44.7, 66.7]); 30 min: 32/75; with the
 # official sampling (data.sample_every: 10) and 60 min: 15/75. Issue 26's goal (>= 60 % per task) is not reached yet.
 name: cpu_multi
 device: cpu
@@ -41,7 +41,7 @@ optim:
   schedule: cosine
 train:
   steps: 20000               # a cap: the time budget ends the run, and the cosine schedule with it
-  max_minutes: 30            # as measured; 60 minutes with these settings is not measured yet
+  max_minutes: 60            # issue 26's budget: 42/75 (30 minutes: 32/75)
   batch_size: 2
   dyna_warmup: 40
   checkpoint_every: 600
