@@ -22,7 +22,7 @@ import torch
 
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._torch_ref import rasterize_ref
-from mgwarp.kernels.camera import intrinsics_from_fov, look_at
+from mgwarp.rig import intrinsics_from_fov, look_at
 from mgwarp.render import rasterize
 
 N_GAUSS = 16384
@@ -285,8 +285,8 @@ def main(argv=None):
             o, d = res["ours (mgwarp)"], res["dense torch ref"]
             print(f"C={C}: speed-up over the dense reference: forward {d[0] / o[0]:.1f}x, forward+backward {d[1] / o[1]:.1f}x")
     print()
-    print(f"| C | implementation | forward (ms) | forward+backward (ms) |")
-    print(f"|---|---|---|---|")
+    print("| C | implementation | forward (ms) | forward+backward (ms) |")
+    print("|---|---|---|---|")
     for C, label, tf, tb in rows:
         print(f"| {C} | {label} | {tf:.3f} | {tb:.3f} |")
     sys.stdout.flush()

@@ -51,7 +51,7 @@ def generate_demos(
     exp = load_experiment(config) if config is not None else load_experiment(None)
     start_warp()  # after the experiment's checks: a bad file is one line, before Warp and Newton are imported
     from mgwarp.tasks import list_tasks
-    from mgwarp.tasks.render import EXTRA_CAMERAS
+    from mgwarp.rig import EXTRA_CAMERAS, camera_order
 
     d = exp.data
     task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
@@ -61,7 +61,7 @@ def generate_demos(
     root = Path(out) if out is not None else Path(d.root)
     base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
     nw = workers if workers is not None else d.workers  # generate() validates these before any work
-    cams = ["front"] + [c for c in d.input_cameras if c != "front"]
+    cams = camera_order(d.input_cameras)
     if cameras:
         for c in cameras.split(","):
             c = c.strip()

@@ -129,11 +129,12 @@ def voxel_picture(exp) -> str:
     from mgwarp.data.store import find_episodes
     from mgwarp.data.episode import read_episode
     from mgwarp.models.observation import episode_frames, observe
+    from mgwarp.rig import FRONT
     from mgwarp.viz import depth_to_rgb, save_png, tile, upscale, voxel_projections
 
     path = find_episodes(exp.data.root, "train", exp.tasks[:1], 1)[exp.tasks[0]][0]
     ep = read_episode(path)
-    cam = ep.cameras["front"]
+    cam = ep.cameras[FRONT]
     rgb = cam.rgb[0].astype("float32") / 255.0
     grid = observe(episode_frames(ep, 0, exp.data.input_cameras), exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size,
                    "cpu")["voxels"][0].numpy()

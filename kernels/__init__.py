@@ -10,7 +10,7 @@ imports Warp (:mod:`._backend`); :data:`BACKEND` says which is in use.
 
 from ._backend import BACKEND
 from ._tensors import check_float_tensor, upload
-from .camera import intrinsics_from_fov, invert_rigid, look_at, project
+from .camera import invert_rigid, project
 from .lifting import LiftResult, lift_points
 from .voxelize import CHANNELS
 
@@ -23,6 +23,5 @@ def init_warp() -> None:
 
 
 __all__ = [
-    "BACKEND", "CHANNELS", "LiftResult", "check_float_tensor", "init_warp", "intrinsics_from_fov", "invert_rigid", "lift_points",
-    "look_at", "project", "upload",
+    "BACKEND", "CHANNELS", "LiftResult", "check_float_tensor", "init_warp", "invert_rigid", "lift_points", "project", "upload",
 ]

@@ -15,7 +15,6 @@ Newton's ``SensorCamera`` (like OpenGL) looks along its local -Z with +Y up; ``o
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import torch
@@ -36,38 +35,6 @@ if USE_WARP:  # MGWARP_KERNELS=torch: no Warp (kernels/_backend.py)
         u = float(i) + PIXEL_CENTER
         v = float(j) + PIXEL_CENTER
         return wp.vec3((u - cx) / fx * z, (v - cy) / fy * z, z)
-
-
-def intrinsics_from_fov(fov_y_deg: float, width: int, height: int) -> np.ndarray:
-    """Pinhole K for a vertical field of view, principal point at the image centre, square pixels."""
-    if not (0.0 < fov_y_deg < 180.0):
-        raise ValueError(f"fov_y_deg: expected a value in (0, 180) degrees, got {fov_y_deg}")
-    if width < 1 or height < 1:
-        raise ValueError(f"width/height: expected positive sizes, got {width}x{height}")
-    f = 0.5 * height / math.tan(math.radians(fov_y_deg) * 0.5)
-    return np.array([[f, 0.0, width * 0.5], [0.0, f, height * 0.5], [0.0, 0.0, 1.0]])
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """World-to-camera 4x4 (OpenCV) for a camera at ``eye`` looking at ``target``; ``up`` is world up."""
-    eye = np.asarray(eye, dtype=np.float64)
-    target = np.asarray(target, dtype=np.float64)
-    up = np.asarray(up, dtype=np.float64)
-    z = target - eye
-    n = np.linalg.norm(z)
-    if n == 0.0:
-        raise ValueError("look_at: eye and target coincide")
-    z /= n
-    x = np.cross(z, up)  # camera x (right) = forward x up, since camera y points down
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError(f"look_at: view direction {z} is parallel to up {up}")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])  # rows: camera axes in world coordinates
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T
 
 
 def invert_rigid(T):
@@ -122,37 +89,3 @@ def check_pose(T: torch.Tensor, name: str, count: int | None = None) -> None:
         raise ValueError(f"{name}: expected shape [C, 4, 4], got {list(T.shape)}")
     if count is not None and T.shape[0] != count:
         raise ValueError(f"{name}: expected {count} cameras, got {T.shape[0]}")
-
-
-# --------------------------------------------------------------------------------------------------- the camera rig
-# RLBench-like front camera above the table's far edge, looking down at the workspace, and ManiGaussian's supervision
-# views: the same height and horizontal distance, orbiting the vertical axis through the target, about -60..+55 degrees
-# around the front view (GNFactor's layout). The front view itself is never a supervision view.
-FRONT_EYE = (1.35, 0.0, 1.58)
-RIG_TARGET = (0.2, 0.0, 0.8)
-RIG_FOV_DEG = 40.0
-ARC_DEGREES = (-60.0, 55.0)
-
-
-def front_camera(image_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(viewmat 4x4, K 3x3) of the front input camera."""
-    return look_at(FRONT_EYE, RIG_TARGET), intrinsics_from_fov(RIG_FOV_DEG, image_size, image_size)
-
-
-def supervision_cameras(count: int, image_size: int, arc=ARC_DEGREES) -> tuple[np.ndarray, np.ndarray]:
-    """(viewmats [count,4,4], Ks [count,3,3]) spread evenly over ``arc`` degrees around the front view, skipping 0."""
-    if count < 1:
-        raise ValueError(f"count: expected at least one supervision camera, got {count}")
-    eye = np.asarray(FRONT_EYE, dtype=np.float64)
-    tgt = np.asarray(RIG_TARGET, dtype=np.float64)
-    rel = eye[:2] - tgt[:2]
-    radius, base = float(np.hypot(*rel)), float(np.arctan2(rel[1], rel[0]))
-    # count + 1 evenly spaced angles with the one nearest the front view dropped, so no view duplicates the input.
-    angles = np.linspace(arc[0], arc[1], count + 1)
-    angles = np.delete(angles, int(np.argmin(np.abs(angles))))
-    views = []
-    for a in np.radians(angles):
-        e = (tgt[0] + radius * np.cos(base + a), tgt[1] + radius * np.sin(base + a), eye[2])
-        views.append(look_at(e, tgt))
-    K = intrinsics_from_fov(RIG_FOV_DEG, image_size, image_size)
-    return np.stack(views), np.repeat(K[None], count, 0)

@@ -20,6 +20,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from mgwarp.rig import FRONT, INPUT_CAMERAS
+
 import yaml
 
 from mgwarp.device import DEVICE_NAMES, is_device_name
@@ -49,7 +51,7 @@ class DataConfig:
     train_episodes: int = 20  # demos per task for training
     val_episodes: int = 2  # per task, the train split's next demos after train_episodes: validation only, never trained on
     image_size: int = 128  # every camera renders image_size x image_size
-    input_cameras: list[str] = field(default_factory=lambda: ["front"])
+    input_cameras: list[str] = field(default_factory=lambda: [FRONT])
     supervision_views: int = 20  # cameras on the arc around the workspace (never the front camera)
     # scene box, metres: the voxel grid's, and the box the expert planner keeps targets in (demo generation, eval and replay
     # pass it to TaskEnv; its default, tasks/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
@@ -251,8 +253,6 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
 _EXPECT = {k: "0 (no batched worlds) or a positive number of worlds" for k in ("data.batch_worlds", "eval.batch_worlds")}
 _EXPECT.update({k: "0 (no validation) or a positive integer" for k in ("data.val_episodes", "train.val_every")})
 _EXPECT["train.max_minutes"] = "0 (no time budget) or a positive number of minutes"
-# Input cameras beyond the front one (mgwarp.tasks.render.EXTRA_CAMERAS renders them; config stays free of task imports).
-INPUT_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 _LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}
 
 
@@ -552,6 +552,6 @@ def all_keys(obj=None, prefix: str = "") -> list[str]:
 
 __all__ = [
     "absolute_paths", "all_keys", "AugmentConfig", "ConfigError", "DataConfig", "dump_yaml", "EvalConfig", "Experiment",
-    "INF", "INPUT_CAMERAS", "load_experiment", "LossConfig", "ModelConfig", "OptimConfig", "PAPER_TASKS", "RenderConfig",
+    "INF", "load_experiment", "LossConfig", "ModelConfig", "OptimConfig", "PAPER_TASKS", "RenderConfig",
     "to_dict", "train_split_episodes", "TrainConfig", "validate", "validation_enabled",
 ]

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mgwarp.kernels.camera import PIXEL_CENTER, front_camera, invert_rigid
+from mgwarp.kernels.camera import PIXEL_CENTER, invert_rigid
+from mgwarp.rig import front_camera
 
 TABLE_Z = 0.752  # table top height (RLBench's)
 

@@ -49,6 +49,28 @@ class _NoTimer:
 NO_TIMER = _NoTimer()
 
 
+class TimeBudget:
+    """A wall-clock budget of ``minutes`` from now (0: none), and the step it is projected to end at (the trainer's
+    ``train.max_minutes``: the cosine schedule's horizon follows it)."""
+
+    def __init__(self, minutes: float, start_step: int):
+        self.seconds, self.start_step = 60.0 * minutes, start_step
+        self.t0 = time.perf_counter()
+
+    @property
+    def enabled(self) -> bool:
+        return self.seconds > 0
+
+    def spent(self) -> bool:
+        return self.enabled and time.perf_counter() - self.t0 >= self.seconds
+
+    def horizon(self, done: int, now: float) -> float:
+        """The step the budget ends at, at the wall rate since this process began."""
+        el = now - self.t0
+        return done + (done - self.start_step) / max(el, 1e-9) * max(self.seconds - el, 0.0)
+
+
 __all__ = [
+    "TimeBudget",
     "NO_TIMER", "StageTimer",
 ]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, field
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -43,18 +43,18 @@ class Task:
     def instruction(self, variation: int) -> str:
         raise NotImplementedError
 
-    def build(self, env: "TaskEnv", scene: Scene, variation: int, rng: np.random.Generator) -> None:
+    def build(self, env: TaskEnv, scene: Scene, variation: int, rng: np.random.Generator) -> None:
         """Add the task's objects to ``scene``; keep what later hooks need in ``env.handles``."""
         raise NotImplementedError
 
-    def expert(self, env: "TaskEnv") -> Iterator[Action]:
+    def expert(self, env: TaskEnv) -> Iterator[Action]:
         """Yield the demonstration's actions; it may read the live scene between actions."""
         raise NotImplementedError
 
-    def success(self, env: "TaskEnv") -> bool:
+    def success(self, env: TaskEnv) -> bool:
         raise NotImplementedError
 
-    def on_frame(self, env: "TaskEnv") -> None:
+    def on_frame(self, env: TaskEnv) -> None:
         """Called after every physics frame (tasks that track events, e.g. button presses, override it)."""
 
 

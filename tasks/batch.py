@@ -26,7 +26,7 @@ import hashlib
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import warp as wp
@@ -108,7 +108,7 @@ class WorldView(Sim):
     batch's model. Readings are views into the host copy taken after the latest batched frame.
     """
 
-    def __init__(self, batch: "BatchSim", slot: int, scene, robot):  # noqa: D107 - Sim.__init__ is deliberately not called
+    def __init__(self, batch: BatchSim, slot: int, scene, robot):  # noqa: D107 - Sim.__init__ is deliberately not called
         self.batch = batch
         self.slot = slot
         self.scene = scene
@@ -130,7 +130,7 @@ class WorldView(Sim):
         self.target = self.control.joint_target_q.numpy().copy()
         self.robot.bind(self)
 
-    def _attach_world(self, group: "_Group", world: int) -> None:
+    def _attach_world(self, group: _Group, world: int) -> None:
         self.group, self.world = group, world
         m = group.offsets
         self._body = slice(m["body"][world], m["body"][world + 1])

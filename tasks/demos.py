@@ -27,11 +27,12 @@ from mgwarp.data.episode import CameraStream, Episode, write_episode
 from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_settings, verify_split,
                                write_index)
 from mgwarp.io import check_writable
+from mgwarp.rig import EXTRA_CAMERAS, FRONT, MOVING_CAMERAS, camera_order
 
 from . import get_task
 from .base import SCENE_DRAW, TaskEnv
 from .keyframes import discover_keyframes
-from .render import EXTRA_CAMERAS, Renderer, extra_camera, rig
+from .render import Renderer, capture, rig
 from .scene import FRAME_DT, SCENE_BOUNDS
 
 MAX_ATTEMPTS = 5
@@ -53,7 +54,7 @@ class Timing:
     episodes: int = 0
     failures: list = field(default_factory=list)
 
-    def add(self, other: "Timing") -> None:
+    def add(self, other: Timing) -> None:
         self.physics += other.physics
         self.rendering += other.rendering
         self.writing += other.writing
@@ -62,7 +63,7 @@ class Timing:
 
 
 def record_episode(task_name: str, variation: int, seed: int, split: str, image_size: int = 128, views: int = 20,
-                   cameras=("front",), sample_every: int = 10, timing: Timing | None = None, bounds=SCENE_BOUNDS):
+                   cameras=(FRONT,), sample_every: int = 10, timing: Timing | None = None, bounds=SCENE_BOUNDS):
     """Run the expert once (its targets within ``bounds``, the experiment's data.bounds); returns (Episode, None) or
     (None, failure reason)."""
     timing = timing if timing is not None else Timing()
@@ -77,7 +78,7 @@ def record_episode(task_name: str, variation: int, seed: int, split: str, image_
 
 def _check_cameras(cameras) -> None:
     for c in cameras:
-        if c != "front" and c not in EXTRA_CAMERAS:
+        if c != FRONT and c not in EXTRA_CAMERAS:
             raise ValueError(f"cameras: expected names from front, {', '.join(EXTRA_CAMERAS)}, got {c!r}")
 
 
@@ -128,20 +129,19 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
 
     t1 = time.perf_counter()
     renderer = Renderer(env.sim.model, image_size)
-    (fv, fK), (sv, sK) = rig(image_size, views)
+    _, (sv, sK) = rig(image_size, views)
     st = env.sim.model.state()
-    streams = {}
-    for cam in cameras:
-        rgb = np.zeros((T, image_size, image_size, 3), np.uint8)
-        dep = np.zeros((T, image_size, image_size), np.float32)
-        vms = []
-        for t, f in enumerate(frames):
-            st.body_q.assign(f.body_q)
-            V, K = (fv, fK) if cam == "front" else extra_camera(cam, image_size, f.tip_pose)
-            rgb[t : t + 1], dep[t : t + 1] = renderer.render(st, V, K)
-            vms.append(V)
-        vm = np.asarray(vms[0]) if cam != "wrist" else np.stack(vms)
-        streams[cam] = CameraStream(rgb=rgb, depth=dep, K=K, viewmat=vm)
+    rgb = {c: np.zeros((T, image_size, image_size, 3), np.uint8) for c in cameras}
+    dep = {c: np.zeros((T, image_size, image_size), np.float32) for c in cameras}
+    vms: dict[str, list] = {c: [] for c in cameras}
+    Ks = {}
+    for t, f in enumerate(frames):
+        st.body_q.assign(f.body_q)
+        for cam, (r, d, K, V) in capture(renderer, st, cameras, image_size, f.tip_pose).items():
+            rgb[cam][t], dep[cam][t], Ks[cam] = r, d, K
+            vms[cam].append(V)
+    streams = {c: CameraStream(rgb=rgb[c], depth=dep[c], K=Ks[c], viewmat=np.stack(vms[c]) if c in MOVING_CAMERAS else np.asarray(vms[c][0]))
+               for c in cameras}
     view_frames = np.unique(np.concatenate([np.arange(0, T, sample_every), kf])).astype(np.int64)
     vr = vd = None
     if views > 0:
@@ -197,7 +197,6 @@ def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split
 def generate_one(job: dict) -> dict:
     """Build one episode (a plain-data job, so it can run in a worker process). Returns a plain-data report."""
     timing = Timing()
-    path = Path(job["path"])
     failures = []
     for attempt in range(MAX_ATTEMPTS):
         variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
@@ -405,7 +404,7 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
                              f"experiment's device (or set data.batch_worlds=0: CPU processes); {e}") from None
     how = f" --batch-worlds {d.batch_worlds} --batch-device {device}" if d.batch_worlds else ""
     log(f"{todo} {split} demo(s) missing or to rebuild under {root / split}: generating them (as `mg generate-demos --split {split}{how}` would)")
-    cams = ["front"] + [c for c in d.input_cameras if c != "front"]
+    cams = camera_order(d.input_cameras)
     seed = d.seed if split == "train" else exp.eval.seed
     reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
                        batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds,

@@ -29,8 +29,6 @@ def add_cabinet(scene, centre_xy, yaw: float, color=palette.CABINET, drawer_colo
 
     Returns {"carcass": body, "drawers": [body ...], "joints": [joint ...], "frame": (origin, R)} bottom to top.
     """
-    import newton
-
     b = scene.builder
     q = yaw_quat(yaw)
     R = yaw_matrix(yaw)

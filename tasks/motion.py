@@ -45,7 +45,7 @@ class Action:
     ignore_collisions: bool
 
     @staticmethod
-    def from_array(a) -> "Action":
+    def from_array(a) -> Action:
         a = np.asarray(a, np.float64).reshape(-1)
         if a.shape != (9,):
             raise ValueError(f"action: expected 9 values (xyz, quat xyzw, open, ignore_collisions), got shape {a.shape}")
@@ -69,7 +69,7 @@ def pose_action(pos, quat, open_: bool, ignore: bool) -> Action:
 def _gripper_hits(robot, pose, opening, obstacles):
     for c, R, h in robot.boxes_at(pose, opening):
         r = float(np.sum(np.abs(R) @ h))  # bounding sphere-ish radius of the gripper box
-        for oc, oR, oh, body, name in obstacles:
+        for oc, oR, oh, _body, name in obstacles:
             orad = float(np.linalg.norm(oh))
             if np.linalg.norm(oc - c) > r + orad + COLLISION_MARGIN:
                 continue

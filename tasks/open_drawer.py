@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from .base import Task
 from .furniture import DRAWER_NAMES, add_cabinet, facing_quat, handle_position

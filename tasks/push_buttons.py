@@ -87,7 +87,7 @@ class PushButtons(Task):
     def expert(self, env):
         q = down_quat(0.0)
         tip = FINGER_HALF[2] + FINGER_Z  # fingertips beyond the tip frame along the approach axis
-        for i, name in enumerate(env.handles["sequence"]):
+        for name in env.handles["sequence"]:
             top = env.handles["buttons"][name]
             yield pose_action(top + (0, 0, 0.08), q, False, False)
             yield pose_action(top + (0, 0, tip - TRAVEL + 0.001), q, False, True)

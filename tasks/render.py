@@ -1,4 +1,4 @@
-"""Cameras: the rig of mgwarp.kernels.camera rendered with ``newton.sensors.SensorCamera`` (RGB + forward depth).
+"""Cameras: the rig of mgwarp.rig rendered with ``newton.sensors.SensorCamera`` (RGB + forward depth).
 
 Rays are built from each camera's K with pixel centres at +0.5 (the OpenCV convention of kernels/camera.py) and turned
 into the sensor's OpenGL-style frame (looks along -Z, +Y up), so what is recorded matches K and the viewmat exactly.
@@ -9,27 +9,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from mgwarp.kernels.camera import front_camera, invert_rigid, look_at, intrinsics_from_fov, opencv_to_opengl, supervision_cameras, RIG_FOV_DEG
+from mgwarp.kernels.camera import invert_rigid, opencv_to_opengl
+from mgwarp.rig import front_camera, input_camera, supervision_cameras
 
-from mgwarp.geometry import matrix_to_quat, quat_to_matrix
-
-EXTRA_CAMERAS = ("left_shoulder", "right_shoulder", "wrist")
-
-
-def extra_camera(name: str, image_size: int, tip_pose=None):
-    """(viewmat, K) of the optional PerAct input cameras. The wrist camera rides on the gripper (needs ``tip_pose``)."""
-    K = intrinsics_from_fov(RIG_FOV_DEG if name != "wrist" else 60.0, image_size, image_size)
-    if name == "left_shoulder":
-        return look_at((-0.2, 0.55, 1.5), (0.25, 0.0, 0.8)), K
-    if name == "right_shoulder":
-        return look_at((-0.2, -0.55, 1.5), (0.25, 0.0, 0.8)), K
-    if name == "wrist":
-        p = np.asarray(tip_pose[:3], np.float64)
-        R = quat_to_matrix(tip_pose[3:])
-        eye = p + R @ np.array([0.06, 0.0, -0.10])  # beside the palm, looking along the approach axis
-        return look_at(eye, p + R @ np.array([0.0, 0.0, 0.15]), up=R @ np.array([1.0, 0.0, 0.0])), K
-    raise ValueError(f"camera: expected one of front, {', '.join(EXTRA_CAMERAS)}, got {name!r}")
-
+from mgwarp.geometry import matrix_to_quat
 
 class Renderer:
     """Renders any set of (viewmat, K) cameras of one model; all cameras share one image size."""
@@ -97,6 +80,18 @@ class Renderer:
         d = depth.numpy().astype(np.float32)
         d[~np.isfinite(d) | (d >= 100.0)] = 0.0
         return rgba[..., :3].copy(), d
+
+
+def capture(renderer: Renderer, state, cameras, image_size: int, tip_pose) -> dict:
+    """One observation of ``state``: {camera: (RGB uint8 [H, W, 3], forward depth float32 [H, W], K, viewmat)} for each
+    input camera in ``cameras``, a moving one posed at ``tip_pose`` (a callable: called only for a moving camera). One
+    render call per camera (the cameras of one call must share K). Demo recording and evaluation both observe through it."""
+    out = {}
+    for cam in cameras:
+        V, K = input_camera(cam, image_size, tip_pose)
+        rgb, depth = renderer.render(state, V, K)
+        out[cam] = (rgb[0], depth[0], K, V)
+    return out
 
 
 def rig(image_size: int, views: int):

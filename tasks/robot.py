@@ -18,7 +18,7 @@ import numpy as np
 
 from . import palette
 from .scene import FRAME_DT
-from mgwarp.geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_mul, quat_to_matrix, quat_normalize
+from mgwarp.geometry import Q_DOWN, euler_zxy_to_matrix, matrix_to_euler_zxy, quat_conj, quat_to_matrix, quat_normalize
 
 FINGER_TRAVEL = 0.04  # per finger: 8 cm opening
 # A release opens the fingers at this speed per finger (m/s), over several frames instead of in one:

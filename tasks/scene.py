@@ -105,7 +105,7 @@ class Scene:
         self.bodies[name] = body
         return body
 
-    def finalize(self, robot) -> "Sim":
+    def finalize(self, robot) -> Sim:
         return Sim(self, robot)
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.viz import depth_to_rgb, save_png, tile
+from mgwarp.rig import FRONT
 
 
 def summary(ep) -> str:
@@ -14,7 +15,7 @@ def summary(ep) -> str:
         f"task {ep.task}  variation {ep.variation}  seed {ep.seed}  split {ep.split}  success {ep.success}",
         f"instruction: {ep.instruction!r}",
         f"frames {ep.num_frames} ({ep.num_frames * ep.dt:.2f} s)  keyframes {len(ep.keyframes)}: {ep.keyframes.tolist()}",
-        f"cameras: " + ", ".join(f"{n} {c.rgb.shape[1]}x{c.rgb.shape[2]}" for n, c in ep.cameras.items()),
+        "cameras: " + ", ".join(f"{n} {c.rgb.shape[1]}x{c.rgb.shape[2]}" for n, c in ep.cameras.items()),
         f"supervision views: {0 if ep.view_rgb is None else ep.view_rgb.shape[1]} at {len(ep.view_frames)} frames",
     ]
     for k, a in zip(ep.keyframes, ep.actions):
@@ -24,7 +25,7 @@ def summary(ep) -> str:
 
 def contact_sheet(ep, out: str | Path, views=(0, None, -1)) -> Path:
     """One row per keyframe (plus frame 0): front RGB, front depth, then three supervision views (first, middle, last) and their depth."""
-    front = ep.cameras["front"]
+    front = ep.cameras[FRONT]
     rows = []
     V = 0 if ep.view_rgb is None else ep.view_rgb.shape[1]
     sel = sorted({0 if v == 0 else (V // 2 if v is None else V - 1) for v in views}) if V else []

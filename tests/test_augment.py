@@ -8,7 +8,8 @@ import numpy as np
 import torch
 
 from mgwarp.config import AugmentConfig
-from mgwarp.kernels.camera import invert_rigid, project, supervision_cameras
+from mgwarp.kernels.camera import invert_rigid, project
+from mgwarp.rig import supervision_cameras
 from mgwarp.kernels.lifting import lift_points
 from mgwarp.synthetic import render_view
 from mgwarp.geometry import quat_to_matrix

@@ -112,7 +112,7 @@ def test_sampler_gives_each_rank_its_slice_of_the_global_batch(tmp_path):
 
 def test_rank_slices_get_the_augmentation_of_the_global_batch(tmp_path):
     """prepare_batch on rank 1's slice (replaying rank 0's draws) equals the second half of the one-process global batch."""
-    from mgwarp.training.trainer import FrozenEncoders, prepare_batch
+    from mgwarp.training.batch import FrozenEncoders, prepare_batch
 
     write_demos(tmp_path)
     exp = experiment(tmp_path, tmp_path / "runs", "loss.sem=0", "train.augment.translation=0.2")

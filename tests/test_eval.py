@@ -125,7 +125,6 @@ def test_eval_refuses_a_corrupt_checkpoint_and_a_corrupt_test_demo(trained_run, 
     r = CliRunner().invoke(app, ["eval", str(run)])
     assert r.exit_code == 2 and f"{last}: truncated" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     # the run's config.yaml holds absolute paths: the test split is the shared one (built by the first test, or now)
-    from mgwarp.config import load_experiment
     from mgwarp.evaluation.evaluate import stored_test_episodes
 
     exp = load_experiment(run / "config.yaml")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # source folder -> installed package (pyproject's package-dir)
@@ -14,7 +13,8 @@ PACKAGES = {"mgwarp": "mgwarp", "kernels": "mgwarp.kernels", "tasks": "mgwarp.ta
 
 # Lowest first: a module may import its own layer and the layers below, never one above.
 LAYERS = [
-    ["mgwarp.io", "mgwarp.geometry", "mgwarp.device", "mgwarp.timing", "mgwarp.procs", "mgwarp.config", "mgwarp.configs"],
+    ["mgwarp.io", "mgwarp.geometry", "mgwarp.rig", "mgwarp.device", "mgwarp.timing", "mgwarp.procs", "mgwarp.config",
+     "mgwarp.configs"],
     ["mgwarp.kernels", "mgwarp.viz", "mgwarp.synthetic"],
     ["mgwarp.data.episode", "mgwarp.data.store", "mgwarp.data.fixture"],
     ["mgwarp.tasks"],
@@ -102,4 +102,93 @@ def test_one_import_spelling_and_the_kernels_insides():
                 bad.append(f"{where}: a parent-relative import of {target} (spell it mgwarp.…)")
             if ("._bridge" in target or "._torch_ref" in target) and not module.startswith("mgwarp.kernels"):
                 bad.append(f"{where}: {target} is inside mgwarp.kernels (use the package's face)")
+    assert not bad, "\n".join(bad)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module -> the project modules it imports anywhere in its file (a function's body too). ``from P import x`` is an
+    edge to ``P.x`` when that is a module, else to ``P``; a module's own enclosing packages are left out (importing a
+    submodule runs them first: that is no circle of the code's making)."""
+    src = list(sources())
+    known = {m for _, m, _ in src}
+    graph: dict[str, set[str]] = {}
+    for path, module, is_pkg in src:
+        edges = graph.setdefault(module, set())
+        for _, target, _ in imports(path, module, is_pkg):
+            t = target if target in known else target.rsplit(".", 1)[0]
+            if t not in known or t == module or module.startswith(t + "."):
+                continue
+            edges.add(t)
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out, n = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = n[0]
+        n[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycle():
+    """No two project modules import each other, directly or round a longer loop, counting imports inside functions (a
+    lazy import hides a circle from Python, not from the reader)."""
+    graph = _import_graph()
+    cycles = _cycles(graph)
+    lines = []
+    for comp in cycles:
+        lines.append(" <-> ".join(comp) + ": " + "; ".join(f"{a} imports {b}" for a in comp for b in sorted(graph[a]) if b in comp))
+    assert not cycles, "\n".join(lines)
+
+
+# The camera rig's facts have one owner, mgwarp/rig.py: no other library module spells a camera's name (a docstring may).
+CAMERA_NAMES = {"front", "left_shoulder", "right_shoulder", "wrist"}
+NOT_CAMERAS = {("mgwarp.tasks.robot", "wrist")}  # the gripper's wrist box
+
+
+def _docstrings(tree) -> set[int]:
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
+                out.add(id(first.value))
+    return out
+
+
+def test_camera_names_only_in_the_rig():
+    bad = []
+    for path, module, _ in sources():
+        if module == "mgwarp.rig":
+            continue
+        tree = ast.parse(path.read_text())
+        docs = _docstrings(tree)
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Constant) and node.value in CAMERA_NAMES and id(node) not in docs
+                    and (module, node.value) not in NOT_CAMERAS):
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: the camera name {node.value!r} (use mgwarp.rig's constants)")
     assert not bad, "\n".join(bad)

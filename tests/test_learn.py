@@ -19,7 +19,6 @@ import json
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
 
 from mgwarp.config import load_experiment
 from mgwarp.runs import create_run_dir

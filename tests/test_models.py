@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
@@ -11,7 +10,7 @@ from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.models.encoder import UNet3D
 from mgwarp.models.gaussians import DeformationPredictor, GaussianRegressor, positional_encoding, sample_volume
 from mgwarp.models.perceiver import PerceiverIOPolicy
-from mgwarp.training.trainer import loss_weights
+from mgwarp.training.batch import loss_weights
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [
@@ -245,7 +244,7 @@ def test_pluggable_vision_teacher_from_local_files(tmp_path):
 
 
 def _agent_inputs(exp, B=2, N=64):
-    from mgwarp.kernels.camera import supervision_cameras
+    from mgwarp.rig import supervision_cameras
 
     torch.manual_seed(1)
     b = torch.tensor(exp.data.bounds)

@@ -10,7 +10,8 @@ import torch
 
 from mgwarp.config import load_experiment
 from mgwarp.data.store import find_episodes
-from mgwarp.data.dataset import DemoDataset, camera_order, collate
+from mgwarp.data.dataset import DemoDataset, collate
+from mgwarp.rig import camera_order
 from mgwarp.data.fixture import write_fixture_demos
 from mgwarp.runs import create_run_dir
 from tiny import TINY_MODEL
@@ -75,7 +76,7 @@ def _occupied(voxels):
 
 
 def test_voxel_grid_fuses_every_camera(newton):
-    from mgwarp.training.trainer import FrozenEncoders, prepare_batch
+    from mgwarp.training.batch import FrozenEncoders, prepare_batch
 
     root, exp = newton
     one = exp_for(root, "data.input_cameras=[front]", "train.augment.enabled=false")
@@ -109,7 +110,7 @@ def test_a_stored_frame_gives_the_training_inputs(newton):
     for a multi-camera run (mg render used to voxelize the front camera alone)."""
     from mgwarp.data.episode import read_episode
     from mgwarp.models.observation import episode_frames, episode_proprio, policy_inputs
-    from mgwarp.training.trainer import FrozenEncoders, prepare_batch
+    from mgwarp.training.batch import FrozenEncoders, prepare_batch
 
     root, exp = newton
     multi = exp_for(root, f"data.input_cameras=[{','.join(CAMS)}]", "train.augment.enabled=false")

@@ -9,7 +9,7 @@ import warp as wp
 from mgwarp.kernels import _torch_ref as ref
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._bridge import init
-from mgwarp.kernels.camera import look_at
+from mgwarp.rig import look_at
 
 F = wp.float64
 vec2, vec3, vec4 = wp.vec2d, wp.vec3d, wp.vec4d

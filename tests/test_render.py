@@ -6,7 +6,7 @@ import torch
 
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._torch_ref import rasterize_ref
-from mgwarp.kernels.camera import intrinsics_from_fov, look_at
+from mgwarp.rig import intrinsics_from_fov, look_at
 from mgwarp.render import rasterize
 
 DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]

@@ -1,6 +1,5 @@
 """mg replay: the decode path a perfect policy executes, divergence, and one fresh expert replayed end to end."""
 
-import json
 
 import numpy as np
 import pytest

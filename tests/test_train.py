@@ -218,7 +218,9 @@ def test_non_finite_loss_stops_before_any_checkpoint(demos, tmp_path, monkeypatc
     with pytest.raises(FloatingPointError, match="step 2: the loss is nan"):
         tr.Trainer(exp, run).run()
     assert len(calls) == 4 and not list((run / "checkpoints").glob("*.safetensors"))
-    terms = tr.Trainer.read_terms([(0, {"loss": torch.tensor(1.5), "act": torch.tensor(2.0)}), (1, {"loss": torch.tensor(0.5)})])
+    from mgwarp.training.logs import read_terms
+
+    terms = read_terms([(0, {"loss": torch.tensor(1.5), "act": torch.tensor(2.0)}), (1, {"loss": torch.tensor(0.5)})])
     assert terms == [{"loss": 1.5, "act": 2.0}, {"loss": 0.5}]
 
 
@@ -256,7 +258,8 @@ def test_preview_panels_are_captioned(demos, tmp_path):
     """previews/*.png: the three panels side by side, each under a dark strip holding its caption (light text)."""
     from PIL import Image
 
-    from mgwarp.training.trainer import PREVIEW_PANELS, Trainer
+    from mgwarp.training.preview import PREVIEW_PANELS
+    from mgwarp.training.trainer import Trainer
     from mgwarp.viz import caption
 
     exp = exp_for(demos, tmp_path, "train.steps=2", "train.log_every=1", "train.checkpoint_every=1000", "train.preview_every=1",

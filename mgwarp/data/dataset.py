@@ -39,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgwarp.rig import FRONT, camera_order
+
 from .episode import EpisodeError, EpisodeFile
 
 FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
@@ -54,15 +56,6 @@ def proprioception(gripper_open: float, fingers, step: int, max_steps: int) -> n
     """[4]: gripper open, two finger positions clipped to [0, 0.04] m, the walk step scaled to [-1, 1]."""
     f = np.clip(np.asarray(fingers, np.float64), 0.0, FINGER_MAX)
     return np.array([float(gripper_open), f[0], f[1], time_feature(step, max_steps)], np.float32)
-
-
-def camera_order(names) -> list[str]:
-    """The input cameras in their fixed order: front first (always), then the others as listed (duplicates dropped)."""
-    out = ["front"]
-    for c in names:
-        if c not in out:
-            out.append(str(c))
-    return out
 
 
 @dataclass
@@ -94,7 +87,7 @@ def build_samples(keyframes: np.ndarray, num_frames: int, every: int) -> list[tu
 class DemoDataset(torch.utils.data.Dataset):
     """Map-style dataset; items are addressed by ``(sample, view_cur, view_next)`` tuples from :class:`StepSampler`."""
 
-    def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int, cameras=("front",)):
+    def __init__(self, episodes: dict[str, list[Path]], sample_every: int, max_steps: int, image_size: int, cameras=(FRONT,)):
         self.cameras = camera_order(cameras)
 
         self.tasks = list(episodes)
@@ -275,6 +268,6 @@ def make_loader(dataset: DemoDataset, sampler: StepSampler, workers: int) -> tor
 
 
 __all__ = [
-    "build_samples", "camera_order", "collate", "DemoDataset", "FINGER_MAX", "make_loader", "proprioception", "SampleRef",
+    "build_samples", "collate", "DemoDataset", "FINGER_MAX", "make_loader", "proprioception", "SampleRef",
     "sampling_summary", "StepSampler", "time_feature",
 ]

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.io import atomic_path
+from mgwarp.rig import FRONT
 
 FORMAT_VERSION = 1
 DEPTH_SCALE = 1000.0  # depth stored as uint16 millimetres
@@ -294,7 +295,7 @@ class EpisodeFile:
     def close(self) -> None:
         self.f.close()
 
-    def __enter__(self) -> "EpisodeFile":
+    def __enter__(self) -> EpisodeFile:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -379,7 +380,7 @@ def read_episode(path: str | Path, images: bool = True) -> Episode:
             return _dataset(f, name, path, data)
 
         cams = {}
-        if "cameras" not in f or "front" not in f["cameras"]:
+        if "cameras" not in f or FRONT not in f["cameras"]:
             raise EpisodeError(f"{path}: missing dataset /cameras/front (an incomplete or foreign file; rebuild it)")
         for name in f["cameras"]:
             g = f"cameras/{name}"

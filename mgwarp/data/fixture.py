@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp import synthetic
-from mgwarp.kernels.camera import front_camera, supervision_cameras
+from mgwarp.rig import FRONT, front_camera, supervision_cameras
 
 from .episode import CameraStream, Episode, write_episode
 from .store import episode_path
@@ -49,7 +49,7 @@ def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, fr
         finger_positions=np.tile(opened[:, None] * 0.04, (1, 2)).astype(np.float32),
         joint_positions=np.zeros((frames, J), np.float32), joint_velocities=np.zeros((frames, J), np.float32),
         ignore_collisions=np.zeros(frames, np.float32), keyframes=kf, actions=actions.astype(np.float32),
-        cameras={"front": CameraStream(np.stack([f[0] for f in front]), np.stack([f[1] for f in front]), fK.astype(np.float32), fv.astype(np.float32))},
+        cameras={FRONT: CameraStream(np.stack([f[0] for f in front]), np.stack([f[1] for f in front]), fK.astype(np.float32), fv.astype(np.float32))},
         view_frames=np.arange(frames), view_rgb=np.stack([[x[0] for x in row] for row in vimg]),
         view_depth=np.stack([[x[1] for x in row] for row in vimg]), view_K=sK.astype(np.float32), view_viewmat=sv.astype(np.float32),
     )

@@ -30,12 +30,12 @@ import torch
 
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
 from mgwarp.config import Experiment, load_experiment, validation_enabled
-from mgwarp.data.dataset import camera_order, proprioception
+from mgwarp.data.dataset import proprioception
 from mgwarp.data.episode import EpisodeFile, as_stored_depth
 from mgwarp.data.store import find_episodes, split_base_seed
 from mgwarp.device import resolve_device, warp_device
 from mgwarp.io import atomic_path, atomic_write_text, check_writable
-from mgwarp.kernels.camera import front_camera
+from mgwarp.rig import FRONT, camera_order, front_camera
 from mgwarp.models.actions import predicted_action
 from mgwarp.models.agent import ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
@@ -265,7 +265,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         return now
 
     from mgwarp.tasks import TaskEnv, get_task
-    from mgwarp.tasks.render import Renderer, extra_camera
+    from mgwarp.tasks.render import Renderer, capture
 
     exp = policy.exp
     size = exp.data.image_size
@@ -284,8 +284,6 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         shown.body_q.assign(env.sim.body_q())
         return shown
 
-    V, K = front_camera(size)
-    fixed = {c: extra_camera(c, size) for c in policy.cameras[1:] if c != "wrist"}  # the moving wrist camera: each step
     t = tick("reset", t0)
     record = {**spec.__dict__, "category": CATEGORY_OF.get(spec.task, ""), "instruction": env.instruction}
     success, reason, steps, actions, frames = False, "max steps reached", 0, [], []
@@ -293,12 +291,8 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         with lock:
             t = tick("wait", t)
             state = scene_state()
-            rgb, depth = renderer.render(state, V, K)
-            obs = {"front": (rgb[0], as_stored_depth(depth[0]), K, V)}
-            for cam in policy.cameras[1:]:  # one render per camera (cameras of one render call must share K), as demos record
-                Vc, Kc = fixed[cam] if cam in fixed else extra_camera(cam, size, env.tip_pose())
-                rc, dc = renderer.render(state, Vc, Kc)
-                obs[cam] = (rc[0], as_stored_depth(dc[0]), Kc, Vc)
+            shot = capture(renderer, state, policy.cameras, size, env.tip_pose)
+            obs = {c: (rgb, as_stored_depth(d), K, V) for c, (rgb, d, K, V) in shot.items()}
             t = tick("observe", t)
             # the time channel is scaled by the training horizon (the run's eval.max_steps), whatever cap this eval uses
             proprio = proprioception(float(env.open), env.robot.finger_positions(env.sim), step, exp.eval.max_steps)
@@ -312,7 +306,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
                 t = tick("policy", t)
         actions.append([round(float(x), 6) for x in action])
         if video_dir is not None:
-            frames.append(_mark_target(rgb[0], action[:3], V, K))
+            frames.append(_mark_target(shot[FRONT][0], action[:3], *front_camera(size)))
         steps = step + 1
         try:
             outcome = execute_step(env, action)
@@ -324,7 +318,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
     record.update(success=bool(success), reason=reason, steps=steps, actions=actions, seconds=round(time.perf_counter() - t0, 3))
     if video_dir is not None and frames:
         with lock:
-            rgb, _ = renderer.render(scene_state(), V, K)
+            rgb, _ = renderer.render(scene_state(), *front_camera(size))
         frames.append(rgb[0])
         record["video"] = str(_write_gif(video_dir / f"{spec.task}_{spec.index:04d}.gif", frames))
     return record

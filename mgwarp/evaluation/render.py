@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from mgwarp.config import load_experiment
-from mgwarp.data.dataset import build_samples, camera_order
+from mgwarp.data.dataset import build_samples
+from mgwarp.rig import camera_order
 from mgwarp.data.episode import read_episode
 from mgwarp.io import atomic_path, atomic_write_text
 from mgwarp.models.actions import predicted_action

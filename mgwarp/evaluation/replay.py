@@ -41,7 +41,7 @@ class ActionSpace:
     translation_offset: bool = False  # model.translation_offset: the exact offset inside the voxel is decoded too
 
     @classmethod
-    def of(cls, exp: Experiment) -> "ActionSpace":
+    def of(cls, exp: Experiment) -> ActionSpace:
         return cls(tuple(exp.data.bounds), int(exp.model.voxel_size), float(exp.model.rotation_resolution),
                    bool(exp.model.translation_offset))
 

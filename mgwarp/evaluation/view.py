@@ -28,6 +28,7 @@ from mgwarp.config import load_experiment
 from mgwarp.data.episode import read_episode
 from mgwarp.geometry import quat_to_matrix
 from mgwarp.io import atomic_path
+from mgwarp.rig import FRONT
 
 # Newton (mgwarp.tasks), torch and the models are imported in the functions that need them: a replay page needs no torch,
 # and building the page's arrays should not wait for Newton where a recorded episode has its poses.
@@ -165,7 +166,7 @@ def _rig_cameras(image_size: int, views: int) -> list[Camera]:
     from mgwarp.tasks.render import rig
 
     (fv, fK), (sv, sK) = rig(image_size, views)
-    cams = [Camera("front", np.asarray(fv), np.asarray(fK), (image_size, image_size))]
+    cams = [Camera(FRONT, np.asarray(fv), np.asarray(fK), (image_size, image_size))]
     cams += [Camera(f"view_{v:02d}", np.asarray(sv[v]), np.asarray(sK[v]), (image_size, image_size)) for v in range(len(sv))]
     return cams
 
@@ -195,7 +196,7 @@ def load_demo(path: str | Path) -> Replay:
                              f"trajectory ({len(got)} frames against {ep.num_frames}, max position error {err:.3g} m; a demo made "
                              f"with --batch-worlds?); regenerate it with mg generate-demos")
         body_q, source = np.stack([f.body_q for f in env.frames]).astype(np.float64), "the expert re-run on CPU (matches the recorded gripper)"
-    size = int(ep.cameras["front"].rgb.shape[1]) if "front" in ep.cameras else 128
+    size = int(ep.cameras[FRONT].rgb.shape[1]) if FRONT in ep.cameras else 128
     cams = []
     for name, c in ep.cameras.items():
         cams.append(Camera(name, np.asarray(c.viewmat, np.float64), np.asarray(c.K, np.float64), (c.rgb.shape[2], c.rgb.shape[1]),
@@ -372,7 +373,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     exp = load_experiment(run_dir / "config.yaml")
     ep = read_episode(episode_path)
     size = exp.data.image_size
-    if "front" not in ep.cameras or tuple(ep.cameras["front"].rgb.shape[1:3]) != (size, size):
+    if FRONT not in ep.cameras or tuple(ep.cameras[FRONT].rgb.shape[1:3]) != (size, size):
         raise ValueError(f"--gaussians: {episode_path} needs a front camera of {size}x{size} pixels (the run's data.image_size)")
     transitions = keyframe_transitions(ep)
     if not transitions:
@@ -382,7 +383,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     policy = policy or Policy(run_dir, ckpt, device or exp.device)
     model, dev, exp = policy.model, policy.device, policy.exp
     f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev)  # noqa: E731
-    front = ep.cameras["front"]
+    front = ep.cameras[FRONT]
     t = transitions[keyframe]
     obs = t["obs_frame"]
     viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
@@ -407,7 +408,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     cols = lt.colors.reshape(-1, 3).numpy()
     b = np.asarray(exp.data.bounds)
     ok = lt.valid.reshape(-1).numpy().astype(bool) & np.all((pts >= b[:3]) & (pts <= b[3:]), 1)
-    cams = [Camera("front", np.asarray(viewmat, np.float64), np.asarray(front.K, np.float64), (size, size), np.asarray([obs]), front.rgb[obs][None])]
+    cams = [Camera(FRONT, np.asarray(viewmat, np.float64), np.asarray(front.K, np.float64), (size, size), np.asarray([obs]), front.rgb[obs][None])]
     for v in range(ep.view_rgb.shape[1]):
         cams.append(Camera(f"view_{v:02d}", np.asarray(ep.view_viewmat[v], np.float64), np.asarray(ep.view_K[v], np.float64), (size, size),
                            np.asarray([obs]), ep.view_rgb[t["obs_view_row"], v][None]))

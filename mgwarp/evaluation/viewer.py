@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from mgwarp.rig import FRONT, INPUT_CAMERAS
+
 from .view import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
 
 HOST = "127.0.0.1"  # local only: reach it from elsewhere through an SSH tunnel (ssh -L PORT:127.0.0.1:PORT host)
@@ -152,7 +154,7 @@ class ReplayPage(_Page):
                 if b.body < 0:
                     s.add_box(f"/static/{_node(b.name)}", color=_u8(b.color), dimensions=tuple(2 * b.half), position=tuple(b.pos),
                               wxyz=tuple(xyzw_to_wxyz(b.quat)))
-            for i, name in enumerate(r.body_names):
+            for name in r.body_names:
                 self.body_nodes[name] = s.add_frame(f"/bodies/{_node(name)}", show_axes=False)
             for b in r.boxes:
                 if b.body >= 0:
@@ -197,7 +199,7 @@ class ReplayPage(_Page):
             W, H = cam.size
             fov = 2 * np.arctan2(H / 2, cam.K[1, 1])
             pos, wxyz = _c2w(cam.viewmat_at(0))
-            main = cam.name in ("front", "left_shoulder", "right_shoulder", "wrist")
+            main = cam.name in INPUT_CAMERAS
             h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(fov), aspect=W / H, scale=0.09 if main else 0.05,
                                      thickness=1.5, thickness_units="screen", color=(30, 120, 230) if main else (120, 120, 120),
                                      position=tuple(pos), wxyz=tuple(wxyz))
@@ -391,8 +393,8 @@ class GaussiansPage(_Page):
                 W, H = cam.size
                 pos, wxyz = _c2w(cam.viewmat)
                 h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(2 * np.arctan2(H / 2, cam.K[1, 1])), aspect=W / H,
-                                         scale=0.09 if cam.name == "front" else 0.05, thickness=1.5,
-                                         thickness_units="screen", color=(30, 120, 230) if cam.name == "front" else (120, 120, 120),
+                                         scale=0.09 if cam.name == FRONT else 0.05, thickness=1.5,
+                                         thickness_units="screen", color=(30, 120, 230) if cam.name == FRONT else (120, 120, 120),
                                          position=tuple(pos + off["current"]), wxyz=tuple(wxyz))
                 h.on_click(lambda event, c=cam: self.show_camera(c))
                 self.frusta[cam.name] = h

@@ -37,7 +37,7 @@ class Branches:
     future: bool = False  # deform them with the action and render the next keyframe view (L_dyna)
 
     @classmethod
-    def from_weights(cls, geo: float, sem: float, dyna: float) -> "Branches":
+    def from_weights(cls, geo: float, sem: float, dyna: float) -> Branches:
         """The branches the loss weights need (L_dyna's weight is 0 during the deformation predictor's warm-up)."""
         return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=dyna > 0)
 

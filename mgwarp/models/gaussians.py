@@ -46,7 +46,7 @@ class Gaussians:
         B, N = self.opacities.shape
         return torch.cat([self.means, self.quats, self.scales, self.opacities[..., None], self.sh.reshape(B, N, -1), self.semantic], -1)
 
-    def detach(self) -> "Gaussians":
+    def detach(self) -> Gaussians:
         return Gaussians(*(getattr(self, f.name).detach() for f in fields(self)))
 
 

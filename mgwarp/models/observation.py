@@ -18,7 +18,8 @@ from collections.abc import Callable, Mapping
 import numpy as np
 import torch
 
-from mgwarp.data.dataset import camera_order, proprioception
+from mgwarp.data.dataset import proprioception
+from mgwarp.rig import camera_order
 from mgwarp.data.episode import Episode
 from mgwarp.kernels import invert_rigid, lift_points, upload
 from mgwarp.kernels.voxelize import voxelize

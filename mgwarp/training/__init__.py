@@ -1,4 +1,6 @@
-"""Losses, optimiser, schedule, augmentation, validation, DDP and the training loop."""
+"""Losses, optimiser, schedule, augmentation, a step's batch, validation, logs, previews, DDP and the training loop."""
 
 # the package's modules (imported on use: they pull torch, Warp or Newton)
-__all__ = ["augment", "distributed", "losses", "metrics", "optim", "trainer", "validation"]
+__all__ = [
+    "augment", "batch", "distributed", "logs", "losses", "metrics", "optim", "preview", "runtime", "trainer", "validation",
+]

@@ -4,6 +4,28 @@
 (:func:`launch`, with ``NCCL_NVLS_ENABLE=0``); each process reads its rank from torchrun's environment (:func:`from_env`) and
 joins the group in :func:`setup`. Single-process runs go through the same functions with world size 1 and do no collective.
 Nothing is pickled between ranks: strings (the run directory) travel as byte tensors (:func:`broadcast_str`).
+
+**What the trainer does under DDP** (:class:`~mgwarp.training.trainer.Trainer`): each rank trains the same model wrapped in
+:class:`torch.nn.parallel.DistributedDataParallel` on its own device (cuda:LOCAL_RANK with NCCL; CPU with gloo) and its slice of
+each step's global batch (:class:`~mgwarp.data.dataset.StepSampler`): the effective batch is ``train.batch_size`` (per process) x
+world size, and the gradients DDP averages are those of the global batch's loss:
+
+- L_act is a batch mean over equal slices, so the mean of the ranks' losses is the global batch mean.
+- The render losses are means over the samples that have a supervision view; each rank's term is rescaled by
+  ``n_rank * W / n_global`` (counts all-reduced each step), so the ranks' mean is the global batch's masked mean.
+- The augmentation transform of global sample g is the one a single process draws for it (rank r replays the draws of the
+  samples before its slice).
+- BatchNorm (3D encoder): on CUDA the layers become :class:`torch.nn.SyncBatchNorm`, so statistics are over the global batch as
+  in one process. torch's SyncBatchNorm is CUDA-only, so on CPU/gloo statistics are per rank (per-rank batch); the only
+  difference from a one-process run of the same effective batch (tested within a tolerance).
+- Parameters without a gradient (the deformation predictor during ``train.dyna_warmup``, branches whose lambda is 0):
+  ``find_unused_parameters`` is on only when some step of the run leaves a parameter unused (off for a run, or resumed run,
+  that starts after the warm-up with every lambda > 0).
+- Dropout: each rank reseeds torch's RNG at every step from (seed, step, rank), so ranks drop different units and a resumed
+  DDP run repeats its uninterrupted masks.
+- Rank 0 alone writes metrics.csv (terms averaged over ranks), previews and checkpoints; a checkpoint holds the unwrapped
+  module's state dict (SyncBatchNorm keys equal BatchNorm's), so DDP and one-process runs resume from each other. Ctrl-C:
+  torchrun forwards SIGINT to every rank; the ranks agree (all-reduce) to stop after the same step.
 """
 
 from __future__ import annotations
@@ -13,6 +35,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.distributed as dist
 
@@ -161,7 +184,36 @@ def launch(nproc: int, argv: list[str]) -> int:
             interrupted = True
 
 
+def all_parameters_used(loss, dyna_warmup: int, step: int) -> bool:
+    """Whether every step from ``step`` on gives every agent parameter a gradient: all three world-model lambdas of
+    ``loss`` (the experiment's LossConfig) > 0 and the deformation warm-up over (else DDP needs ``find_unused_parameters``)."""
+    return loss.geo > 0 and loss.sem > 0 and loss.dyna > 0 and step >= dyna_warmup
+
+
+def step_seed(seed: int, step: int, rank: int) -> int:
+    """torch's seed for rank ``rank`` at ``step`` of a DDP run (dropout masks)."""
+    return int(np.random.SeedSequence([seed, step, 2, rank]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def global_render_means(total, terms: dict, targets: dict, weights: dict, info: DistInfo, device: torch.device):
+    """(total, terms) with this rank's masked render means rescaled so that their mean over ranks is the global batch's
+    masked mean (each by ``n_rank * W / n_global``, the counts of samples with a supervision view all-reduced)."""
+    keys = [k for k in ("geo", "sem", "dyna") if k in terms]
+    if not keys:
+        return total, terms
+    local = [float(targets["has_cur"].sum()), float(targets["has_next"].sum())]
+    glob = sum_across(local, info, device)
+    W = info.world_size
+    total = terms["act"]
+    for k in keys:
+        i = 1 if k == "dyna" else 0
+        terms[k] = terms[k] * (local[i] * W / max(glob[i], 1.0))
+        total = total + weights[k] * terms[k]
+    terms["loss"] = total
+    return total, terms
+
+
 __all__ = [
-    "any_across", "barrier", "broadcast_str", "check_gpus", "cleanup", "DistInfo", "from_env", "launch", "mean_across",
-    "setup", "sum_across", "torchrun_command",
+    "all_parameters_used", "any_across", "barrier", "broadcast_str", "check_gpus", "cleanup", "DistInfo", "from_env",
+    "global_render_means", "launch", "mean_across", "setup", "step_seed", "sum_across", "torchrun_command",
 ]

@@ -25,11 +25,12 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.config import Experiment, validation_enabled
 from mgwarp.data.store import find_episodes
 from mgwarp.data.dataset import DemoDataset, collate
 from mgwarp.models.agent import Branches
 
+from .batch import prepare_batch
 from .losses import action_loss
 from .metrics import ACCURACY_TERMS, action_accuracy, per_sample_psnr
 
@@ -41,6 +42,14 @@ def split_train_val(exp: Experiment) -> tuple[dict, dict]:
     n, m = exp.data.train_episodes, exp.data.val_episodes
     files = find_episodes(exp.data.root, "train", exp.tasks, n + m)
     return {t: f[:n] for t, f in files.items()}, {t: f[n:] for t, f in files.items()}
+
+
+def training_episodes(exp: Experiment) -> tuple[dict, dict | None]:
+    """(training episodes, validation episodes or None when validation is off) per task from the train split; the
+    validation demos are the train split's next ``data.val_episodes``, never trained on."""
+    if validation_enabled(exp):
+        return split_train_val(exp)
+    return find_episodes(exp.data.root, "train", exp.tasks, exp.data.train_episodes), None
 
 
 def score(metrics: dict) -> tuple[float, float]:
@@ -68,8 +77,6 @@ class Validator:
     @torch.no_grad()
     def run(self, model: torch.nn.Module, weights: dict) -> dict:
         """One pass over every validation sample. Returns {metric: float} plus ``per_task`` {task: acc_action}."""
-        from .trainer import prepare_batch  # the trainer imports this module: a top-level import would be circular
-
         exp = self.exp
         # The teacher cache is keyed by the training dataset's episodes: L_sem is not evaluated here (PSNR is RGB).
         w = {"geo": weights.get("geo", 0.0), "sem": 0.0, "dyna": weights.get("dyna", 0.0)}
@@ -136,4 +143,4 @@ def summary_line(step: int, m: dict, best: bool) -> str:
     return " | ".join(parts) + (" [green]-> best[/]" if best else "")
 
 
-__all__ = ["VAL_COLUMNS", "Validator", "score", "split_train_val", "summary_line"]
+__all__ = ["VAL_COLUMNS", "Validator", "score", "split_train_val", "summary_line", "training_episodes"]
