@@ -57,42 +57,31 @@ def quickstart(
     """
     from rich.console import Console
 
-    from mgwarp.config import absolute_paths, load_experiment
+    from mgwarp.config import load_experiment
     from mgwarp.io import check_writable
-    from mgwarp.runs import create_run_dir, latest_run
 
     exp = load_experiment(config, overrides or [])
     check_writable(Path(exp.run_root) / exp.name, "run_root")
     start_warp()  # only now: a bad override is one line, before Warp, Newton and torch are imported
+    from mgwarp import stages
     from mgwarp.evaluation.evaluate import evaluate
-    from mgwarp.tasks.demos import ensure_demos
-    from mgwarp.checkpoint import read_checkpoint, resume_checkpoint
-    from mgwarp.training.trainer import Trainer
 
     console = Console()
     parts = 4 if pretrained else 3
     console.rule(f"1/{parts} demos")
-    ensure_demos(exp, "train", log=console.print)
-    ensure_demos(exp, "test", log=console.print)
+    stages.demos(exp, "train", log=console.print)
+    stages.demos(exp, "test", log=console.print)
     picture = voxel_picture(exp)
     console.print(f"demos under {exp.data.root} (first front view voxelized: {picture})")
     console.rule(f"2/{parts} train")
-    run = latest_run(exp)
-    if run is not None and absolute_paths(load_experiment(run / "config.yaml")) != absolute_paths(exp):
-        run = None  # the latest run under this name had other settings: never reuse its directory
-    last = resume_checkpoint(run, log=console.print) if run is not None else None  # a bad `last`: the newest good one
-    step = int(read_checkpoint(last)[1]["step"]) if last is not None else 0
-    if run is None:
-        run = create_run_dir(exp, ["mg", "quickstart", *(overrides or [])])
-    if step < exp.train.steps:
-        trainer = Trainer(exp, run, resume=step > 0)
-        console.print(f"run {run}: step {trainer.step} of {exp.train.steps} on {trainer.device}, {len(trainer.dataset)} samples")
-        result = trainer.run()
-        if result["status"] != "finished":
-            console.print(f"interrupted at step {result['step']}; run `mg quickstart` again to resume")
-            raise typer.Exit(130)
-    else:
-        console.print(f"run {run}: already trained ({step} steps)")
+    run = stages.run_directory(exp, ["mg", "quickstart", *(overrides or [])], reuse_latest=True)
+    result = stages.train(exp, run, on_start=lambda tr: console.print(
+        f"run {run}: step {tr.step} of {exp.train.steps} on {tr.device}, {len(tr.dataset)} samples"))
+    if result.get("trained_before"):
+        console.print(f"run {run}: already trained ({result['step']} steps)")
+    elif not stages.ended(result):
+        console.print(f"interrupted at step {result['step']}; run `mg quickstart` again to resume")
+        raise typer.Exit(130)
     console.rule(f"3/{parts} eval")
     summary, out_dir = evaluate(run)
     from mgwarp.evaluation.tables import INTERVAL_NOTE, text_lines

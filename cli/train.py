@@ -23,21 +23,12 @@ def register(app: typer.Typer) -> None:
 
 
 def ensure_demos(exp, config: str) -> None:
-    """Training demos present, or made now by the demo stage (``mgwarp.tasks.demos.ensure_demos``, the code behind
-    ``mg generate-demos``); still missing afterwards -> FileNotFoundError saying how to make them (exit 2). Every stored
-    file is checked first (sizes, checksums, values; cached by mtime): a corrupt one is refused, naming it and the command
-    that rebuilds it."""
-    from mgwarp.config import train_split_episodes
-    from mgwarp.data.store import find_episodes, missing_episodes, refuse_corrupt, verify_split
+    """The demo stage for training (:func:`mgwarp.stages.demos`): a corrupt stored file is refused, naming it and the
+    command that rebuilds it (exit 2); missing ones are made."""
+    from mgwarp import stages
 
-    rebuild = f"mg generate-demos --config {config} --out {exp.data.root} --split train"
-    n = train_split_episodes(exp)  # training + validation demos
-    refuse_corrupt(verify_split(Path(exp.data.root), "train", exp.tasks, n), rebuild)
-    if missing_episodes(Path(exp.data.root), "train", exp.tasks, n):  # the demo stage (Newton, Warp) only when needed
-        from mgwarp.tasks.demos import ensure_demos as make_missing
-
-        make_missing(exp, "train", log=lambda m: print(f"mg train: {m}", file=sys.stderr), refuse=rebuild)
-    find_episodes(exp.data.root, "train", exp.tasks, n)
+    stages.demos(exp, "train", refuse=f"mg generate-demos --config {config} --out {exp.data.root} --split train",
+                 log=lambda m: print(f"mg train: {m}", file=sys.stderr))
 
 
 def check_outputs(exp, run: Path | None) -> None:
@@ -61,7 +52,7 @@ def train(
     # Everything checkable without Warp or torch comes first (config and mgwarp.runs import neither): a bad experiment
     # file or override is one line in a fraction of a second.
     from mgwarp.config import load_experiment
-    from mgwarp.runs import create_run_dir, open_run_dir
+    from mgwarp.runs import open_run_dir
 
     if gpus is not None and gpus < 1:
         raise ValueError(f"--gpus: expected at least 1, got {gpus}")
@@ -103,14 +94,16 @@ def train(
             ensure_demos(exp, config)
         distributed.barrier(info)  # the other ranks wait for demos rank 0 may be generating
 
+        from mgwarp import stages
         from mgwarp.data.dataset import sampling_summary
-        from mgwarp.training.trainer import Trainer
 
         if resume is None:
-            made = str(create_run_dir(exp, ["mg", "train", experiment, *(overrides or [])])) if info.is_main else None
+            made = str(stages.run_directory(exp, ["mg", "train", experiment, *(overrides or [])])) if info.is_main else None
             run = Path(distributed.broadcast_str(made, info, device))
-        trainer = Trainer(exp, run, resume=resume is not None)
-        if info.is_main:
+
+        def header(trainer) -> None:
+            if not info.is_main:
+                return
             procs = f" x {info.world_size} processes (DDP, {'NCCL' if device.type == 'cuda' else 'gloo'})" if info.enabled else ""
             print(f"mg train: run {run} on {trainer.device}{procs}, step {trainer.step} of {exp.train.steps}, {len(trainer.dataset)} samples",
                   file=sys.stderr)
@@ -122,7 +115,8 @@ def train(
                                   f"{exp.data.train_episodes + exp.data.val_episodes - 1}); checkpoints/best.safetensors is the best"
                                   if v is not None else "no validation (train.val_every or data.val_episodes is 0): --ckpt best is the last"),
                   file=sys.stderr)
-        summary = trainer.run()
+
+        summary = stages.train(exp, run, again=True, on_start=header)
     finally:
         distributed.cleanup()
     if summary["status"] == "interrupted":

@@ -14,12 +14,12 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from mgwarp import stages
 from mgwarp.config import Experiment, load_experiment, train_split_episodes
 from mgwarp.data.store import missing_episodes
 from mgwarp.evaluation import tables
 from mgwarp.io import atomic_path, atomic_write_text
 from mgwarp.procs import worker_executor
-from mgwarp.runs import create_run_dir_at
 
 # The trainer, the evaluation and mgwarp.tasks (torch, Warp, Newton) are imported where a variant runs: the sweep's driver,
 # its tables and a Ray task's start-up need none of them.
@@ -100,12 +100,10 @@ def prepare_demos(job: VariantJob) -> None:
     """The sweep's train and test demos, made once before any variant runs (every variant shares them: only loss weights and
     train.seed differ), so parallel variants never generate the same episode files at once. The same calls as ``mg train``
     and ``mg eval`` make (including eval's check that a stored test split has the base seed eval.seed)."""
-    from mgwarp.tasks.demos import ensure_demos
-
     from mgwarp.evaluation.evaluate import stored_test_episodes
 
     exp = load_experiment(job.config, job.overrides)
-    ensure_demos(exp, "train")
+    stages.demos(exp, "train")
     stored_test_episodes(exp, exp.tasks, exp.eval.episodes)
 
 
@@ -119,7 +117,6 @@ def demos_missing(exp: Experiment) -> bool:
 
 def run_variant(job: VariantJob) -> dict:
     """Train (or resume, or skip) one variant, then evaluate it; returns its evaluation summary."""
-    from mgwarp.training.trainer import Trainer
     from mgwarp.evaluation.evaluate import evaluate
 
     run = Path(job.run_dir)
@@ -127,15 +124,11 @@ def run_variant(job: VariantJob) -> dict:
     if done.is_file():
         return tables.read_summary(done.parent)
     exp = load_experiment(job.config, job.overrides)
-    from mgwarp.tasks.demos import ensure_demos
-
-    ensure_demos(exp, "train")
-    resume = (run / "checkpoints" / "last.safetensors").is_file()
-    if not run.exists():  # a directory killed before its first checkpoint holds nothing to resume: it starts over
-        create_run_dir_at(run, exp, ["mg", "ablate", job.config, *job.overrides])
-    trainer = Trainer(exp, run, resume=resume)
-    result = trainer.run()
-    if result["status"] != "finished":
+    stages.demos(exp, "train")
+    # a directory killed before its first checkpoint holds nothing to resume: it starts over
+    stages.run_directory(exp, ["mg", "ablate", job.config, *job.overrides], at=run)
+    result = stages.train(exp, run)  # a variant's time budget (train.max_minutes) ends it as its steps do
+    if not stages.ended(result):
         raise KeyboardInterrupt(f"variant {job.variant} seed {job.seed} interrupted at step {result['step']}")
     summary, _ = evaluate(run)
     return summary

@@ -200,6 +200,12 @@ def resume_checkpoint(run_dir: str | Path, log=print) -> Path | None:
     return None
 
 
+def resume_step(run_dir: str | Path, log=print) -> int:
+    """The step a run resumes at: that of its newest good checkpoint (:func:`resume_checkpoint`), 0 when it has none."""
+    ck = resume_checkpoint(run_dir, log=log)
+    return int(read_checkpoint(ck)[1]["step"]) if ck is not None else 0
+
+
 def export_weights(src: str | Path, dst: str | Path, extra_meta: dict | None = None) -> Path:
     """A checkpoint's model weights alone (no optimizer, RNG or scheduler state: a third of the size), in the checkpoint
     format with its own checksum, for a policy to ship or share; :func:`load_checkpoint` reads it without an optimizer."""
@@ -240,5 +246,5 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
 
 __all__ = [
     "checkpoint_candidates", "checkpoint_path", "CheckpointError", "export_weights", "FORMAT", "load_checkpoint", "read_best",
-    "read_checkpoint", "resume_checkpoint", "save_best", "save_checkpoint", "tensors_sha256",
+    "read_checkpoint", "resume_checkpoint", "resume_step", "save_best", "save_checkpoint", "tensors_sha256",
 ]

@@ -6,6 +6,7 @@ An existing run directory is never overwritten; ``--resume RUN`` continues one.
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import shlex
 import subprocess
 import sys
@@ -13,6 +14,8 @@ from pathlib import Path
 
 from .config import ConfigError, Experiment, absolute_paths, dump_yaml
 from .io import atomic_write_text
+
+TRAINED = "trained.json"  # how a run's training ended (status, step); written by mgwarp.stages.train
 
 
 def git_revision(cwd: str | Path | None = None) -> str:
@@ -67,4 +70,18 @@ def latest_run(exp: Experiment) -> Path | None:
     return runs[-1] if runs else None
 
 
-__all__ = ["create_run_dir", "create_run_dir_at", "git_revision", "latest_run", "open_run_dir"]
+
+def write_trained(run: Path, status: str, step: int) -> None:
+    """Record that ``run``'s training ran its course (``status``: finished, or its time budget) at ``step``."""
+    atomic_write_text(Path(run) / TRAINED, json.dumps({"status": status, "step": int(step)}) + "\n")
+
+
+def read_trained(run: Path) -> dict | None:
+    """{status, step} of :func:`write_trained`, or None (never recorded, or unreadable: then the run is trained again)."""
+    try:
+        d = json.loads((Path(run) / TRAINED).read_text())
+        return {"status": str(d["status"]), "step": int(d["step"])}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+__all__ = ["create_run_dir", "create_run_dir_at", "git_revision", "latest_run", "open_run_dir", "read_trained", "TRAINED", "write_trained"]

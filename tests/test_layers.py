@@ -22,6 +22,7 @@ LAYERS = [
     ["mgwarp.render", "mgwarp.checkpoint", "mgwarp.runs", "mgwarp.pretrained"],
     ["mgwarp.models"],
     ["mgwarp.training", "mgwarp.evaluation"],  # side by side: neither imports the other (SIBLINGS)
+    ["mgwarp.stages"],
     ["mgwarp.ablate"],
     ["mgwarp.cli"],
     ["mgwarp"],

@@ -211,8 +211,8 @@ class Policy:
     takes one frame of them and builds the inputs as training does (:func:`mgwarp.models.observation.policy_inputs`).
     """
 
-    def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu"):
-        self.exp = load_experiment(run_dir / "config.yaml")
+    def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu", exp: Experiment | None = None):
+        self.exp = exp if exp is not None else load_experiment(run_dir / "config.yaml")  # exp: the caller's, loaded once
         self.device = resolve_device(device)
         self.path = checkpoint_path(run_dir, ckpt, validation_enabled(self.exp))
         self.language = make_language_encoder(self.exp.model.language_encoder, self.exp.model.language_tokens)
@@ -521,7 +521,7 @@ def evaluate(
     out_dir = eval_dir(run_dir, ckpt, split, seed, exp.eval.seed)
     check_writable(out_dir, "RUN")  # before any episode is run
     video_dir = out_dir / "videos" if video else None
-    policy = Policy(run_dir, ckpt, device or exp.device)  # load once here: a bad checkpoint fails before any physics
+    policy = Policy(run_dir, ckpt, device or exp.device, exp)  # load once here: a bad checkpoint fails before any physics
     if batch_worlds:
         check_device(warp_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     episode_exp = seed_experiment(exp, seed) if split == "test" else exp

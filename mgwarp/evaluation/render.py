@@ -167,7 +167,7 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
         raise ValueError(f"--episode: no keyframe transition of {episode_path} has supervision views at both its observation and "
                          f"next-keyframe frames (views recorded at frames {[int(f) for f in ep.view_frames]})")
 
-    policy = Policy(run_dir, ckpt, device or exp.device)
+    policy = Policy(run_dir, ckpt, device or exp.device, exp)
     model, dev = policy.model, policy.device
     model.eval()
     exp = policy.exp

@@ -380,7 +380,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
         raise ValueError(f"--gaussians: no keyframe transition of {episode_path} has supervision views at both of its frames")
     if not 0 <= keyframe < len(transitions):
         raise ValueError(f"--keyframe: expected 0..{len(transitions) - 1} (transitions of {episode_path.name}), got {keyframe}")
-    policy = policy or Policy(run_dir, ckpt, device or exp.device)
+    policy = policy or Policy(run_dir, ckpt, device or exp.device, exp)
     model, dev, exp = policy.model, policy.device, policy.exp
     f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev)  # noqa: E731
     front = ep.cameras[FRONT]
