@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 
+from . import _raster_constants as rc
 from .camera import PIXEL_CENTER
 
 
@@ -64,18 +65,16 @@ def voxelize_ref(points, colors, bounds, resolution, counts=None, valid=None):
     return torch.cat([mean, index, occ], 1).reshape(B, 10, D, D, D)
 
 
-# ---------------------------------------------------------------- the rasterizer's pieces (kernels/rasterize.pieces)
+# ---------------------------------------------------------------- the rasterizer's pieces (kernels/_raster_device.py)
 
 
 def pixel_of_thread_ref(tid, tiles_x, tiles_per_view, width, height):
-    """Torch version of :func:`mgwarp.kernels.rasterize.pixel_of_thread`: (tv, v, i, j, pix) of int64 thread ids (pix is
-    meaningful only inside the image, i < width and j < height)."""
-    from .rasterize import TILE, TILE_PIXELS
-
-    tv, lp = tid // TILE_PIXELS, tid % TILE_PIXELS
+    """Torch version of :func:`mgwarp.kernels._raster_device.pixel_of_thread`: (tv, v, i, j, pix) of int64 thread ids
+    (pix is meaningful only inside the image, i < width and j < height)."""
+    tv, lp = tid // rc.TILE_PIXELS, tid % rc.TILE_PIXELS
     v, tile = tv // tiles_per_view, tv % tiles_per_view
-    i = (tile % tiles_x) * TILE + lp % TILE
-    j = (tile // tiles_x) * TILE + lp // TILE
+    i = (tile % tiles_x) * rc.TILE + lp % rc.TILE
+    j = (tile // tiles_x) * rc.TILE + lp // rc.TILE
     return tv, v, i, j, (v * height + j) * width + i
 
 
@@ -83,22 +82,18 @@ def splat_alpha_ref(px, py, xy, conic, radius, opac):
     """Torch version of ``pieces(F).splat_alpha`` (broadcasting): (alpha, G) of splats with 2D means xy [..., 2], conics
     [..., 3], box half-sizes and opacities at pixel centres (px, py); alpha is 0 where the splat is skipped (outside its
     box, or below ALPHA_MIN), G is 0 outside the box."""
-    from . import rasterize as kr
-
     dx, dy = px - xy[..., 0], py - xy[..., 1]
     box = (dx.abs() <= radius) & (dy.abs() <= radius)
     G = torch.exp(-0.5 * (conic[..., 0] * dx * dx + conic[..., 2] * dy * dy) - conic[..., 1] * dx * dy)
-    alpha = torch.clamp_max(opac * G, kr.ALPHA_MAX)
-    keep = box & (alpha >= kr.ALPHA_MIN)
+    alpha = torch.clamp_max(opac * G, rc.ALPHA_MAX)
+    keep = box & (alpha >= rc.ALPHA_MIN)
     return torch.where(keep, alpha, torch.zeros_like(alpha)), torch.where(box, G, torch.zeros_like(G))
 
 
 def covariance_ref(quats, scales):
     """Torch version of ``pieces(F).covariance``: world covariances (R S)(R S)^T [N, 3, 3] of quaternions (w, x, y, z),
     normalized here, and linear scales."""
-    from .rasterize import QUAT_EPS2
-
-    q = quats / torch.sqrt(torch.clamp_min((quats * quats).sum(-1, keepdim=True), QUAT_EPS2))
+    q = quats / torch.sqrt(torch.clamp_min((quats * quats).sum(-1, keepdim=True), rc.QUAT_EPS2))
     qw, qx, qy, qz = q.unbind(-1)
     Rq = torch.stack(
         [
@@ -115,60 +110,54 @@ def covariance_ref(quats, scales):
 def ewa_covariance_ref(Sigma, p, R, fx, fy, cx, cy, width, height):
     """Torch version of ``pieces(F).ewa_covariance``: blurred 2D covariances (a, b, c) [N, 3] of world covariances Sigma
     [N, 3, 3] at camera-frame means p [N, 3] seen by a camera with rotation R [3, 3] and pinhole (fx, fy, cx, cy)."""
-    from . import rasterize as kr
-
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    mx = kr.CLAMP_MARGIN * width / (2 * fx)
-    my = kr.CLAMP_MARGIN * height / (2 * fy)
+    mx = rc.CLAMP_MARGIN * width / (2 * fx)
+    my = rc.CLAMP_MARGIN * height / (2 * fy)
     tx = z * torch.clamp(x / z, -(cx / fx + mx), (width - cx) / fx + mx)
     ty = z * torch.clamp(y / z, -(cy / fy + my), (height - cy) / fy + my)
     zero = torch.zeros_like(z)
     J = torch.stack([fx / z, zero, -fx * tx / (z * z), zero, fy / z, -fy * ty / (z * z)], -1).reshape(-1, 2, 3)
     Tm = J @ R
     cov = Tm @ Sigma @ Tm.transpose(1, 2)
-    return torch.stack([cov[:, 0, 0] + kr.COV_BLUR, cov[:, 0, 1], cov[:, 1, 1] + kr.COV_BLUR], -1)
+    return torch.stack([cov[:, 0, 0] + rc.COV_BLUR, cov[:, 0, 1], cov[:, 1, 1] + rc.COV_BLUR], -1)
 
 
 def conic_radius_ref(cov2):
     """Torch version of ``pieces(F).conic_radius``: (conics [N, 3], radii [N]) of 2D covariances (a, b, c) [N, 3]."""
-    from . import rasterize as kr
-
     a, b, c = cov2.unbind(-1)
     det = a * c - b * b
     d = (a - c) * 0.5
-    r = kr.SIGMA_EXTENT * torch.sqrt((a + c) * 0.5 + torch.sqrt(d * d + b * b + kr.DISC_EPS))
+    r = rc.SIGMA_EXTENT * torch.sqrt((a + c) * 0.5 + torch.sqrt(d * d + b * b + rc.DISC_EPS))
     return torch.stack([c / det, -b / det, a / det], -1), r
 
 
 def sh_colour_ref(sh, deg, dirs):
-    """Torch version of ``pieces(F).sh_colour``: 3DGS colour max(SH(dirs) + 0.5, 0) [N, 3] of sh [N, K, 3], unit dirs
-    [N, 3]."""
-    from .rasterize import SH_C0, SH_C1, SH_C2, SH_C3
-
+    """Torch version of ``pieces(F).sh_colour``: 3DGS colour max(SH(dirs) + SH_COLOUR_OFFSET, 0) [N, 3] of sh [N, K, 3],
+    unit dirs [N, 3]."""
     x, y, z = dirs[:, 0:1], dirs[:, 1:2], dirs[:, 2:3]
-    col = SH_C0 * sh[:, 0]
+    col = rc.SH_C0 * sh[:, 0]
     if deg > 0:
-        col = col + SH_C1 * (-y * sh[:, 1] + z * sh[:, 2] - x * sh[:, 3])
+        col = col + rc.SH_C1 * (-y * sh[:, 1] + z * sh[:, 2] - x * sh[:, 3])
     if deg > 1:
         xx, yy, zz = x * x, y * y, z * z
         col = col + (
-            SH_C2[0] * x * y * sh[:, 4]
-            + SH_C2[1] * y * z * sh[:, 5]
-            + SH_C2[2] * (2 * zz - xx - yy) * sh[:, 6]
-            + SH_C2[3] * x * z * sh[:, 7]
-            + SH_C2[4] * (xx - yy) * sh[:, 8]
+            rc.SH_C2[0] * x * y * sh[:, 4]
+            + rc.SH_C2[1] * y * z * sh[:, 5]
+            + rc.SH_C2[2] * (2 * zz - xx - yy) * sh[:, 6]
+            + rc.SH_C2[3] * x * z * sh[:, 7]
+            + rc.SH_C2[4] * (xx - yy) * sh[:, 8]
         )
     if deg > 2:
         col = col + (
-            SH_C3[0] * y * (3 * xx - yy) * sh[:, 9]
-            + SH_C3[1] * x * y * z * sh[:, 10]
-            + SH_C3[2] * y * (4 * zz - xx - yy) * sh[:, 11]
-            + SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy) * sh[:, 12]
-            + SH_C3[4] * x * (4 * zz - xx - yy) * sh[:, 13]
-            + SH_C3[5] * z * (xx - yy) * sh[:, 14]
-            + SH_C3[6] * x * (xx - 3 * yy) * sh[:, 15]
+            rc.SH_C3[0] * y * (3 * xx - yy) * sh[:, 9]
+            + rc.SH_C3[1] * x * y * z * sh[:, 10]
+            + rc.SH_C3[2] * y * (4 * zz - xx - yy) * sh[:, 11]
+            + rc.SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy) * sh[:, 12]
+            + rc.SH_C3[4] * x * (4 * zz - xx - yy) * sh[:, 13]
+            + rc.SH_C3[5] * z * (xx - yy) * sh[:, 14]
+            + rc.SH_C3[6] * x * (xx - 3 * yy) * sh[:, 15]
         )
-    return torch.clamp_min(col + 0.5, 0.0)
+    return torch.clamp_min(col + rc.SH_COLOUR_OFFSET, 0.0)
 
 
 def rasterize_ref(
@@ -180,8 +169,6 @@ def rasterize_ref(
     Same constants and rules as the Warp kernels but no tiles: the 3-sigma box is tested per pixel, the front-to-back
     stop is an inclusive cumulative product. Differentiable by torch autograd. Returns (rgb, features, depth, alpha).
     """
-    from . import rasterize as kr
-
     dev, dt = means.device, means.dtype
     C = viewmats.shape[0]
     H, W = int(height), int(width)
@@ -189,7 +176,7 @@ def rasterize_ref(
     if colors is not None:
         deg, shc = -1, colors[:, None]
     else:
-        deg = sh_degree if sh_degree is not None else int(round(sh.shape[1] ** 0.5)) - 1
+        deg = sh_degree if sh_degree is not None else rc.sh_degree_of(sh.shape[1])
         shc = sh
     feats = features if features is not None else torch.zeros(means.shape[0], 0, dtype=dt, device=dev)
     jj, ii = torch.meshgrid(torch.arange(H, device=dev), torch.arange(W, device=dev), indexing="ij")
@@ -235,7 +222,7 @@ def rasterize_ref(
             am, _ = splat_alpha_ref(X, Y, mean2d[None], conic[None], r[None], o[None])
             pas = am > 0
             after = torch.cumprod(1 - am, dim=1)
-            incl = pas & (after >= kr.T_MIN)
+            incl = pas & (after >= rc.T_MIN)
             e = torch.where(incl, am, torch.zeros_like(am))
             Tc = torch.cumprod(1 - e, dim=1)
             Tb = torch.cat([torch.ones_like(Tc[:, :1]), Tc[:, :-1]], 1)
@@ -250,7 +237,7 @@ def rasterize_ref(
             (
                 torch.cat(rgbs).reshape(H, W, 3),
                 torch.cat(fs).reshape(H, W, F),
-                (torch.cat(zs) / torch.clamp_min(A, kr.DEPTH_EPS)).reshape(H, W, 1),
+                (torch.cat(zs) / torch.clamp_min(A, rc.DEPTH_EPS)).reshape(H, W, 1),
                 A.reshape(H, W, 1),
             )
         )

@@ -9,6 +9,7 @@ from torch.autograd.function import once_differentiable
 
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels import check_float_tensor
+from mgwarp.kernels._raster_constants import SH_COEFF_COUNTS, SH_DEGREE_MAX, sh_coeff_count, sh_degree_of
 from mgwarp.kernels.camera import check_intrinsics
 
 __all__ = ["RenderResult", "rasterize"]
@@ -48,13 +49,13 @@ class _Rasterize(torch.autograd.Function):
 
 def _empty_render(B, C, N, H, W, F, bg, params):
     """N = 0 or C = 0: background only; the empty parameters still get (empty) gradients."""
-    dt, dev = params[0].dtype, params[0].device
+    dtype, dev = params[0].dtype, params[0].device
     zero = sum(p.sum() for p in params if p is not None) * 0  # keeps the graph connected to every input
     if bg is None:
-        bg = torch.zeros(B * C, 3, dtype=params[0].dtype, device=params[0].device)
+        bg = torch.zeros(B * C, 3, dtype=dtype, device=dev)
     rgb = bg.reshape(B * C, 1, 1, 3).expand(B * C, H, W, 3) + zero
-    return (rgb, torch.zeros(B * C, H, W, F, dtype=dt, device=dev) + zero,
-            torch.zeros(B * C, H, W, 1, dtype=dt, device=dev), torch.zeros(B * C, H, W, 1, dtype=dt, device=dev))
+    return (rgb, torch.zeros(B * C, H, W, F, dtype=dtype, device=dev) + zero,
+            torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev), torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev))
 
 
 def rasterize(
@@ -86,7 +87,8 @@ def rasterize(
     background [B,C,3]; outputs are [B,C,H,W,...]. All views of all scenes go through one projection, one sort and
     one blending launch. float64 inputs run float64 kernels (for gradcheck); anything else runs in float32.
 
-    The contract (tests pin it against the dense reference ``mgwarp.kernels._torch_ref.rasterize_ref``):
+    The contract (tests pin it against the dense reference ``mgwarp.kernels._torch_ref.rasterize_ref``; the numbers
+    below are defined once, in ``mgwarp.kernels._raster_constants``):
 
     - Camera-space mean p = R mu + t; a Gaussian is culled unless near < z < far (and its projection is finite).
     - 2D covariance by EWA: S' = J R S R^T J^T + 0.3 I with S = (R_q diag(s))(R_q diag(s))^T from the normalized
@@ -139,13 +141,15 @@ def rasterize(
         check_float_tensor(sh, "sh")
         if sh.ndim != 3 + lead or list(sh.shape[: lead + 1]) != pre or sh.shape[-1] != 3:
             raise ValueError(f"sh: expected shape {pre + ['K', 3]} to match means, got {list(sh.shape)}")
-        K = sh.shape[-2]
+        num_sh_coeffs = sh.shape[-2]
         if sh_degree is None:
-            if K not in (1, 4, 9, 16):
-                raise ValueError(f"sh: expected K in (1, 4, 9, 16) coefficients to infer sh_degree, got K={K}")
-            sh_degree = int(round(K**0.5)) - 1
-        if not (0 <= sh_degree <= 3) or (sh_degree + 1) ** 2 > K:
-            raise ValueError(f"sh_degree: expected 0..3 with (sh_degree+1)^2 <= K={K}, got {sh_degree}")
+            if num_sh_coeffs not in SH_COEFF_COUNTS:
+                raise ValueError(f"sh: expected K in {SH_COEFF_COUNTS} coefficients to infer sh_degree, "
+                                 f"got K={num_sh_coeffs}")
+            sh_degree = sh_degree_of(num_sh_coeffs)
+        if not (0 <= sh_degree <= SH_DEGREE_MAX) or sh_coeff_count(sh_degree) > num_sh_coeffs:
+            raise ValueError(f"sh_degree: expected 0..{SH_DEGREE_MAX} with (sh_degree+1)^2 <= K={num_sh_coeffs}, "
+                             f"got {sh_degree}")
         deg = sh_degree
         shc = sh
     F = 0
@@ -176,15 +180,15 @@ def rasterize(
         raise ValueError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
 
     dev = means.device
-    dt = torch.float64 if means.dtype == torch.float64 else torch.float32
+    dtype = torch.float64 if means.dtype == torch.float64 else torch.float32  # the kernels' two float types
     V = B * C
 
     def flat(t, tail):
-        return t.to(dev, dt).reshape([B * N] + list(tail)).contiguous()
+        return t.to(dev, dtype).reshape([B * N] + list(tail)).contiguous()
 
     # Features go into the plan's padded buffer as they are; F = 0 (None) leaves it zero.
-    feats = torch.zeros(B * N, 0, dtype=dt, device=dev) if features is None else flat(features, (F,))
-    bg = None if background is None else background.to(dev, dt).reshape(V, 3)
+    feats = torch.zeros(B * N, 0, dtype=dtype, device=dev) if features is None else flat(features, (F,))
+    bg = None if background is None else background.to(dev, dtype).reshape(V, 3)
     geo = kr.make_geometry(V, N, C, int(width), int(height), near, far)
     H, W = int(height), int(width)
     params = (flat(means, (3,)), flat(quats, (4,)), flat(scales, (3,)), flat(opacities, ()),
@@ -192,8 +196,8 @@ def rasterize(
     if V == 0 or N == 0:
         rgb, feat, depth, alpha = _empty_render(B, C, N, H, W, F, bg, params)
     else:
-        rgb, feat, depth, alpha = _Rasterize.apply(*params, viewmats.detach().to(dev, dt).reshape(V, 4, 4),
-                                                   Ks.detach().to(dev, dt).reshape(V, 3, 3), geo, deg)
+        rgb, feat, depth, alpha = _Rasterize.apply(*params, viewmats.detach().to(dev, dtype).reshape(V, 4, 4),
+                                                   Ks.detach().to(dev, dtype).reshape(V, 3, 3), geo, deg)
     shape = ([B, C] if batched else [C]) + [H, W]
     return RenderResult(
         rgb.reshape(shape + [3]),

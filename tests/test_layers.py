@@ -93,6 +93,11 @@ def test_siblings_do_not_import_each_other():
     assert not bad, "\n".join(bad)
 
 
+# Modules of mgwarp.kernels no module outside it imports. (kernels._raster_constants is read outside: render.py's contract
+# checks and the viewer's SH colour use its numbers; it imports neither Warp nor torch.)
+INSIDES = ("._bridge", "._torch_ref", "._raster_device", "._raster_project", "._raster_blend")
+
+
 def test_one_import_spelling_and_the_kernels_insides():
     bad = []
     for path, module, is_pkg in sources():
@@ -100,6 +105,6 @@ def test_one_import_spelling_and_the_kernels_insides():
             where = f"{path.relative_to(ROOT)}:{line}"
             if level > 1:
                 bad.append(f"{where}: a parent-relative import of {target} (spell it mgwarp.…)")
-            if ("._bridge" in target or "._torch_ref" in target) and not module.startswith("mgwarp.kernels"):
+            if any(inside in target for inside in INSIDES) and not module.startswith("mgwarp.kernels"):
                 bad.append(f"{where}: {target} is inside mgwarp.kernels (use the package's face)")
     assert not bad, "\n".join(bad)

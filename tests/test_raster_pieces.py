@@ -1,23 +1,26 @@
-"""The rasterizer's named @wp.func pieces (kernels/rasterize.py) against their torch twins (kernels/_torch_ref.py), on
-Warp's cpu device in float64: values, and for the differentiable pieces Warp's generated adjoints against torch autograd."""
+"""The rasterizer's named @wp.func pieces (kernels/_raster_device.py) against their torch twins (kernels/_torch_ref.py),
+on Warp's cpu device in float64: values, and for the differentiable pieces Warp's generated adjoints against torch
+autograd; and the contract docstring of mgwarp.render.rasterize against the numbers (kernels/_raster_constants.py)."""
 
 import numpy as np
 import pytest
 import torch
 import warp as wp
 
+from mgwarp import render
+from mgwarp.kernels import _raster_constants as rc
+from mgwarp.kernels import _raster_device as device
 from mgwarp.kernels import _torch_ref as ref
-from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._bridge import init
-from mgwarp.kernels.camera import look_at
+from mgwarp.kernels.camera import PIXEL_CENTER, look_at
 
 F = wp.float64
 vec2, vec3, vec4 = wp.vec2d, wp.vec3d, wp.vec4d
 mat33, mat44 = wp.mat33d, wp.mat44d
-P = kr.pieces(F)
+P = device.pieces(F)
 covariance, ewa_covariance, conic_radius, sh_colour, splat_alpha = (
     P.covariance, P.ewa_covariance, P.conic_radius, P.sh_colour, P.splat_alpha)
-pixel_of_thread, tile_key, tile_of_key = kr.pixel_of_thread, kr.tile_key, kr.tile_of_key
+pixel_of_thread, tile_key, tile_of_key = device.pixel_of_thread, device.tile_key, device.tile_of_key
 MOD = "test_raster_pieces"  # one module: one compile for every kernel below
 
 
@@ -103,8 +106,8 @@ def _torch_grads(fn, inputs, upstream):
 
 def test_pixel_of_thread_matches_reference_and_covers_each_pixel_once():
     V, W, H = 2, 37, 29  # partial tiles on both axes
-    tiles_x, tiles_y = -(-W // kr.TILE), -(-H // kr.TILE)
-    n = V * tiles_x * tiles_y * kr.TILE_PIXELS
+    tiles_x, tiles_y = -(-W // rc.TILE), -(-H // rc.TILE)
+    n = V * tiles_x * tiles_y * rc.TILE_PIXELS
     out = _wp(np.zeros((n, 5), np.int32), int)
     wp.launch(k_pixel, n, inputs=[tiles_x, tiles_x * tiles_y, W, H], outputs=[out], device="cpu")
     got = out.numpy()
@@ -117,20 +120,20 @@ def test_pixel_of_thread_matches_reference_and_covers_each_pixel_once():
     # a tile's threads share its tile index and lie inside its 16x16 square
     tv, i, j = got[:, 0], got[:, 2], got[:, 3]
     t = tv % (tiles_x * tiles_y)
-    assert ((i // kr.TILE == t % tiles_x) & (j // kr.TILE == t // tiles_x)).all()
+    assert ((i // rc.TILE == t % tiles_x) & (j // rc.TILE == t // tiles_x)).all()
 
 
 def test_tile_key_orders_by_tile_then_depth_and_round_trips():
     g = np.random.default_rng(0)
     tile = g.integers(0, 1 << 20, 200, dtype=np.int64)
-    depth = g.integers(0, int(kr.DEPTH_KEY_LEVELS) + 1, 200, dtype=np.int64)
+    depth = g.integers(0, int(rc.DEPTH_KEY_LEVELS) + 1, 200, dtype=np.int64)
     key, back = _wp(np.zeros(200, np.int64), wp.int64), _wp(np.zeros(200, np.int32), int)
     wp.launch(k_keys, 200, inputs=[_wp(tile, wp.int64), _wp(depth, wp.int64)], outputs=[key, back], device="cpu")
     k = key.numpy()
     np.testing.assert_array_equal(back.numpy(), tile)
-    np.testing.assert_array_equal(k % kr.TILE_KEY_SHIFT, depth)
+    np.testing.assert_array_equal(k % rc.TILE_KEY_SHIFT, depth)
     assert np.array_equal(np.argsort(k, kind="stable"), np.lexsort((depth, tile)))
-    assert int(kr.DEPTH_KEY_LEVELS) < kr.TILE_KEY_SHIFT  # a depth key never spills into the tile bits
+    assert int(rc.DEPTH_KEY_LEVELS) < rc.TILE_KEY_SHIFT  # a depth key never spills into the tile bits
 
 
 def test_splat_alpha_matches_reference_with_its_cutoffs():
@@ -144,7 +147,7 @@ def test_splat_alpha_matches_reference_with_its_cutoffs():
     radius = torch.rand(N, generator=g, dtype=torch.float64) * 8
     opac = torch.exp(torch.rand(N, generator=g, dtype=torch.float64) * 8 - 7)  # 1e-3 .. 2.7: both clamps are met
     jj, ii = torch.meshgrid(torch.arange(20.0, dtype=torch.float64), torch.arange(20.0, dtype=torch.float64), indexing="ij")
-    px, py = ii.reshape(-1) + kr.PIXEL_CENTER, jj.reshape(-1) + kr.PIXEL_CENTER
+    px, py = ii.reshape(-1) + PIXEL_CENTER, jj.reshape(-1) + PIXEL_CENTER
     out = _wp(np.zeros((px.shape[0], N, 4)), F)
     wp.launch(k_alpha, (px.shape[0], N), inputs=[_wp(xy, vec2), _wp(conic, vec3), _wp(radius, F), _wp(opac, F), _wp(px, F),
                                                   _wp(py, F)], outputs=[out], device="cpu")
@@ -157,8 +160,8 @@ def test_splat_alpha_matches_reference_with_its_cutoffs():
     np.testing.assert_allclose(got[..., 3], (py[:, None] - xy[None, :, 1]).numpy(), rtol=0, atol=0)
     inside = G.numpy() > 0
     low = inside & (got[..., 0] == 0)
-    assert (~inside).any() and low.any() and (got[..., 0] == kr.ALPHA_MAX).any() and (got[..., 0] > 0).any()
-    assert (opac.numpy()[None] * G.numpy())[low].max() < kr.ALPHA_MIN  # skipped inside the box: below the cut-off
+    assert (~inside).any() and low.any() and (got[..., 0] == rc.ALPHA_MAX).any() and (got[..., 0] > 0).any()
+    assert (opac.numpy()[None] * G.numpy())[low].max() < rc.ALPHA_MIN  # skipped inside the box: below the cut-off
 
 
 def _quats_scales(N, seed):
@@ -193,7 +196,7 @@ def test_ewa_covariance_matches_reference_values_and_adjoint_with_the_frustum_cl
     VM = look_at((0.4, -1.2, 0.7), (0.0, 0.1, 0.0))
     VM[:3, 3] += (0.1, -0.2, 0.3)
     fx, fy, cx, cy = 40.0, 47.0, 19.8, 13.9
-    mx = kr.CLAMP_MARGIN * W / (2 * fx)
+    mx = rc.CLAMP_MARGIN * W / (2 * fx)
     clamped = (xz[:, 0] < -(cx / fx + mx)) | (xz[:, 0] > (W - cx) / fx + mx)
     assert clamped.any() and (~clamped).any()
     up = np.random.default_rng(6).standard_normal((N, 3))
@@ -211,7 +214,7 @@ def test_conic_radius_matches_reference_values_and_adjoint():
     N = 50
     g = np.random.default_rng(7)
     L = g.standard_normal((N, 2, 2)) * 3.0
-    cov = L @ L.transpose(0, 2, 1) + kr.COV_BLUR * np.eye(2)
+    cov = L @ L.transpose(0, 2, 1) + rc.COV_BLUR * np.eye(2)
     cov[0] = np.diag([2.0, 2.0])  # isotropic: the DISC_EPS case
     cov2 = np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], -1)
     up_c, up_r = g.standard_normal((N, 3)), g.standard_normal(N)
@@ -223,7 +226,7 @@ def test_conic_radius_matches_reference_values_and_adjoint():
     np.testing.assert_allclose(radius.numpy(), wr, rtol=1e-12)
     inv = np.linalg.inv(cov)
     np.testing.assert_allclose(conic.numpy(), np.stack([inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]], -1), rtol=1e-10, atol=1e-12)
-    r_eig = kr.SIGMA_EXTENT * np.sqrt(np.linalg.eigvalsh(cov)[:, -1])
+    r_eig = rc.SIGMA_EXTENT * np.sqrt(np.linalg.eigvalsh(cov)[:, -1])
     np.testing.assert_allclose(radius.numpy()[1:], r_eig[1:], rtol=1e-9)
     np.testing.assert_allclose(radius.numpy()[0], r_eig[0], rtol=1e-6)  # sqrt(DISC_EPS) more than the eigenvalue's
     np.testing.assert_allclose(ca.grad.numpy(), gc, rtol=1e-9, atol=1e-12)
@@ -233,8 +236,8 @@ def test_conic_radius_matches_reference_values_and_adjoint():
 def test_sh_colour_matches_reference_values_and_adjoint(degree):
     N = 48
     g = np.random.default_rng(8 + degree)
-    K = (degree + 1) ** 2
-    sh = 2.0 * g.standard_normal((N, K, 3))  # wide enough that some colours clamp at 0 at every degree
+    # wide enough that some colours clamp at 0 at every degree
+    sh = 2.0 * g.standard_normal((N, rc.sh_coeff_count(degree), 3))
     d = g.standard_normal((N, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     up = g.standard_normal((N, 3))
@@ -246,3 +249,31 @@ def test_sh_colour_matches_reference_values_and_adjoint(degree):
     np.testing.assert_allclose(out.numpy(), want, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(sa.grad.numpy(), gs, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(da.grad.numpy(), gd, rtol=1e-10, atol=1e-13)
+
+
+def _number(x: float) -> str:
+    """How the contract docstring writes a number: 0.3, 3, 1e-4, 1e-30."""
+    return f"{x:g}" if x >= 1e-3 else f"{x:.0e}".replace("e-0", "e-")
+
+
+def test_the_contract_docstring_states_the_constants():
+    doc = " ".join(render.rasterize.__doc__.split())
+    stated = [
+        f"+ {_number(rc.COV_BLUR)} I",
+        f"floored at {_number(rc.QUAT_EPS2)}",
+        f"+ {_number(rc.CLAMP_MARGIN)} W/(2 fx)",
+        f"r = {_number(rc.SIGMA_EXTENT)} sqrt(lambda_max)",
+        f"b^2 + {_number(rc.DISC_EPS)})",
+        f"({rc.TILE}x{rc.TILE} tiles)",
+        f"alpha_i = min({_number(rc.ALPHA_MAX)},",
+        f"skip alpha_i < 1/{round(1 / rc.ALPHA_MIN)};",
+        f"< {_number(rc.T_MIN)}; w_i",
+        f"max(alpha, {_number(rc.DEPTH_EPS)})",
+        f"C0 = {str(rc.SH_C0)[:10]}...",
+        f"SH . dir + {_number(rc.SH_COLOUR_OFFSET)}",
+        f"sh_degree d in 0..{rc.SH_DEGREE_MAX}",
+        f"centre (i + {_number(PIXEL_CENTER)}, j + {_number(PIXEL_CENTER)})",
+    ]
+    missing = [t for t in stated if t not in doc]
+    assert not missing, missing
+    assert rc.ALPHA_MIN == 1.0 / round(1 / rc.ALPHA_MIN)  # a unit fraction, as the docstring writes it

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+from mgwarp.kernels import _raster_constants as rc
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._torch_ref import rasterize_ref
-from mgwarp.kernels.camera import intrinsics_from_fov, look_at
+from mgwarp.kernels.camera import PIXEL_CENTER, intrinsics_from_fov, look_at
 from mgwarp.render import rasterize
 
 DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]
@@ -159,7 +160,7 @@ def _margins(means, quats, scales, opac, sh, vm, K):
     geo = kr.make_geometry(vm.shape[0], means.shape[0], vm.shape[0], W, H, 0.1, 4.0)
     p = kr.project(geo, means, quats, scales, sh, 1, vm, K)
     jj, ii = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    px, py = ii.reshape(-1, 1) + kr.PIXEL_CENTER, jj.reshape(-1, 1) + kr.PIXEL_CENTER
+    px, py = ii.reshape(-1, 1) + PIXEL_CENTER, jj.reshape(-1, 1) + PIXEL_CENTER
     out = []
     for v in range(vm.shape[0]):
         sl = slice(v * geo.N, (v + 1) * geo.N)
@@ -168,7 +169,7 @@ def _margins(means, quats, scales, opac, sh, vm, K):
         dx, dy = px - xy[:, 0], py - xy[:, 1]
         box = torch.minimum((dx.abs() - r).abs(), (dy.abs() - r).abs())
         a = o * torch.exp(-0.5 * (cn[:, 0] * dx * dx + cn[:, 2] * dy * dy) - cn[:, 1] * dx * dy)
-        out.append((box.min().item(), (a - kr.ALPHA_MIN).abs().min().item(), (a - kr.ALPHA_MAX).abs().min().item()))
+        out.append((box.min().item(), (a - rc.ALPHA_MIN).abs().min().item(), (a - rc.ALPHA_MAX).abs().min().item()))
     return out
 
 

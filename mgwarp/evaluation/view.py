@@ -332,13 +332,13 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     """Scene 0 of a :class:`~mgwarp.models.gaussians.Gaussians` batch, with only valid (finite, positive opacity) Gaussians."""
     import torch
 
-    from mgwarp.kernels.rasterize import SH_C0
+    from mgwarp.kernels._raster_constants import SH_C0, SH_COLOUR_OFFSET
 
     means = g.means[0].detach().float().cpu().numpy().astype(np.float64)
     q = torch.nn.functional.normalize(g.quats[0].detach().float(), dim=-1).cpu().numpy().astype(np.float64)  # w, x, y, z
     s = g.scales[0].detach().float().cpu().numpy().astype(np.float64)
     op = g.opacities[0].detach().float().cpu().numpy().astype(np.float64)
-    rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + 0.5, 0.0, 1.0)
+    rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + SH_COLOUR_OFFSET, 0.0, 1.0)
     keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3) & (np.linalg.norm(q, axis=1) > 0.5)  # a rotation
     R = np.tile(np.eye(3), (len(q), 1, 1))
     R[keep] = quat_to_matrix(q[keep][:, [1, 2, 3, 0]])  # w, x, y, z -> x, y, z, w
