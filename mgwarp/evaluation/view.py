@@ -147,15 +147,16 @@ def scene_boxes(model) -> tuple[list[str], list[Box]]:
 _SCENE: dict = {}  # the latest episode's TaskEnv, whose model (never its stepped state) later calls reuse
 
 
-def _reset_env(task: str, variation: int, seed: int, fresh: bool = True):
-    """The episode's TaskEnv just after reset. ``fresh=False`` may return the one built last for the same episode, for its
-    model only (building a Newton model and MuJoCo solver takes seconds)."""
+def _reset_env(task: str, variation: int, seed: int, fresh: bool = True, bounds=None):
+    """The episode's TaskEnv just after reset, planning within ``bounds`` (the run's data.bounds; None: the scene box).
+    ``fresh=False`` may return the one built last for the same episode, for its model only (building a Newton model and
+    MuJoCo solver takes seconds)."""
     from mgwarp.tasks import TaskEnv, get_task
 
-    key = (task, int(variation), int(seed))
+    key = (task, int(variation), int(seed), None if bounds is None else tuple(bounds))
     if not fresh and key in _SCENE:
         return _SCENE[key]
-    env = TaskEnv(get_task(task), record=True)
+    env = TaskEnv(get_task(task), record=True, **({"bounds": tuple(bounds)} if bounds is not None else {}))
     env.reset(variation, seed)
     _SCENE.clear()
     _SCENE[key] = env
@@ -232,8 +233,11 @@ def eval_records(eval_dir: str | Path) -> list[dict]:
 
 
 def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
-    """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory."""
+    """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory: its actions through
+    evaluation's own :func:`~mgwarp.evaluation.evaluate.execute_step`, in a scene planning within the run's data.bounds."""
     from mgwarp.tasks.scene import FRAME_DT
+
+    from .evaluate import execute_step
 
     eval_dir = Path(eval_dir)
     records = eval_records(eval_dir)
@@ -249,25 +253,15 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
 
         exp = load_experiment(cfg)
         size, views, bounds = exp.data.image_size, exp.data.supervision_views, tuple(exp.data.bounds)
-    env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]))
+    env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]), bounds=bounds)
     names, boxes = scene_boxes(env.sim.model)
     steps, success, reason = [], False, "max steps reached"
-    for a in rec["actions"]:  # the loop of run_episode, with the frames recorded
-        try:
-            r = env.step(np.asarray(a, np.float64))
-        except Exception as e:  # noqa: BLE001 - as run_episode: a physics error ends the episode
-            success, reason = False, f"physics error: {type(e).__name__}: {e}"
-            steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist()})
-            break
-        steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist(), "ok": r.ok})
-        if not r.ok:
-            success, reason = False, f"planning failure: {r.reason}"
-            break
-        if not np.all(np.isfinite(env.sim.body_q())):
-            success, reason = False, "physics error: non-finite body state"
-            break
-        if env.success():
-            success, reason = True, "success"
+    for a in rec["actions"]:  # run_episode's step, execute_step itself, with the frames recorded
+        ended = execute_step(env, np.asarray(a, np.float64))
+        steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist(),
+                      "ok": ended is None or not ended[1].startswith("planning failure")})
+        if ended is not None:
+            success, reason = ended
             break
     replayed = {"success": success, "reason": reason, "steps": len(steps)}
     recorded = {k: rec[k] for k in ("success", "reason", "steps")}
