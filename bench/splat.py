@@ -23,7 +23,7 @@ import torch
 from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._torch_ref import rasterize_ref
 from mgwarp.rig import intrinsics_from_fov, look_at
-from mgwarp.render import rasterize
+from mgwarp.splatting import rasterize
 
 N_GAUSS = 16384
 SIZE = 128

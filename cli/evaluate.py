@@ -168,7 +168,7 @@ def render(
     from rich.console import Console
     from rich.table import Table
 
-    from mgwarp.evaluation.render import render_episode
+    from mgwarp.evaluation.episode_renders import render_episode
     from mgwarp.runs import open_run_dir
 
     run_dir = open_run_dir(run)

@@ -28,7 +28,7 @@ def view(
     frame: int = typer.Option(None, "--frame", help="Start at this frame (replays; -1: the last)."),
     camera: str = typer.Option(None, "--camera", help="Show this camera's image from the start (front, view_00, ...; replays)."),
 ) -> None:
-    from mgwarp.evaluation import view as v
+    from mgwarp.evaluation.viewer import scene as v
 
     if not 1 <= port <= 65535:
         raise ValueError(f"--port: expected 1..65535, got {port}")
@@ -43,7 +43,7 @@ def view(
 
         policy = Policy(run, ckpt, device or load_experiment(run / "config.yaml").device)
         scene = v.load_gaussians(run, gaussians, keyframe, policy=policy)
-        from mgwarp.evaluation.viewer import GaussiansPage
+        from mgwarp.evaluation.viewer.page import GaussiansPage
 
         page = GaussiansPage(scene, load=lambda k: v.load_gaussians(run, gaussians, k, policy=policy), port=port)
     else:
@@ -62,7 +62,7 @@ def view(
             out = v.export_usd(replay, export)
             print(f"wrote {out} ({replay.num_frames} frames, {len(replay.body_names)} bodies)")
             return
-        from mgwarp.evaluation.viewer import ReplayPage
+        from mgwarp.evaluation.viewer.page import ReplayPage
 
         page = ReplayPage(replay, port=port)
         if frame is not None:
@@ -76,7 +76,7 @@ def view(
             page.show_camera(camera)
     try:
         if screenshot is not None:
-            from mgwarp.evaluation.viewer import screenshot as shoot
+            from mgwarp.evaluation.viewer.page import screenshot as shoot
 
             shoot(page.url, screenshot, settle_s=15.0)  # software WebGL: let the scene and images arrive
             print(f"wrote {screenshot}")

@@ -1,6 +1,6 @@
 """The rasterizer's numbers: one definition for the Warp kernels (``_raster_device``, ``_raster_project``,
 ``_raster_blend``), the host plan (``rasterize``), the torch twins (``_torch_ref``) and the contract that
-:func:`mgwarp.render.rasterize`'s docstring states (tests/test_raster_pieces.py checks that it states these values).
+:func:`mgwarp.splatting.rasterize`'s docstring states (tests/test_raster_pieces.py checks that it states these values).
 
 Imports neither Warp nor torch, so the torch references and the viewer read it where Warp is missing.
 

@@ -164,7 +164,7 @@ def rasterize_ref(
     means, quats, scales, opacities, *, colors=None, sh=None, sh_degree=None, features=None, viewmats, Ks, width,
     height, near=0.1, far=4.0, background=None, chunk=1024,
 ):
-    """Dense torch version of :func:`mgwarp.render.rasterize` (single scene): every Gaussian tested at every pixel.
+    """Dense torch version of :func:`mgwarp.splatting.rasterize` (single scene): every Gaussian tested at every pixel.
 
     Same constants and rules as the Warp kernels but no tiles: the 3-sigma box is tested per pixel, the front-to-back
     stop is an inclusive cumulative product. Differentiable by torch autograd. Returns (rgb, features, depth, alpha).

@@ -1,7 +1,7 @@
 """Tile-based differentiable Gaussian splatting in Warp, the host side: plans, their pool and graphs.
 
 A :class:`Plan` holds every buffer of one geometry (views, Gaussians, image size, dtype, device) and runs the stages on
-them; the public, autograd-aware entry point is :func:`mgwarp.render.rasterize`, which leases pooled plans.
+them; the public, autograd-aware entry point is :func:`mgwarp.splatting.rasterize`, which leases pooled plans.
 
 1. ``stage_project`` - one thread per (view, Gaussian): camera transform, near/far cull, EWA 2D covariance, conic,
    3-sigma box radius, touched-tile rectangle, SH colour. Straight-line code, so its backward
@@ -31,7 +31,7 @@ import torch
 
 from ._backend import require_warp
 
-require_warp("Gaussian splatting (mgwarp.render: the Gaussian losses loss.geo/sem/dyna, previews, mg render)")
+require_warp("Gaussian splatting (mgwarp.splatting: the Gaussian losses loss.geo/sem/dyna, previews, mg render)")
 
 import warp as wp  # noqa: E402
 
@@ -260,7 +260,7 @@ class Plan:
                 graph = self.graphs[which] = cap.graph
             except Exception as e:  # an unsupported capture: stay eager for this plan
                 self.capture = False
-                warnings.warn(f"mgwarp.render: graph capture failed ({type(e).__name__}: {e}); running eagerly", stacklevel=2)
+                warnings.warn(f"mgwarp.splatting: graph capture failed ({type(e).__name__}: {e}); running eagerly", stacklevel=2)
         if graph is not None:
             wp.capture_launch(graph, stream=stream)
             return

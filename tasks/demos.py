@@ -32,7 +32,7 @@ from mgwarp.rig import EXTRA_CAMERAS, FRONT, MOVING_CAMERAS, camera_order
 from . import get_task
 from .base import SCENE_DRAW, TaskEnv
 from .keyframes import discover_keyframes
-from .render import Renderer, capture, rig
+from .cameras import Renderer, capture, rig
 from .scene import FRAME_DT, SCENE_BOUNDS
 
 MAX_ATTEMPTS = 5

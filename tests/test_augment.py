@@ -64,7 +64,7 @@ def test_action_and_camera_transform_consistently():
 
 
 def test_render_of_augmented_gaussians_from_augmented_cameras_equals_unaugmented_render():
-    from mgwarp.render import rasterize
+    from mgwarp.splatting import rasterize
 
     view = render_view(32)
     lifted = lift_points(torch.from_numpy(view.depth)[None], torch.from_numpy(view.K).float()[None],

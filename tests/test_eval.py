@@ -50,6 +50,18 @@ def test_eval_writes_tables_and_repeats_exactly(trained_run):
     assert _records(out) == first and summary2["average"] == summary["average"]
 
 
+def test_mg_view_replays_an_eval_record_to_its_outcome(trained_run):
+    """mg view's replay of a record mg eval wrote (its actions through the same execute_step, in a scene with the run's
+    data.bounds) ends as the evaluation did."""
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.evaluation.viewer.scene import load_eval_episode
+
+    _, out = evaluate(trained_run, video=False)
+    r = load_eval_episode(out, 0)
+    assert r.outcome["matches"], r.outcome
+    assert len(r.steps) == r.outcome["recorded"]["steps"] >= 1
+
+
 def test_eval_cli_and_errors(trained_run):
     from mgwarp.cli.app import app
 

@@ -115,7 +115,7 @@ def test_training_with_features_and_torch_kernels_imports_no_warp_newton_or_tran
         "from mgwarp.training.trainer import Trainer\n"
         f"exp = load_experiment('quick', {ov + [f'model.language_features={feats}', 'train.steps=1']!r})\n"
         f"s = Trainer(exp, {str(tmp_path / 'run')!r}).run()\n"
-        "try:\n    import mgwarp.render\n    render = 'imported'\nexcept ImportError as e:\n    render = str(e)\n"
+        "try:\n    import mgwarp.splatting\n    render = 'imported'\nexcept ImportError as e:\n    render = str(e)\n"
         "print(json.dumps({'backend': BACKEND, 'step': s['step'], 'render': render,"
         " 'mods': [m for m in ('warp', 'newton', 'mujoco', 'transformers') if m in sys.modules]}))\n"
     )

@@ -19,7 +19,7 @@ LAYERS = [
     ["mgwarp.data.episode", "mgwarp.data.store", "mgwarp.data.fixture"],
     ["mgwarp.tasks"],
     ["mgwarp.data.dataset", "mgwarp.data"],
-    ["mgwarp.render", "mgwarp.checkpoint", "mgwarp.runs", "mgwarp.pretrained"],
+    ["mgwarp.splatting", "mgwarp.checkpoint", "mgwarp.runs", "mgwarp.pretrained"],
     ["mgwarp.models"],
     ["mgwarp.training", "mgwarp.evaluation"],  # side by side: neither imports the other (SIBLINGS)
     ["mgwarp.stages"],
@@ -94,8 +94,8 @@ def test_siblings_do_not_import_each_other():
     assert not bad, "\n".join(bad)
 
 
-# Modules of mgwarp.kernels no module outside it imports. (kernels._raster_constants is read outside: render.py's contract
-# checks and the viewer's SH colour use its numbers; it imports neither Warp nor torch.)
+# Modules of mgwarp.kernels no module outside it imports. (kernels._raster_constants is read outside: the splatting's contract
+# checks (mgwarp/splatting.py) and the viewer's SH colour use its numbers; it imports neither Warp nor torch.)
 INSIDES = ("._bridge", "._torch_ref", "._raster_device", "._raster_project", "._raster_blend")
 
 

@@ -384,7 +384,7 @@ def test_old_architecture_checkpoint_is_one_clear_line(tmp_path):
 
 
 def test_zero_weight_skips_branch(monkeypatch):
-    import mgwarp.render as render
+    import mgwarp.splatting as render
 
     calls = {"rasterize": 0, "regressor": 0, "deformation": 0}
     real = render.rasterize

@@ -1,13 +1,13 @@
 """The rasterizer's named @wp.func pieces (kernels/_raster_device.py) against their torch twins (kernels/_torch_ref.py),
 on Warp's cpu device in float64: values, and for the differentiable pieces Warp's generated adjoints against torch
-autograd; and the contract docstring of mgwarp.render.rasterize against the numbers (kernels/_raster_constants.py)."""
+autograd; and the contract docstring of mgwarp.splatting.rasterize against the numbers (kernels/_raster_constants.py)."""
 
 import numpy as np
 import pytest
 import torch
 import warp as wp
 
-from mgwarp import render
+from mgwarp import splatting
 from mgwarp.kernels import _raster_constants as rc
 from mgwarp.kernels import _raster_device as device
 from mgwarp.kernels import _torch_ref as ref
@@ -258,7 +258,7 @@ def _number(x: float) -> str:
 
 
 def test_the_contract_docstring_states_the_constants():
-    doc = " ".join(render.rasterize.__doc__.split())
+    doc = " ".join(splatting.rasterize.__doc__.split())
     stated = [
         f"+ {_number(rc.COV_BLUR)} I",
         f"floored at {_number(rc.QUAT_EPS2)}",

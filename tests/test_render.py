@@ -1,4 +1,4 @@
-"""mgwarp.render.rasterize against the dense torch reference (kernels/_torch_ref.rasterize_ref), issue #3."""
+"""mgwarp.splatting.rasterize against the dense torch reference (kernels/_torch_ref.rasterize_ref), issue #3."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ from mgwarp.kernels import rasterize as kr
 from mgwarp.kernels._torch_ref import rasterize_ref
 from mgwarp.kernels.camera import PIXEL_CENTER
 from mgwarp.rig import intrinsics_from_fov, look_at
-from mgwarp.render import rasterize
+from mgwarp.splatting import rasterize
 
 DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]
 W, H = 37, 29  # not multiples of the 16-pixel tile: partial tiles on both axes

@@ -47,7 +47,7 @@ def test_render_writes_images_with_finite_psnr(trained):
 
     from mgwarp.cli.app import app
     from mgwarp.data.episode import read_episode
-    from mgwarp.evaluation.render import psnr, render_episode
+    from mgwarp.evaluation.episode_renders import psnr, render_episode
 
     run, episode = trained
     r = CliRunner().invoke(app, ["render", str(run), "--episode", str(episode), "--views", "0,2", "--ckpt", "best"])

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mgwarp.evaluation import view as v
+from mgwarp.evaluation.viewer import scene as v
 
 SIZE, VIEWS = 16, 3
 
@@ -129,7 +129,7 @@ def test_gaussians_of_a_keyframe(demo, tmp_path):
     with pytest.raises(ValueError, match="--keyframe"):
         v.load_gaussians(run, path, keyframe=len(g.transitions))
     pytest.importorskip("viser", reason="viser not installed (pip install -e '.[view]')")
-    from mgwarp.evaluation.viewer import GaussiansPage
+    from mgwarp.evaluation.viewer.page import GaussiansPage
 
     page = GaussiansPage(g, load=lambda k: v.load_gaussians(run, path, k), port=_free_port())
     try:
@@ -159,7 +159,7 @@ def _page_xy(position, target, points, fov_deg: float, aspect: float):
 
 
 def test_opening_camera_frames_its_points_left_of_the_panel():
-    from mgwarp.evaluation.viewer import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, frame_points
+    from mgwarp.evaluation.viewer.page import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, frame_points
 
     rng = np.random.default_rng(0)
     for direction in [(1.0, -0.5, 0.75), (1.0, -0.3, 0.6), (-0.2, 1.0, 0.4), (0.3, 0.1, 2.0)]:
@@ -180,7 +180,7 @@ def test_page_opens_framed_on_the_workspace(demo):
     pytest.importorskip("viser", reason="viser not installed (pip install -e '.[view]')")
     import dataclasses
 
-    from mgwarp.evaluation.viewer import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, REPLAY_DIRECTION, ReplayPage, frame_points
+    from mgwarp.evaluation.viewer.page import FOV_DEG, FREE_WIDTH, PAGE_ASPECT, REPLAY_DIRECTION, ReplayPage, frame_points
 
     path, ep = demo
     r = v.load_demo(path)
@@ -221,7 +221,7 @@ def _browser():
     if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
         pytest.skip("no headless browser (apt-get install chromium chromium-driver)")
     pytest.importorskip("selenium", reason="selenium not installed")
-    from mgwarp.evaluation.viewer import chrome
+    from mgwarp.evaluation.viewer.page import chrome
 
     return chrome((640, 420))
 
@@ -232,7 +232,7 @@ def _canvas_png(driver) -> np.ndarray:
     from PIL import Image
     from selenium.webdriver.common.by import By
 
-    from mgwarp.evaluation.viewer import png as shot
+    from mgwarp.evaluation.viewer.page import png as shot
 
     png = shot(driver, driver.find_element(By.TAG_NAME, "canvas"))
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.float64)
@@ -243,7 +243,7 @@ def test_page_in_headless_chromium(demo):
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from mgwarp.evaluation.viewer import ReplayPage, wait_for_canvas
+    from mgwarp.evaluation.viewer.page import ReplayPage, wait_for_canvas
 
     driver = _browser()
     path, ep = demo

@@ -1,4 +1,4 @@
 """Closed-loop evaluation, result tables, the action-space ceiling (replay), renders and the viewer."""
 
 # the package's modules (imported on use: they pull torch, Warp or Newton)
-__all__ = ["evaluate", "render", "replay", "tables", "view", "viewer"]
+__all__ = ["compare", "episode_renders", "evaluate", "replay", "stats", "tables", "viewer"]

@@ -265,7 +265,7 @@ def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Pa
         return now
 
     from mgwarp.tasks import TaskEnv, get_task
-    from mgwarp.tasks.render import Renderer, capture
+    from mgwarp.tasks.cameras import Renderer, capture
 
     exp = policy.exp
     size = exp.data.image_size

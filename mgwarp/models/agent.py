@@ -70,10 +70,10 @@ class ManiGaussianAgent(nn.Module):
         self.register_buffer("bounds", torch.tensor(exp.data.bounds, dtype=torch.float32), persistent=False)
 
     def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
-        """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
+        """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.splatting.RenderResult [B,C,H,W,...]."""
         # Imported here, through the module (tests count its rasterize calls): the splatting kernels need Warp, which a run
         # with the Gaussian losses off never imports (MGWARP_KERNELS=torch, mgwarp/kernels/_backend.py)
-        import mgwarp.render as splat
+        import mgwarp.splatting as splat
 
         r = self.exp.render
         size = self.exp.data.image_size

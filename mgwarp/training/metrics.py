@@ -106,7 +106,7 @@ def action_accuracy(out: dict, labels: dict, bounds, reduce: bool = True) -> dic
 
 def per_sample_psnr(render: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """PSNR (dB) per sample of renders [B, H, W, 3] (clipped to [0, 1]) against targets [B, H, W, 3] in [0, 1]; 100 dB for an
-    exact match (as :func:`mgwarp.evaluation.render.psnr`)."""
+    exact match (as :func:`mgwarp.evaluation.episode_renders.psnr`)."""
     mse = ((render.detach().float().clamp(0, 1) - target.float()) ** 2).flatten(1).mean(1)
     return torch.where(mse < 1e-10, torch.full_like(mse, 100.0), -10.0 * torch.log10(mse.clamp(min=1e-10)))
 

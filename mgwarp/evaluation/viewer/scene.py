@@ -1,5 +1,5 @@
 """What ``mg view`` shows, as plain arrays: a demo or an evaluation episode replayed in its Newton scene, or one keyframe's
-Gaussians. The page itself is :mod:`mgwarp.evaluation.viewer` (viser); ``--export scene.usd`` is :func:`export_usd`.
+Gaussians. The page itself is :mod:`mgwarp.evaluation.viewer.page` (viser); ``--export scene.usd`` is :func:`export_usd`.
 
 **Bodies** are the boxes of the episode's scene, rebuilt from its (task, variation, seed) exactly as demos and evaluation build
 it (``TaskEnv.reset`` is deterministic). Their poses per frame come from
@@ -11,7 +11,7 @@ it (``TaskEnv.reset`` is deterministic). Their poses per frame come from
   reaches the recorded outcome; where it does not (an evaluation made with ``--batch-worlds``, whose mujoco_warp physics is
   not CPU MuJoCo's) the page says so beside the recorded outcome.
 
-**Gaussians** of one keyframe transition are computed as ``mg render`` computes them (:mod:`mgwarp.evaluation.render`): the
+**Gaussians** of one keyframe transition are computed as ``mg render`` computes them (:mod:`mgwarp.evaluation.episode_renders`): the
 regressor's Gaussians of the observation frame, the deformation predictor's future Gaussians under the demo's keyframe action,
 and as ground truth the next observation frame's front and supervision depth lifted to coloured points.
 """
@@ -164,7 +164,7 @@ def _reset_env(task: str, variation: int, seed: int, fresh: bool = True, bounds=
 
 
 def _rig_cameras(image_size: int, views: int) -> list[Camera]:
-    from mgwarp.tasks.render import rig
+    from mgwarp.tasks.cameras import rig
 
     (fv, fK), (sv, sK) = rig(image_size, views)
     cams = [Camera(FRONT, np.asarray(fv), np.asarray(fK), (image_size, image_size))]
@@ -237,7 +237,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     evaluation's own :func:`~mgwarp.evaluation.evaluate.execute_step`, in a scene planning within the run's data.bounds."""
     from mgwarp.tasks.scene import FRAME_DT
 
-    from .evaluate import execute_step
+    from mgwarp.evaluation.evaluate import execute_step
 
     eval_dir = Path(eval_dir)
     records = eval_records(eval_dir)
@@ -279,7 +279,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
 
 def render_frame(replay: Replay, camera: Camera, t: int, _cache: dict = {}) -> np.ndarray:  # noqa: B006 - one renderer per scene
     """RGB [H, W, 3] of ``camera`` at frame ``t``, rendered from the replayed body poses (Newton's SensorCamera, as demos are)."""
-    from mgwarp.tasks.render import Renderer
+    from mgwarp.tasks.cameras import Renderer
 
     key = (replay.task, replay.variation, replay.seed, camera.size[0])
     if key not in _cache:
@@ -341,7 +341,7 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     cov = M @ np.swapaxes(M, -1, -2)
     sem = None
     if semantic and g.semantic.shape[-1] > 0:
-        from .render import false_colour
+        from mgwarp.evaluation.episode_renders import false_colour
 
         f = torch.nn.functional.normalize(g.semantic[0].detach().float(), dim=-1, eps=1e-8).cpu().numpy()[keep]
         sem = false_colour(f[:, None, :], np.ones((len(f), 1))).reshape(-1, 3)
@@ -350,7 +350,7 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
 
 def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int = 0, ckpt: str = "last", device: str | None = None,
                    policy=None) -> GaussianScene:
-    """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.render.keyframe_transitions`)."""
+    """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.episode_renders.keyframe_transitions`)."""
     import torch
 
     from mgwarp.kernels import invert_rigid, lift_points
@@ -359,7 +359,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     from mgwarp.models.observation import episode_frames, episode_proprio
 
     from .evaluate import Policy
-    from .render import keyframe_transitions
+    from mgwarp.evaluation.episode_renders import keyframe_transitions
 
     run_dir, episode_path = Path(run_dir), Path(episode_path)
     if not episode_path.is_file():

@@ -1,12 +1,12 @@
-"""The ``mg view`` page: a viser server on 127.0.0.1 showing a :class:`~mgwarp.evaluation.view.Replay` (a demo or an
-evaluation episode) or a :class:`~mgwarp.evaluation.view.GaussianScene`.
+"""The ``mg view`` page: a viser server on 127.0.0.1 showing a :class:`~mgwarp.evaluation.viewer.scene.Replay` (a demo or an
+evaluation episode) or a :class:`~mgwarp.evaluation.viewer.scene.GaussianScene`.
 
 Built on viser directly rather than Newton's ``ViewerViser`` (itself a viser client): ``ViewerViser`` drives a live simulation
 (``begin_frame``/``log_state``/``end_frame`` each step, with pause/step, picking forces and a reset for the running solver), while
 a replay scrubs back and forth through recorded poses, marks keyframes, and draws things no Newton model holds (camera frusta
 with their recorded images, keyframe targets, predicted-vs-reached poses, Gaussians of a network). Here every body is one scene
 node whose pose the time slider sets, so the page's state is exactly "frame t of the recording". Newton's own USD viewer
-(``ViewerUSD``) is what ``--export`` uses (:func:`~mgwarp.evaluation.view.export_usd`).
+(``ViewerUSD``) is what ``--export`` uses (:func:`~mgwarp.evaluation.viewer.scene.export_usd`).
 
 Conventions: world z up (RLBench's); viser frusta use the OpenCV camera frame, as ``viewmat`` does (kernels/camera.py).
 """
@@ -21,7 +21,7 @@ import numpy as np
 
 from mgwarp.rig import FRONT, INPUT_CAMERAS
 
-from .view import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
+from .scene import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
 
 HOST = "127.0.0.1"  # local only: reach it from elsewhere through an SSH tunnel (ssh -L PORT:127.0.0.1:PORT host)
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
