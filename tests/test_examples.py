@@ -1,6 +1,7 @@
 """examples/: each script runs as a new user would run it (``python examples/NAME.py``, a subprocess from the repository
 root) and exits 0, and what it prints and writes is checked: a rendered PNG that shows the blobs, an expert episode's
-success flag and step count, two finite losses of a ten-step training run."""
+success flag and step count, two finite losses of a ten-step training run. The Newton episode and the training run are
+slow-tier tests (tests/conftest.py), minutes each on 2 busy cores; the splatting one is fast."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,6 +48,7 @@ def test_splat_scene_renders_the_blobs(tmp_path):
     assert "rgb mean" in out
 
 
+@pytest.mark.slow
 def test_step_task_runs_the_expert_to_success(tmp_path):
     out = run_example("step_task", "--out", str(tmp_path / "task"))
     success, steps = line_value(out, "success"), line_value(out, "steps")
@@ -55,6 +58,7 @@ def test_step_task_runs_the_expert_to_success(tmp_path):
     assert (tmp_path / "task" / "slide_block.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_train_ten_steps_logs_finite_losses(tmp_path):
     out = run_example("train_ten_steps", "--out", str(tmp_path / "train"))
     rows = {}
