@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from mgwarp import rig
 from mgwarp.kernels import camera, lift_points
 from mgwarp.kernels._torch_ref import lift_points_ref, voxelize_ref
 from mgwarp.kernels.voxelize import NUM_CHANNELS, voxelize
@@ -16,8 +17,8 @@ def random_cameras(C, H, W, rng):
     views, Ks = [], []
     for _ in range(C):
         eye = rng.uniform([0.8, -1.0, 1.2], [1.6, 1.0, 2.0])
-        views.append(camera.look_at(eye, rng.uniform([0.0, -0.2, 0.7], [0.4, 0.2, 1.0])))
-        K = camera.intrinsics_from_fov(rng.uniform(30, 70), W, H)
+        views.append(rig.look_at(eye, rng.uniform([0.0, -0.2, 0.7], [0.4, 0.2, 1.0])))
+        K = rig.intrinsics_from_fov(rng.uniform(30, 70), W, H)
         K[0, 2] += rng.uniform(-3, 3)  # off-centre principal point
         K[1, 1] *= rng.uniform(0.9, 1.1)  # non-square pixels
         Ks.append(K)
