@@ -358,7 +358,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     from mgwarp.models.agent import Branches
     from mgwarp.models.observation import episode_frames, episode_proprio
 
-    from .evaluate import Policy
+    from mgwarp.evaluation.evaluate import Policy
     from mgwarp.evaluation.episode_renders import keyframe_transitions
 
     run_dir, episode_path = Path(run_dir), Path(episode_path)
