@@ -37,7 +37,7 @@ class Branches:
     future: bool = False  # deform them with the action and render the next keyframe view (L_dyna)
 
     @classmethod
-    def from_weights(cls, geo: float, sem: float, dyna: float) -> "Branches":
+    def from_weights(cls, geo: float, sem: float, dyna: float) -> Branches:
         """The branches the loss weights need (L_dyna's weight is 0 during the deformation predictor's warm-up)."""
         return cls(current=geo > 0 or sem > 0, semantic=sem > 0, future=dyna > 0)
 
@@ -70,10 +70,10 @@ class ManiGaussianAgent(nn.Module):
         self.register_buffer("bounds", torch.tensor(exp.data.bounds, dtype=torch.float32), persistent=False)
 
     def render(self, g: Gaussians, viewmats: torch.Tensor, Ks: torch.Tensor, semantic: bool):
-        """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.render.RenderResult [B,C,H,W,...]."""
+        """Render B scenes into their own views: viewmats [B,C,4,4], Ks [B,C,3,3] -> mgwarp.splatting.RenderResult [B,C,H,W,...]."""
         # Imported here, through the module (tests count its rasterize calls): the splatting kernels need Warp, which a run
         # with the Gaussian losses off never imports (MGWARP_KERNELS=torch, mgwarp/kernels/_backend.py)
-        import mgwarp.render as splat
+        import mgwarp.splatting as splat
 
         r = self.exp.render
         size = self.exp.data.image_size

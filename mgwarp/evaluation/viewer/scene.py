@@ -1,5 +1,5 @@
 """What ``mg view`` shows, as plain arrays: a demo or an evaluation episode replayed in its Newton scene, or one keyframe's
-Gaussians. The page itself is :mod:`mgwarp.evaluation.viewer` (viser); ``--export scene.usd`` is :func:`export_usd`.
+Gaussians. The page itself is :mod:`mgwarp.evaluation.viewer.page` (viser); ``--export scene.usd`` is :func:`export_usd`.
 
 **Bodies** are the boxes of the episode's scene, rebuilt from its (task, variation, seed) exactly as demos and evaluation build
 it (``TaskEnv.reset`` is deterministic). Their poses per frame come from
@@ -11,7 +11,7 @@ it (``TaskEnv.reset`` is deterministic). Their poses per frame come from
   reaches the recorded outcome; where it does not (an evaluation made with ``--batch-worlds``, whose mujoco_warp physics is
   not CPU MuJoCo's) the page says so beside the recorded outcome.
 
-**Gaussians** of one keyframe transition are computed as ``mg render`` computes them (:mod:`mgwarp.evaluation.render`): the
+**Gaussians** of one keyframe transition are computed as ``mg render`` computes them (:mod:`mgwarp.evaluation.episode_renders`): the
 regressor's Gaussians of the observation frame, the deformation predictor's future Gaussians under the demo's keyframe action,
 and as ground truth the next observation frame's front and supervision depth lifted to coloured points.
 """
@@ -28,6 +28,7 @@ from mgwarp.config import load_experiment
 from mgwarp.data.episode import read_episode
 from mgwarp.geometry import quat_to_matrix
 from mgwarp.io import atomic_path
+from mgwarp.rig import FRONT
 
 # Newton (mgwarp.tasks), torch and the models are imported in the functions that need them: a replay page needs no torch,
 # and building the page's arrays should not wait for Newton where a recorded episode has its poses.
@@ -146,15 +147,16 @@ def scene_boxes(model) -> tuple[list[str], list[Box]]:
 _SCENE: dict = {}  # the latest episode's TaskEnv, whose model (never its stepped state) later calls reuse
 
 
-def _reset_env(task: str, variation: int, seed: int, fresh: bool = True):
-    """The episode's TaskEnv just after reset. ``fresh=False`` may return the one built last for the same episode, for its
-    model only (building a Newton model and MuJoCo solver takes seconds)."""
+def _reset_env(task: str, variation: int, seed: int, fresh: bool = True, bounds=None):
+    """The episode's TaskEnv just after reset, planning within ``bounds`` (the run's data.bounds; None: the scene box).
+    ``fresh=False`` may return the one built last for the same episode, for its model only (building a Newton model and
+    MuJoCo solver takes seconds)."""
     from mgwarp.tasks import TaskEnv, get_task
 
-    key = (task, int(variation), int(seed))
+    key = (task, int(variation), int(seed), None if bounds is None else tuple(bounds))
     if not fresh and key in _SCENE:
         return _SCENE[key]
-    env = TaskEnv(get_task(task), record=True)
+    env = TaskEnv(get_task(task), record=True, **({"bounds": tuple(bounds)} if bounds is not None else {}))
     env.reset(variation, seed)
     _SCENE.clear()
     _SCENE[key] = env
@@ -162,10 +164,10 @@ def _reset_env(task: str, variation: int, seed: int, fresh: bool = True):
 
 
 def _rig_cameras(image_size: int, views: int) -> list[Camera]:
-    from mgwarp.tasks.render import rig
+    from mgwarp.tasks.cameras import rig
 
     (fv, fK), (sv, sK) = rig(image_size, views)
-    cams = [Camera("front", np.asarray(fv), np.asarray(fK), (image_size, image_size))]
+    cams = [Camera(FRONT, np.asarray(fv), np.asarray(fK), (image_size, image_size))]
     cams += [Camera(f"view_{v:02d}", np.asarray(sv[v]), np.asarray(sK[v]), (image_size, image_size)) for v in range(len(sv))]
     return cams
 
@@ -195,7 +197,7 @@ def load_demo(path: str | Path) -> Replay:
                              f"trajectory ({len(got)} frames against {ep.num_frames}, max position error {err:.3g} m; a demo made "
                              f"with --batch-worlds?); regenerate it with mg generate-demos")
         body_q, source = np.stack([f.body_q for f in env.frames]).astype(np.float64), "the expert re-run on CPU (matches the recorded gripper)"
-    size = int(ep.cameras["front"].rgb.shape[1]) if "front" in ep.cameras else 128
+    size = int(ep.cameras[FRONT].rgb.shape[1]) if FRONT in ep.cameras else 128
     cams = []
     for name, c in ep.cameras.items():
         cams.append(Camera(name, np.asarray(c.viewmat, np.float64), np.asarray(c.K, np.float64), (c.rgb.shape[2], c.rgb.shape[1]),
@@ -231,8 +233,11 @@ def eval_records(eval_dir: str | Path) -> list[dict]:
 
 
 def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
-    """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory."""
+    """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory: its actions through
+    evaluation's own :func:`~mgwarp.evaluation.evaluate.execute_step`, in a scene planning within the run's data.bounds."""
     from mgwarp.tasks.scene import FRAME_DT
+
+    from mgwarp.evaluation.evaluate import execute_step
 
     eval_dir = Path(eval_dir)
     records = eval_records(eval_dir)
@@ -248,25 +253,15 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
 
         exp = load_experiment(cfg)
         size, views, bounds = exp.data.image_size, exp.data.supervision_views, tuple(exp.data.bounds)
-    env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]))
+    env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]), bounds=bounds)
     names, boxes = scene_boxes(env.sim.model)
     steps, success, reason = [], False, "max steps reached"
-    for a in rec["actions"]:  # the loop of run_episode, with the frames recorded
-        try:
-            r = env.step(np.asarray(a, np.float64))
-        except Exception as e:  # noqa: BLE001 - as run_episode: a physics error ends the episode
-            success, reason = False, f"physics error: {type(e).__name__}: {e}"
-            steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist()})
-            break
-        steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist(), "ok": r.ok})
-        if not r.ok:
-            success, reason = False, f"planning failure: {r.reason}"
-            break
-        if not np.all(np.isfinite(env.sim.body_q())):
-            success, reason = False, "physics error: non-finite body state"
-            break
-        if env.success():
-            success, reason = True, "success"
+    for a in rec["actions"]:  # run_episode's step, execute_step itself, with the frames recorded
+        ended = execute_step(env, np.asarray(a, np.float64))
+        steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist(),
+                      "ok": ended is None or not ended[1].startswith("planning failure")})
+        if ended is not None:
+            success, reason = ended
             break
     replayed = {"success": success, "reason": reason, "steps": len(steps)}
     recorded = {k: rec[k] for k in ("success", "reason", "steps")}
@@ -284,7 +279,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
 
 def render_frame(replay: Replay, camera: Camera, t: int, _cache: dict = {}) -> np.ndarray:  # noqa: B006 - one renderer per scene
     """RGB [H, W, 3] of ``camera`` at frame ``t``, rendered from the replayed body poses (Newton's SensorCamera, as demos are)."""
-    from mgwarp.tasks.render import Renderer
+    from mgwarp.tasks.cameras import Renderer
 
     key = (replay.task, replay.variation, replay.seed, camera.size[0])
     if key not in _cache:
@@ -332,13 +327,13 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     """Scene 0 of a :class:`~mgwarp.models.gaussians.Gaussians` batch, with only valid (finite, positive opacity) Gaussians."""
     import torch
 
-    from mgwarp.kernels.rasterize import SH_C0
+    from mgwarp.kernels._raster_constants import SH_C0, SH_COLOUR_OFFSET
 
     means = g.means[0].detach().float().cpu().numpy().astype(np.float64)
     q = torch.nn.functional.normalize(g.quats[0].detach().float(), dim=-1).cpu().numpy().astype(np.float64)  # w, x, y, z
     s = g.scales[0].detach().float().cpu().numpy().astype(np.float64)
     op = g.opacities[0].detach().float().cpu().numpy().astype(np.float64)
-    rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + 0.5, 0.0, 1.0)
+    rgb = np.clip(SH_C0 * g.sh[0, :, 0].detach().float().cpu().numpy() + SH_COLOUR_OFFSET, 0.0, 1.0)
     keep = np.isfinite(means).all(1) & np.isfinite(s).all(1) & (op > 1e-3) & (np.linalg.norm(q, axis=1) > 0.5)  # a rotation
     R = np.tile(np.eye(3), (len(q), 1, 1))
     R[keep] = quat_to_matrix(q[keep][:, [1, 2, 3, 0]])  # w, x, y, z -> x, y, z, w
@@ -346,7 +341,7 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     cov = M @ np.swapaxes(M, -1, -2)
     sem = None
     if semantic and g.semantic.shape[-1] > 0:
-        from .render import false_colour
+        from mgwarp.evaluation.episode_renders import false_colour
 
         f = torch.nn.functional.normalize(g.semantic[0].detach().float(), dim=-1, eps=1e-8).cpu().numpy()[keep]
         sem = false_colour(f[:, None, :], np.ones((len(f), 1))).reshape(-1, 3)
@@ -355,7 +350,7 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
 
 def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int = 0, ckpt: str = "last", device: str | None = None,
                    policy=None) -> GaussianScene:
-    """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.render.keyframe_transitions`)."""
+    """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.episode_renders.keyframe_transitions`)."""
     import torch
 
     from mgwarp.kernels import invert_rigid, lift_points
@@ -363,8 +358,8 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     from mgwarp.models.agent import Branches
     from mgwarp.models.observation import episode_frames, episode_proprio
 
-    from .evaluate import Policy
-    from .render import keyframe_transitions
+    from mgwarp.evaluation.evaluate import Policy
+    from mgwarp.evaluation.episode_renders import keyframe_transitions
 
     run_dir, episode_path = Path(run_dir), Path(episode_path)
     if not episode_path.is_file():
@@ -372,17 +367,17 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     exp = load_experiment(run_dir / "config.yaml")
     ep = read_episode(episode_path)
     size = exp.data.image_size
-    if "front" not in ep.cameras or tuple(ep.cameras["front"].rgb.shape[1:3]) != (size, size):
+    if FRONT not in ep.cameras or tuple(ep.cameras[FRONT].rgb.shape[1:3]) != (size, size):
         raise ValueError(f"--gaussians: {episode_path} needs a front camera of {size}x{size} pixels (the run's data.image_size)")
     transitions = keyframe_transitions(ep)
     if not transitions:
         raise ValueError(f"--gaussians: no keyframe transition of {episode_path} has supervision views at both of its frames")
     if not 0 <= keyframe < len(transitions):
         raise ValueError(f"--keyframe: expected 0..{len(transitions) - 1} (transitions of {episode_path.name}), got {keyframe}")
-    policy = policy or Policy(run_dir, ckpt, device or exp.device)
+    policy = policy or Policy(run_dir, ckpt, device or exp.device, exp)
     model, dev, exp = policy.model, policy.device, policy.exp
     f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev)  # noqa: E731
-    front = ep.cameras["front"]
+    front = ep.cameras[FRONT]
     t = transitions[keyframe]
     obs = t["obs_frame"]
     viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
@@ -407,7 +402,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     cols = lt.colors.reshape(-1, 3).numpy()
     b = np.asarray(exp.data.bounds)
     ok = lt.valid.reshape(-1).numpy().astype(bool) & np.all((pts >= b[:3]) & (pts <= b[3:]), 1)
-    cams = [Camera("front", np.asarray(viewmat, np.float64), np.asarray(front.K, np.float64), (size, size), np.asarray([obs]), front.rgb[obs][None])]
+    cams = [Camera(FRONT, np.asarray(viewmat, np.float64), np.asarray(front.K, np.float64), (size, size), np.asarray([obs]), front.rgb[obs][None])]
     for v in range(ep.view_rgb.shape[1]):
         cams.append(Camera(f"view_{v:02d}", np.asarray(ep.view_viewmat[v], np.float64), np.asarray(ep.view_K[v], np.float64), (size, size),
                            np.asarray([obs]), ep.view_rgb[t["obs_view_row"], v][None]))

@@ -1,12 +1,12 @@
-"""The ``mg view`` page: a viser server on 127.0.0.1 showing a :class:`~mgwarp.evaluation.view.Replay` (a demo or an
-evaluation episode) or a :class:`~mgwarp.evaluation.view.GaussianScene`.
+"""The ``mg view`` page: a viser server on 127.0.0.1 showing a :class:`~mgwarp.evaluation.viewer.scene.Replay` (a demo or an
+evaluation episode) or a :class:`~mgwarp.evaluation.viewer.scene.GaussianScene`.
 
 Built on viser directly rather than Newton's ``ViewerViser`` (itself a viser client): ``ViewerViser`` drives a live simulation
 (``begin_frame``/``log_state``/``end_frame`` each step, with pause/step, picking forces and a reset for the running solver), while
 a replay scrubs back and forth through recorded poses, marks keyframes, and draws things no Newton model holds (camera frusta
 with their recorded images, keyframe targets, predicted-vs-reached poses, Gaussians of a network). Here every body is one scene
 node whose pose the time slider sets, so the page's state is exactly "frame t of the recording". Newton's own USD viewer
-(``ViewerUSD``) is what ``--export`` uses (:func:`~mgwarp.evaluation.view.export_usd`).
+(``ViewerUSD``) is what ``--export`` uses (:func:`~mgwarp.evaluation.viewer.scene.export_usd`).
 
 Conventions: world z up (RLBench's); viser frusta use the OpenCV camera frame, as ``viewmat`` does (kernels/camera.py).
 """
@@ -19,7 +19,9 @@ import time
 
 import numpy as np
 
-from .view import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
+from mgwarp.rig import FRONT, INPUT_CAMERAS
+
+from .scene import GaussianScene, GaussianSet, Replay, occupied_points, render_frame, xyzw_to_wxyz
 
 HOST = "127.0.0.1"  # local only: reach it from elsewhere through an SSH tunnel (ssh -L PORT:127.0.0.1:PORT host)
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
@@ -152,7 +154,7 @@ class ReplayPage(_Page):
                 if b.body < 0:
                     s.add_box(f"/static/{_node(b.name)}", color=_u8(b.color), dimensions=tuple(2 * b.half), position=tuple(b.pos),
                               wxyz=tuple(xyzw_to_wxyz(b.quat)))
-            for i, name in enumerate(r.body_names):
+            for name in r.body_names:
                 self.body_nodes[name] = s.add_frame(f"/bodies/{_node(name)}", show_axes=False)
             for b in r.boxes:
                 if b.body >= 0:
@@ -197,7 +199,7 @@ class ReplayPage(_Page):
             W, H = cam.size
             fov = 2 * np.arctan2(H / 2, cam.K[1, 1])
             pos, wxyz = _c2w(cam.viewmat_at(0))
-            main = cam.name in ("front", "left_shoulder", "right_shoulder", "wrist")
+            main = cam.name in INPUT_CAMERAS
             h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(fov), aspect=W / H, scale=0.09 if main else 0.05,
                                      thickness=1.5, thickness_units="screen", color=(30, 120, 230) if main else (120, 120, 120),
                                      position=tuple(pos), wxyz=tuple(wxyz))
@@ -391,8 +393,8 @@ class GaussiansPage(_Page):
                 W, H = cam.size
                 pos, wxyz = _c2w(cam.viewmat)
                 h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(2 * np.arctan2(H / 2, cam.K[1, 1])), aspect=W / H,
-                                         scale=0.09 if cam.name == "front" else 0.05, thickness=1.5,
-                                         thickness_units="screen", color=(30, 120, 230) if cam.name == "front" else (120, 120, 120),
+                                         scale=0.09 if cam.name == FRONT else 0.05, thickness=1.5,
+                                         thickness_units="screen", color=(30, 120, 230) if cam.name == FRONT else (120, 120, 120),
                                          position=tuple(pos + off["current"]), wxyz=tuple(wxyz))
                 h.on_click(lambda event, c=cam: self.show_camera(c))
                 self.frusta[cam.name] = h
