@@ -166,15 +166,18 @@ def _init_like_peract(layer: nn.Module, activation: bool) -> None:
 MAX_CONV_ELEMENTS = 2**31 - 1
 
 
-def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None) -> torch.Tensor:
+def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None, weight: torch.Tensor | None = None,
+                   bias: torch.Tensor | None = None) -> torch.Tensor:
     """``conv(x)``, on slices of the batch whose padded input stays within ``limit`` (default MAX_CONV_ELEMENTS) elements
-    each; the same numbers as one call (the batch's samples are independent)."""
+    each; the same numbers as one call (the batch's samples are independent). ``weight``/``bias``: run conv's geometry
+    (kernel, padding and its mode) with these instead of its own (several heads over one volume as one conv)."""
     limit = MAX_CONV_ELEMENTS if limit is None else limit
     per_sample = x.shape[1] * math.prod(d + 2 * p for d, p in zip(x.shape[2:], conv.padding))
     n = max(1, limit // per_sample)
+    w, b = (conv.weight, conv.bias) if weight is None else (weight, bias)
     if n >= x.shape[0]:
-        return conv(x)
-    return torch.cat([conv(part) for part in x.split(n)], 0)
+        return conv._conv_forward(x, w, b)
+    return torch.cat([conv._conv_forward(part, w, b) for part in x.split(n)], 0)
 
 
 def pool_features(x: torch.Tensor) -> torch.Tensor:
@@ -278,12 +281,14 @@ class PerceiverIOPolicy(nn.Module):
         if self.lang_film is not None:
             scale, shift = self.lang_film(sentence).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
             final = final * (1 + scale) + shift
-        trans = conv_in_slices(self.trans_decoder, final).flatten(1)
+        heads = [self.trans_decoder] + ([self.offset_decoder] if self.offset_decoder is not None else [])
+        # the translation logit and the offsets read the same volume: one conv of 1 + 3 outputs, not two passes over it
+        y = conv_in_slices(self.trans_decoder, final, weight=torch.cat([h.weight for h in heads]), bias=torch.cat([h.bias for h in heads]))
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
-        out = {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+        out = {"trans": y[:, 0].flatten(1), "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
         if self.offset_decoder is not None:
-            out["trans_offset"] = conv_in_slices(self.offset_decoder, final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
+            out["trans_offset"] = y[:, 1:].flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
         return out
 
 
