@@ -34,9 +34,10 @@ def ensure_demos(exp, config: str) -> None:
 def check_outputs(exp, run: Path | None) -> None:
     """Where the run writes (its directory, or run_root for a new one) must be writable, before any demo or step."""
     from mgwarp.io import check_writable
+    from mgwarp.runs import checkpoints_dir
 
     if run is not None:
-        check_writable(run / "checkpoints", "--resume")
+        check_writable(checkpoints_dir(run), "--resume")
     else:
         check_writable(Path(exp.run_root) / exp.name, "run_root")
 
@@ -52,14 +53,14 @@ def train(
     # Everything checkable without Warp or torch comes first (config and mgwarp.runs import neither): a bad experiment
     # file or override is one line in a fraction of a second.
     from mgwarp.config import load_experiment
-    from mgwarp.runs import open_run_dir
+    from mgwarp.runs import config_path, open_run_dir
 
     if gpus is not None and gpus < 1:
         raise ValueError(f"--gpus: expected at least 1, got {gpus}")
     if resume is not None:
         run = open_run_dir(resume)
-        exp = load_experiment(run / "config.yaml", overrides or [])
-        config = str(run / "config.yaml")
+        exp = load_experiment(config_path(run), overrides or [])
+        config = str(config_path(run))
     else:
         exp = load_experiment(experiment, overrides or [])
         config = experiment
@@ -69,11 +70,12 @@ def train(
 
     if BACKEND == "warp":  # MGWARP_KERNELS=torch (or no warp-lang): training imports neither Warp nor Newton
         start_warp()
-    from mgwarp.checkpoint import checkpoint_candidates
+    from mgwarp.checkpoint import LAST, checkpoint_candidates
+    from mgwarp.runs import checkpoints_dir, metrics_path
     from mgwarp.training import distributed
 
     if resume is not None and not checkpoint_candidates(run):
-        raise FileNotFoundError(f"--resume: {run} has no checkpoint yet (expected {run / 'checkpoints' / 'last.safetensors'})")
+        raise FileNotFoundError(f"--resume: {run} has no checkpoint yet (expected {checkpoints_dir(run) / LAST})")
     info = distributed.from_env()
     if gpus is not None and info.enabled and gpus != info.world_size:
         raise ValueError(f"--gpus {gpus}: already running under torchrun with WORLD_SIZE={info.world_size}; drop --gpus or make them equal")
@@ -107,7 +109,8 @@ def train(
             procs = f" x {info.world_size} processes (DDP, {'NCCL' if device.type == 'cuda' else 'gloo'})" if info.enabled else ""
             print(f"mg train: run {run} on {trainer.device}{procs}, step {trainer.step} of {exp.train.steps}, {len(trainer.dataset)} samples",
                   file=sys.stderr)
-            for line in sampling_summary(trainer.dataset, exp.train.batch_size, exp.train.steps, info.world_size):
+            for line in sampling_summary(trainer.dataset, exp.train.batch_size, exp.train.steps, info.world_size,
+                                          exp.data.task_weights):
                 print(f"mg train: {line}", file=sys.stderr)
             v = trainer.validator
             print("mg train: " + (f"validation every {exp.train.val_every} steps on {len(v)} keyframe samples of {exp.data.val_episodes} "
@@ -129,4 +132,4 @@ def train(
         print(f"mg train: {summary['status']} at step {summary['step']} of {exp.train.steps}; checkpoint written. "
               f"Continue with: mg train {experiment} --resume {run}", file=sys.stderr)
     if info.is_main:
-        print(f"mg train: finished {summary['step']} steps; checkpoints in {run / 'checkpoints'}, logs in {run / 'metrics.csv'}")
+        print(f"mg train: finished {summary['step']} steps; checkpoints in {checkpoints_dir(run)}, logs in {metrics_path(run)}")

@@ -29,6 +29,7 @@ def view(
     camera: str = typer.Option(None, "--camera", help="Show this camera's image from the start (front, view_00, ...; replays)."),
 ) -> None:
     from mgwarp.evaluation.viewer import scene as v
+    from mgwarp.runs import config_path, eval_root
 
     if not 1 <= port <= 65535:
         raise ValueError(f"--port: expected 1..65535, got {port}")
@@ -41,7 +42,7 @@ def view(
         run = open_run_dir(target)
         from mgwarp.config import load_experiment
 
-        policy = Policy(run, ckpt, device or load_experiment(run / "config.yaml").device)
+        policy = Policy(run, ckpt, device or load_experiment(config_path(run)).device)
         scene = v.load_gaussians(run, gaussians, keyframe, policy=policy)
         from mgwarp.evaluation.viewer.page import GaussiansPage
 
@@ -51,9 +52,9 @@ def view(
             replay = v.load_demo(target)
         elif target.is_dir() and (target / "episodes.jsonl").is_file():
             replay = v.load_eval_episode(target, episode)
-        elif target.is_dir() and (target / "eval" / "last" / "episodes.jsonl").is_file():
-            replay = v.load_eval_episode(target / "eval" / "last", episode)
-        elif target.is_dir() and (target / "config.yaml").is_file():
+        elif target.is_dir() and (eval_root(target) / "last" / "episodes.jsonl").is_file():
+            replay = v.load_eval_episode(eval_root(target) / "last", episode)
+        elif target.is_dir() and config_path(target).is_file():
             raise ValueError(f"{target}: a run directory; give --gaussians DEMO.h5, or its evaluation directory ({target}/eval/last)")
         else:
             raise FileNotFoundError(f"{target}: expected a demo file (.h5), an evaluation directory holding episodes.jsonl, or a run "

@@ -14,6 +14,7 @@ data:
   bounds: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
   sample_every: 10
   instructions_per_scene: 1   # train demos of one scene under this many instructions (not in the paper: 1, a scene each)
+  task_weights: []            # each task's share of a batch, in tasks order (not in the paper: [], uniform over tasks)
   seed: 0
   workers: 1
   batch_worlds: 0             # demos made by train/eval: 0 CPU processes; K > 0 batches of K mujoco_warp worlds on `device`

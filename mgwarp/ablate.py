@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mgwarp import stages
 from mgwarp.config import Experiment, load_experiment, train_split_episodes
+from mgwarp.runs import eval_root
 from mgwarp.data.store import missing_episodes
 from mgwarp.evaluation import tables
 from mgwarp.io import atomic_path, atomic_write_text
@@ -93,7 +94,7 @@ def plan(config: str, overrides: list[str], losses: list[str], seeds: list[int])
 
 
 def summary_path(run_dir: Path) -> Path:
-    return run_dir / "eval" / "last" / "summary.json"
+    return eval_root(run_dir) / "last" / "summary.json"
 
 
 def prepare_demos(job: VariantJob) -> None:

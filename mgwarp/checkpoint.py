@@ -20,8 +20,10 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from mgwarp.io import atomic_write_bytes
+from mgwarp.runs import checkpoints_dir
 
 FORMAT = "mgwarp-checkpoint-1"
+LAST, BEST = "last.safetensors", "best.safetensors"  # in the run's checkpoints_dir (mgwarp.runs)
 
 
 class CheckpointError(ValueError):
@@ -82,11 +84,11 @@ def _blob(step: int, model: torch.nn.Module, optimizer, scheduler, extra_meta: d
 
 def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, optimizer, scheduler, keep: int) -> Path:
     """Write step_<step> and last; drop step files beyond the newest ``keep``."""
-    ckdir = Path(run_dir) / "checkpoints"
+    ckdir = checkpoints_dir(run_dir)
     blob = _blob(step, model, optimizer, scheduler)
     path = ckdir / f"step_{step:07d}.safetensors"
     atomic_write_bytes(path, blob)
-    atomic_write_bytes(ckdir / "last.safetensors", blob)
+    atomic_write_bytes(ckdir / LAST, blob)
     steps = sorted(ckdir.glob("step_*.safetensors"))
     for old in steps[: max(0, len(steps) - max(1, keep))]:
         old.unlink(missing_ok=True)
@@ -95,14 +97,14 @@ def save_checkpoint(run_dir: str | Path, step: int, model: torch.nn.Module, opti
 
 def save_best(run_dir: str | Path, step: int, model: torch.nn.Module, optimizer, scheduler, val: dict) -> Path:
     """Write ``best.safetensors`` (a complete checkpoint) with the validation scores ``val`` in its metadata."""
-    path = Path(run_dir) / "checkpoints" / "best.safetensors"
+    path = checkpoints_dir(run_dir) / BEST
     atomic_write_bytes(path, _blob(step, model, optimizer, scheduler, {"val": json.dumps(val)}))
     return path
 
 
 def read_best(run_dir: str | Path) -> tuple[int, dict] | None:
     """(step, validation scores) of the run's best checkpoint, or None when it has none."""
-    path = Path(run_dir) / "checkpoints" / "best.safetensors"
+    path = checkpoints_dir(run_dir) / BEST
     if not path.is_file():
         return None
     _, meta = read_checkpoint(path)
@@ -155,12 +157,12 @@ def read_checkpoint(path: str | Path, verify: bool = True) -> tuple[dict[str, to
 def checkpoint_path(run_dir: str | Path, ckpt: str, validated: bool = True) -> Path:
     """``last``, ``best`` (the best validation pass's, :mod:`mgwarp.training.validation`; the last for a run trained without
     validation, ``validated`` False) or a step number -> that checkpoint file of the run."""
-    d = Path(run_dir) / "checkpoints"
+    d = checkpoints_dir(run_dir)
     if ckpt == "last" or (ckpt == "best" and not validated):
-        p = d / "last.safetensors"
+        p = d / LAST
     elif ckpt == "best":
-        p = d / "best.safetensors"
-        if not p.is_file() and (d / "last.safetensors").is_file():
+        p = d / BEST
+        if not p.is_file() and (d / LAST).is_file():
             raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
                                     f"steps and at the end; use --ckpt last)")
     elif ckpt.isdigit():
@@ -175,9 +177,9 @@ def checkpoint_path(run_dir: str | Path, ckpt: str, validated: bool = True) -> P
 
 def checkpoint_candidates(run_dir: str | Path) -> list[Path]:
     """A run's checkpoints, newest first: last, then step_* by decreasing step."""
-    ckdir = Path(run_dir) / "checkpoints"
+    ckdir = checkpoints_dir(run_dir)
     steps = sorted(ckdir.glob("step_*.safetensors"), reverse=True)
-    last = ckdir / "last.safetensors"
+    last = ckdir / LAST
     return ([last] if last.is_file() else []) + steps
 
 
@@ -245,6 +247,7 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
 
 
 __all__ = [
-    "checkpoint_candidates", "checkpoint_path", "CheckpointError", "export_weights", "FORMAT", "load_checkpoint", "read_best",
+    "BEST", "checkpoint_candidates", "checkpoint_path", "CheckpointError", "export_weights", "FORMAT",
+    "LAST", "load_checkpoint", "read_best",
     "read_checkpoint", "resume_checkpoint", "resume_step", "save_best", "save_checkpoint", "tensors_sha256",
 ]

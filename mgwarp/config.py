@@ -60,6 +60,8 @@ class DataConfig:
     # train split: consecutive demos in groups of this many that share one scene (one seed) under different variations,
     # so the instruction, not the scene, tells them apart (at most each task's variation count); 1: a scene per demo
     instructions_per_scene: int = 1
+    # the share of each batch each task gets, in `tasks` order (normalised); [] (the official sampling): uniform over tasks
+    task_weights: list[float] = field(default_factory=list)
     seed: int = 0
     workers: int = 1  # processes for demo generation
     batch_worlds: int = 0  # missing demos made by train/eval: 0 CPU processes; K > 0 waves of K mujoco_warp worlds on `device`
@@ -480,6 +482,9 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
     teacher = exp.model.semantic_teacher
     if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
         raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
+    w = exp.data.task_weights
+    if w and (len(w) != len(exp.tasks) or not all(math.isfinite(x) and x > 0 for x in w)):
+        raise bad("data.task_weights", f"[] or one positive weight per task ({len(exp.tasks)}: {', '.join(exp.tasks)})", w)
     g = exp.data.instructions_per_scene
     if g > 1 and validation_enabled(exp) and exp.data.train_episodes % g:
         raise bad("data.train_episodes", f"a multiple of data.instructions_per_scene={g} while validation is on (the "

@@ -16,6 +16,30 @@ from .config import ConfigError, Experiment, absolute_paths, dump_yaml
 from .io import atomic_write_text
 
 TRAINED = "trained.json"  # how a run's training ended (status, step); written by mgwarp.stages.train
+CONFIG = "config.yaml"  # the resolved experiment the run was made with (absolute paths)
+METRICS = "metrics.csv"  # the trainer's log rows (mgwarp.training.logs)
+EVAL = "eval"  # one folder per evaluation (mgwarp.evaluation.evaluate.eval_dir)
+CHECKPOINTS = "checkpoints"  # the checkpoint files (their names: mgwarp.checkpoint)
+
+
+def config_path(run: str | Path) -> Path:
+    """A run's config.yaml."""
+    return Path(run) / CONFIG
+
+
+def metrics_path(run: str | Path) -> Path:
+    """A run's metrics.csv."""
+    return Path(run) / METRICS
+
+
+def eval_root(run: str | Path) -> Path:
+    """The folder of a run's evaluations."""
+    return Path(run) / EVAL
+
+
+def checkpoints_dir(run: str | Path) -> Path:
+    """The folder of a run's checkpoints."""
+    return Path(run) / CHECKPOINTS
 
 
 def git_revision(cwd: str | Path | None = None) -> str:
@@ -48,7 +72,7 @@ def create_run_dir_at(run: Path, exp: Experiment, argv: list[str] | None = None)
     """Make run directory ``run`` (which must not exist yet) and record config.yaml, command.txt and git.txt in it."""
     run = Path(run)
     run.mkdir(parents=True)  # FileExistsError for an existing run: never overwritten
-    atomic_write_text(run / "config.yaml", dump_yaml(absolute_paths(exp)))  # absolute: usable from any directory
+    atomic_write_text(config_path(run), dump_yaml(absolute_paths(exp)))  # absolute: usable from any directory
     atomic_write_text(run / "command.txt", shlex.join(argv if argv is not None else sys.argv) + "\n")
     atomic_write_text(run / "git.txt", git_revision() + "\n")
     return run
@@ -57,8 +81,8 @@ def create_run_dir_at(run: Path, exp: Experiment, argv: list[str] | None = None)
 def open_run_dir(path: str | Path) -> Path:
     """An existing run directory to resume; it must hold the config.yaml written when it was created."""
     run = Path(path)
-    if not (run / "config.yaml").is_file():
-        raise ConfigError(f"--resume: {run} is not a run directory (expected {run / 'config.yaml'})")
+    if not config_path(run).is_file():
+        raise ConfigError(f"--resume: {run} is not a run directory (expected {config_path(run)})")
     return run
 
 
@@ -66,7 +90,7 @@ def latest_run(exp: Experiment) -> Path | None:
     base = Path(exp.run_root) / exp.name
     if not base.is_dir():
         return None
-    runs = sorted((p for p in base.iterdir() if (p / "config.yaml").is_file()), key=lambda p: p.name)
+    runs = sorted((p for p in base.iterdir() if config_path(p).is_file()), key=lambda p: p.name)
     return runs[-1] if runs else None
 
 
@@ -84,4 +108,7 @@ def read_trained(run: Path) -> dict | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
-__all__ = ["create_run_dir", "create_run_dir_at", "git_revision", "latest_run", "open_run_dir", "read_trained", "TRAINED", "write_trained"]
+__all__ = [
+    "CHECKPOINTS", "checkpoints_dir", "CONFIG", "config_path", "create_run_dir", "create_run_dir_at", "EVAL", "eval_root", "git_revision", "latest_run", "METRICS",
+    "metrics_path", "open_run_dir", "read_trained", "TRAINED", "write_trained",
+]

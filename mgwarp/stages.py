@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mgwarp.config import Experiment, absolute_paths, load_experiment, train_split_episodes
 from mgwarp.data.store import find_episodes, missing_episodes, refuse_corrupt, verify_split
-from mgwarp.runs import create_run_dir, create_run_dir_at, latest_run, read_trained, write_trained
+from mgwarp.runs import config_path, create_run_dir, create_run_dir_at, latest_run, read_trained, write_trained
 
 
 def demos(exp: Experiment, split: str = "train", *, refuse: str | None = None, log=print) -> None:
@@ -39,7 +39,7 @@ def run_directory(exp: Experiment, argv: list[str], *, at: Path | None = None, r
         return Path(at) if Path(at).exists() else create_run_dir_at(Path(at), exp, argv)
     if reuse_latest:
         run = latest_run(exp)
-        if run is not None and absolute_paths(load_experiment(run / "config.yaml")) == absolute_paths(exp):
+        if run is not None and absolute_paths(load_experiment(config_path(run))) == absolute_paths(exp):
             return run
     return create_run_dir(exp, argv)
 

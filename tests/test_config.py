@@ -174,6 +174,11 @@ def test_range_errors_name_value_range_and_line(tmp_path):
         load_experiment(p)
     with pytest.raises(ConfigError, match=r"model.dropout: expected a number in \[0, 1\), got 1.5 at command line"):
         load_experiment(None, ["model.dropout=1.5"])
+    with pytest.raises(ConfigError, match=r"data.task_weights: expected \[\] or one positive weight per task \(2: open_drawer, turn_tap\)"):
+        load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,2,3]"])
+    with pytest.raises(ConfigError, match="data.task_weights"):
+        load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,0]"])
+    assert load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[2,1]"]).data.task_weights == [2.0, 1.0]
     # the constraints across keys the model's layers need, at load time too (the decoder's 'same' convs need an odd patch)
     with pytest.raises(ConfigError, match=r"model.patch_size: expected an odd divisor of model.voxel_size=100, got 4"):
         load_experiment(None, ["model.patch_size=4"])

@@ -198,3 +198,23 @@ def test_camera_names_only_in_the_rig():
                     and (module, node.value) not in NOT_CAMERAS):
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: the camera name {node.value!r} (use mgwarp.rig's constants)")
     assert not bad, "\n".join(bad)
+
+
+# (the eval/ folder's name is also the verb's, so it is not scanned: its owner is mgwarp.runs.EVAL all the same)
+RUN_PATHS = {"config.yaml", "metrics.csv", "checkpoints", "trained.json", "last.safetensors", "best.safetensors"}
+RUN_PATH_OWNERS = {"mgwarp.runs", "mgwarp.checkpoint"}
+
+
+def test_run_directory_names_only_in_runs_and_checkpoint():
+    """A run directory's file and folder names are spelled by mgwarp.runs (and the checkpoint files' by mgwarp.checkpoint)
+    alone; everyone else calls their functions, so the layout has one owner."""
+    bad = []
+    for path, module, _ in sources():
+        if module in RUN_PATH_OWNERS:
+            continue
+        tree = ast.parse(path.read_text())
+        docs = _docstrings(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and node.value in RUN_PATHS and id(node) not in docs:
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: the run path {node.value!r} (use mgwarp.runs / mgwarp.checkpoint)")
+    assert not bad, "\n".join(bad)

@@ -261,3 +261,32 @@ def test_sampling_summary_per_task(fixture_demos):
     lines = sampling_summary(ds, 2, 100)
     assert lines[0] == f"training samples per task: open_drawer {n[0]} (2 demos), slide_block {n[1]} (2 demos); {sum(n)} in all"
     assert "each task 1/2 of every batch" in lines[1] and f"over 100 steps: open_drawer {100 * 2 / (2 * n[0]):.1f}" in lines[1]
+
+
+def test_task_weights_set_each_tasks_share_and_uniform_keeps_the_old_draws(fixture_demos):
+    """data.task_weights: the tasks' shares of the batches follow the weights (normalised); without weights the sampler
+    draws exactly what the uniform sampler always drew (a task index, then a sample of it, then two views), so runs
+    made before the option keep their numbers."""
+    import numpy as np
+
+    from mgwarp.data.dataset import DemoDataset, StepSampler, sampling_summary
+    from mgwarp.data.store import find_episodes
+
+    ds = DemoDataset(find_episodes(fixture_demos, "train", ["open_drawer", "slide_block"], 2), 10, 25, 16)
+    task_of = {int(i): t for t, ids in enumerate(ds.task_samples) for i in ids}
+    uniform = StepSampler(ds, 4, 7, 0, 50)
+    for step in (0, 13):
+        rng = np.random.default_rng([7, step])
+        old = []
+        for _ in range(4):
+            ids = ds.task_samples[int(rng.integers(len(ds.task_samples)))]
+            idx = int(ids[rng.integers(len(ids))])
+            views = max(1, ds.views_of(idx))
+            old.append((idx, int(rng.integers(views)), int(rng.integers(views))))
+        assert uniform.batch(step) == old
+    weighted = StepSampler(ds, 4, 7, 0, 2000, task_weights=[3.0, 1.0])
+    share = np.mean([task_of[i] == 0 for s in range(2000) for i, _, _ in weighted.batch(s)])
+    assert abs(share - 0.75) < 0.02, share
+    assert "task shares of every batch open_drawer 0.75, slide_block 0.25" in sampling_summary(ds, 2, 100, 1, [3, 1])[1]
+    with pytest.raises(ValueError, match="data.task_weights"):
+        StepSampler(ds, 4, 7, 0, 10, task_weights=[1.0])

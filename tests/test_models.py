@@ -107,12 +107,29 @@ def test_regressor_and_deformation_shapes_and_masking():
     assert latent.shape == (2, 50, 8) and pe.shape == (2, 50, 39)
     assert torch.allclose(g.quats.norm(dim=-1), torch.ones(2, 50), atol=1e-5)
     assert float(g.scales.detach().max()) <= 0.05 + 1e-7
-    assert g.opacities[0, 0] == 0 and g.opacities[1, 3] == 0 and bool((g.opacities[0, 1:] > 0).all())  # no weight outside / invalid
-    assert torch.all(latent[0, 0] == 0)  # zero features outside the bounds
+    # no weight without a valid depth; a point outside the bounds keeps its Gaussian (the official code's), with zero features
+    assert g.opacities[1, 3] == 0 and bool((g.opacities[0] > 0).all())
+    assert torch.all(latent[0, 0] == 0)
+    # the official ResnetFC init: every residual block starts as the identity (its second layer zero)
+    h = torch.randn(5, 16)
+    for blk in reg.trunk.blocks:
+        assert torch.equal(blk(h), torch.zeros_like(h))
     deform = DeformationPredictor(8, reg.param_dim, 16, 2)
     fut = deform(g, latent, pe, torch.randn(2, 8))
     assert torch.allclose(fut.means, g.means) and torch.allclose(fut.quats, g.quats)  # zero-initialised last layer: identity
-    assert fut.opacities.shape == (2, 50)
+    assert torch.equal(fut.scales, g.scales) and torch.equal(fut.opacities, g.opacities) and fut.opacities.shape == (2, 50)
+
+
+def test_positional_encoding_is_the_official_layout_and_frequencies():
+    """x in [0, 1]^3, then per k = 0..5 the sines and the cosines of 1.5 * 2^k * x (the official PositionalEncoding with
+    freq_factor 1.5: sin(x * f + phase), phases 0 and pi/2)."""
+    x = torch.rand(7, 3, dtype=torch.float64)
+    pe = positional_encoding(x)
+    assert pe.shape == (7, 39) and torch.equal(pe[:, :3], x)
+    for k in range(6):
+        f = 1.5 * 2.0**k
+        torch.testing.assert_close(pe[:, 3 + 6 * k : 6 + 6 * k], torch.sin(f * x))
+        torch.testing.assert_close(pe[:, 6 + 6 * k : 9 + 6 * k], torch.sin(f * x + torch.pi / 2))
 
 
 def test_sample_volume_hits_voxel_centres():
@@ -172,6 +189,8 @@ def test_mobilenet_teacher_loads_every_key_and_pca(tmp_path):
     var = r.reshape(3, -1).double().var(1)
     w = torch.linalg.eigvalsh(X.T @ X / (X.shape[0] - 1))
     assert torch.allclose(var, w.flip(0)[:3], rtol=1e-3)  # projections carry the top-3 principal variances
+    # uncentred, as the official A @ V: the maps keep the mean feature's projection (ReLU features: a non-zero mean)
+    assert float(r.reshape(3, -1).double().mean(1).abs().max()) > 1e-3
     cache = TeacherCache(t, 3)
     a = cache.get([(0, 1, 2), (0, 1, 3)], img)
     assert a.shape == (2, 3, 32, 32) and len(cache) == 2
@@ -497,14 +516,13 @@ def test_merged_translation_heads_equal_the_two_convs():
     hook = pol.final.register_forward_hook(lambda m, i, o: captured.setdefault("final", o))
     out = pol(*inputs)
     hook.remove()
-    final = torch.nn.functional.leaky_relu(captured["final"], 0.02)
-    if pol.lang_film is not None:
-        raise AssertionError("this test assumes no FiLM")
+    final = captured["final"]  # the final volume: the forward's LeakyReLU acts on this tensor in place (no FiLM here)
+    assert pol.lang_film is None
     torch.testing.assert_close(out["trans"], pol.trans_decoder(final).flatten(1))
-    torch.testing.assert_close(out["trans_offset"], pol.offset_decoder(final).flatten(2))
+    torch.testing.assert_close(out["trans_offset"], pol.offset_decoder(final).flatten(2).float())  # the head returns float32
     params = [pol.trans_decoder.weight, pol.offset_decoder.weight, pol.offset_decoder.bias]
-    g = torch.autograd.grad(out["trans"].square().sum() + out["trans_offset"].square().sum(), params, retain_graph=True)
-    ref = torch.autograd.grad(pol.trans_decoder(final).square().sum() + pol.offset_decoder(final).square().sum(), params)
+    g = torch.autograd.grad(out["trans"].square().sum() + out["trans_offset"].double().square().sum(), params, retain_graph=True)
+    ref = torch.autograd.grad(pol.trans_decoder(final).square().sum() + pol.offset_decoder(final).float().double().square().sum(), params)
     for a, b in zip(g, ref):
         torch.testing.assert_close(a, b)
 

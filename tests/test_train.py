@@ -353,3 +353,25 @@ def test_time_budget_stops_checkpoints_and_ends_the_schedule(demos, tmp_path, mo
     assert len(lrs) == 6 and lrs[-1] == pytest.approx(0.0, abs=1e-12) and all(a > b for a, b in zip(lrs[1:], lrs[2:])), lrs
     fresh = tr.Trainer(exp, create_run_dir(exp, ["test"]))
     assert load_checkpoint(run / "checkpoints" / "last.safetensors", fresh.model, fresh.optimizer, fresh.scheduler) == 6
+
+
+def test_the_deformation_warm_up_steps_with_zero_gradients_as_the_official_lamb():
+    """During L_dyna's warm-up the official branch runs at lambda 0: zero gradients, so LAMB's step is its weight-decay term
+    alone, normalised by the trust ratio: p <- (1 - lr) p (while |p| <= 10). zero_missing_grads gives those zeros and
+    leaves computed gradients alone."""
+    from mgwarp.training.optim import Lamb, zero_missing_grads
+
+    torch.manual_seed(0)
+    lin, other = torch.nn.Linear(4, 3), torch.nn.Linear(2, 2)
+    before = [p.detach().clone() for p in lin.parameters()]
+    other(torch.randn(1, 2)).sum().backward()
+    grads = [p.grad.clone() for p in other.parameters()]
+    zero_missing_grads(lin)
+    zero_missing_grads(other)
+    assert all(torch.equal(p.grad, torch.zeros_like(p)) for p in lin.parameters())
+    assert all(torch.equal(p.grad, g) for p, g in zip(other.parameters(), grads))
+    opt = Lamb(lin.parameters(), lr=1e-2, weight_decay=1e-6)
+    for _ in range(3):
+        opt.step()
+    for p, p0 in zip(lin.parameters(), before):
+        torch.testing.assert_close(p.detach(), (1 - 1e-2) ** 3 * p0)

@@ -198,16 +198,19 @@ class StepSampler(torch.utils.data.Sampler):
     """Yields, for steps ``start .. stop-1``, one batch of ``(sample, view_cur, view_next)`` tuples each (see module docstring).
 
     ``rank``/``world_size``: this process's slice of the step's global batch of ``batch_size * world_size`` items (DDP); the
-    defaults (0 of 1) give the whole batch.
+    defaults (0 of 1) give the whole batch. ``task_weights`` (``data.task_weights``, one per task of the dataset): each
+    item's task is drawn with these probabilities (normalised) instead of uniformly; empty: uniform, the same draws as ever.
     """
 
-    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, rank: int = 0, world_size: int = 1):
+    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, rank: int = 0, world_size: int = 1,
+                 task_weights=()):
         if batch_size < 1:
             raise ValueError(f"train.batch_size: expected >= 1, got {batch_size}")
         if world_size < 1 or not 0 <= rank < world_size:
             raise ValueError(f"StepSampler: expected 0 <= rank < world_size, got rank {rank} of {world_size}")
         self.ds, self.batch_size, self.seed, self.start, self.stop = dataset, batch_size, seed, start, stop
         self.rank, self.world_size = rank, world_size
+        self.task_p = task_probabilities(len(dataset.task_samples), task_weights)
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
@@ -217,7 +220,8 @@ class StepSampler(torch.utils.data.Sampler):
         rng = np.random.default_rng([self.seed, step])
         out = []
         for _ in range(self.batch_size * self.world_size):
-            ids = self.ds.task_samples[int(rng.integers(len(self.ds.task_samples)))]
+            t = int(rng.integers(len(self.ds.task_samples))) if self.task_p is None else int(rng.choice(len(self.task_p), p=self.task_p))
+            ids = self.ds.task_samples[t]
             idx = int(ids[rng.integers(len(ids))])
             views = max(1, self.ds.views_of(idx))  # the episode's own count (none recorded: view 0, flagged absent)
             out.append((idx, int(rng.integers(views)), int(rng.integers(views))))
@@ -233,18 +237,33 @@ class StepSampler(torch.utils.data.Sampler):
             yield self.batch(s)
 
 
-def sampling_summary(ds: DemoDataset, batch_size: int, steps: int, world_size: int = 1) -> list[str]:
+def task_probabilities(tasks: int, weights=()) -> np.ndarray | None:
+    """Each task's probability of being drawn for a batch item: ``weights`` normalised, or None (uniform) when empty."""
+    if not len(weights):
+        return None
+    w = np.asarray(weights, np.float64)
+    if w.shape != (tasks,) or not np.all(np.isfinite(w) & (w > 0)):
+        raise ValueError(f"data.task_weights: expected [] or {tasks} positive weights (one per task), got {list(weights)}")
+    return w / w.sum()
+
+
+def sampling_summary(ds: DemoDataset, batch_size: int, steps: int, world_size: int = 1, task_weights=()) -> list[str]:
     """What :class:`StepSampler` will show each task: its training samples and how often each is drawn (``mg train`` prints
-    this at start). A task is drawn uniformly, so it gets 1/T of every batch whatever its sample count; an *epoch* is
-    ``len(ds)`` draws (as many as there are samples). A task with many samples sees each of them less often."""
+    this at start). By default a task is drawn uniformly, so it gets 1/T of every batch whatever its sample count
+    (``data.task_weights``: its weight's share); an *epoch* is ``len(ds)`` draws (as many as there are samples). A task
+    with many samples sees each of them less often."""
     T, B = len(ds.tasks), batch_size * world_size
+    p = task_probabilities(T, task_weights)
+    share = np.full(T, 1.0 / T) if p is None else p
     demos = {t: len({ds.samples[i].episode for i in ids}) for t, ids in zip(ds.tasks, ds.task_samples)}
     N = len(ds)
     lines = ["training samples per task: " + ", ".join(f"{t} {len(ids)} ({demos[t]} demos)" for t, ids in zip(ds.tasks, ds.task_samples))
              + f"; {N} in all"]
-    per_epoch = ", ".join(f"{t} {N / (T * len(ids)):.2f}" for t, ids in zip(ds.tasks, ds.task_samples))
-    per_run = ", ".join(f"{t} {steps * B / (T * len(ids)):.1f}" for t, ids in zip(ds.tasks, ds.task_samples))
-    lines.append(f"sampling: each task 1/{T} of every batch; an epoch ({N} samples drawn) is {N / B:.1f} steps of batch {B}; "
+    per_epoch = ", ".join(f"{t} {N * s / len(ids):.2f}" for t, ids, s in zip(ds.tasks, ds.task_samples, share))
+    per_run = ", ".join(f"{t} {steps * B * s / len(ids):.1f}" for t, ids, s in zip(ds.tasks, ds.task_samples, share))
+    how = f"each task 1/{T} of every batch" if p is None else "task shares of every batch " + ", ".join(
+        f"{t} {s:.2f}" for t, s in zip(ds.tasks, share))
+    lines.append(f"sampling: {how}; an epoch ({N} samples drawn) is {N / B:.1f} steps of batch {B}; "
                  f"times each sample is seen per epoch: {per_epoch}; over {steps} steps: {per_run}")
     return lines
 
@@ -269,5 +288,5 @@ def make_loader(dataset: DemoDataset, sampler: StepSampler, workers: int) -> tor
 
 __all__ = [
     "build_samples", "collate", "DemoDataset", "FINGER_MAX", "make_loader", "proprioception", "SampleRef",
-    "sampling_summary", "StepSampler", "time_feature",
+    "sampling_summary", "StepSampler", "task_probabilities", "time_feature",
 ]

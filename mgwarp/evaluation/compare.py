@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mgwarp.runs import EVAL, eval_root
+
 from . import stats, tables
 
 ALPHA = 0.05
@@ -28,14 +30,14 @@ def resolve_eval_dir(path: str | Path, name: str = "last") -> Path:
     p = Path(path)
     if (p / "summary.json").is_file() or (p / "episodes.jsonl").is_file():
         return p
-    d = p / "eval" / name
+    d = eval_root(p) / name
     if (d / "summary.json").is_file():
         return d
-    if (p / "eval").is_dir():
-        have = sorted(x.name for x in (p / "eval").iterdir() if (x / "summary.json").is_file())
+    if eval_root(p).is_dir():
+        have = sorted(x.name for x in eval_root(p).iterdir() if (x / "summary.json").is_file())
         raise FileNotFoundError(f"{p}: no evaluation {d} (--eval {name}); this run has "
                                 + (", ".join(have) if have else "no evaluations yet (mg eval RUN)"))
-    raise FileNotFoundError(f"{p}: expected a run directory with eval/{name}/summary.json or an evaluation directory "
+    raise FileNotFoundError(f"{p}: expected a run directory with {EVAL}/{name}/summary.json or an evaluation directory "
                             "holding summary.json (as mg eval writes)")
 
 

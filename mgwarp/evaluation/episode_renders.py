@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from mgwarp.config import load_experiment
+from mgwarp.runs import config_path
 from mgwarp.data.dataset import build_samples
 from mgwarp.rig import camera_order
 from mgwarp.data.episode import read_episode
@@ -146,7 +147,7 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     run_dir, episode_path = Path(run_dir), Path(episode_path)
     if not episode_path.is_file():
         raise FileNotFoundError(f"--episode: episode file not found: {episode_path}")
-    exp = load_experiment(run_dir / "config.yaml")
+    exp = load_experiment(config_path(run_dir))
     size = exp.data.image_size
     ep = read_episode(episode_path)
     for name in camera_order(exp.data.input_cameras):

@@ -30,6 +30,7 @@ import torch
 
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
 from mgwarp.config import Experiment, load_experiment, validation_enabled
+from mgwarp.runs import config_path, eval_root
 from mgwarp.data.dataset import proprioception
 from mgwarp.data.episode import EpisodeFile, as_stored_depth
 from mgwarp.data.store import find_episodes, split_base_seed
@@ -212,7 +213,7 @@ class Policy:
     """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu", exp: Experiment | None = None):
-        self.exp = exp if exp is not None else load_experiment(run_dir / "config.yaml")  # exp: the caller's, loaded once
+        self.exp = exp if exp is not None else load_experiment(config_path(run_dir))  # exp: the caller's, loaded once
         self.device = resolve_device(device)
         self.path = checkpoint_path(run_dir, ckpt, validation_enabled(self.exp))
         self.language = make_language_encoder(self.exp.model.language_encoder, self.exp.model.language_tokens)
@@ -458,8 +459,8 @@ def eval_dir(run_dir: Path, ckpt: str, split: str = "test", seed: int | None = N
     """Where an evaluation's files go: ``eval/<ckpt>`` (test episodes of the run's eval.seed), ``eval/<ckpt>-seed<N>``
     (those of another base seed N), ``eval/<ckpt>-train`` or ``eval/<ckpt>-val``."""
     if split != "test":
-        return run_dir / "eval" / f"{ckpt}-{split}"
-    return run_dir / "eval" / (ckpt if seed is None or seed == run_seed else f"{ckpt}-seed{seed}")
+        return eval_root(run_dir) / f"{ckpt}-{split}"
+    return eval_root(run_dir) / (ckpt if seed is None or seed == run_seed else f"{ckpt}-seed{seed}")
 
 
 def write_results(out_dir: Path, records: list[dict], summary: dict) -> None:
@@ -503,7 +504,7 @@ def evaluate(
     (:func:`run_batched`; ``workers`` unused)."""
     check_eval_args(episodes, max_steps, workers, seed, batch_worlds, split)  # before anything is read or loaded
     run_dir = Path(run_dir)
-    exp = load_experiment(run_dir / "config.yaml")
+    exp = load_experiment(config_path(run_dir))
     tasks = tasks or exp.tasks
     seed = seed if seed is not None else exp.eval.seed
     episodes = episodes if episodes is not None else (exp.eval.episodes if split == "test" else 10**9)
@@ -525,7 +526,7 @@ def evaluate(
     if batch_worlds:
         check_device(warp_device(policy.device), "--device")  # so does a device Warp cannot batch worlds on
     episode_exp = seed_experiment(exp, seed) if split == "test" else exp
-    specs = stored_episodes(episode_exp, tasks, episodes, split, config=str(run_dir / "config.yaml"))
+    specs = stored_episodes(episode_exp, tasks, episodes, split, config=str(config_path(run_dir)))
     records: list[dict] = []
     if batch_worlds:
         with torch_threads(1):
@@ -558,7 +559,7 @@ def evaluate(
 
 def seeds_dir(run_dir: Path, ckpt: str, seeds: list[int]) -> Path:
     """Where :func:`evaluate_seeds` writes the pooled results: ``eval/<ckpt>-seeds-<a>-<b>-...``."""
-    return Path(run_dir) / "eval" / f"{ckpt}-seeds-{'-'.join(map(str, seeds))}"
+    return eval_root(run_dir) / f"{ckpt}-seeds-{'-'.join(map(str, seeds))}"
 
 
 def evaluate_seeds(run_dir: str | Path, seeds: list[int], ckpt: str = "last", tasks: list[str] | None = None,

@@ -2,18 +2,25 @@
 
 **Regressor.** One Gaussian per front-camera pixel. For the pixel's lifted world point x: the representation volume sampled
 trilinearly at x (``F.grid_sample`` over voxel centres, zero padding, so points outside the bounds read zero features) and a NeRF
-positional encoding of x normalised to the bounds (6 frequencies with the input: 39 values) go through a residual MLP trunk
+positional encoding of x in the bounds' unit cube [0, 1]^3 (the input and sin/cos at 1.5 * 2^k, k = 0..5: 39 values, the
+official ``freq_factor`` 1.5) go through a residual MLP trunk
 (Linear 39 -> W and ``blocks`` residual blocks of W with ReLU; the latent enters through a Linear into the first 3 blocks). Heads:
 offset 3 (centre = x + offset), opacity 1 (sigmoid, initial bias -2), scale 3 (exp, clamped <= ``max_scale``, initial 0.02 m),
 rotation 4 (normalised quaternion w, x, y, z), colour as SH coefficients ((d+1)^2 x 3, 12 for degree 1) and a semantic feature.
 
-*Points outside the bounds, and pixels without a valid depth, get no Gaussian weight:* their opacity is multiplied by 0, so they
-add nothing to any render (the renderer skips alpha < 1/255) and receive no image gradient; shapes stay fixed (no host sync).
+*Pixels without a valid depth get no Gaussian weight* (no 3D point): their opacity is multiplied by 0, so they add nothing to
+any render (the renderer skips alpha < 1/255) and receive no image gradient; shapes stay fixed (no host sync). Points outside the
+bounds keep their Gaussian, as in the official code (zero volume features there, the trunk still sees their position).
+
+*Initialisation* (the official ``ResnetFC``): Kaiming-normal (fan-in) input, latent and block-input layers, each block's
+second layer zero (blocks start as the identity), zero biases.
 
 **Deformation predictor.** The same trunk shape, inputs: the point latent (gradients reach the encoder), the detached current Gaussian
 parameters, the positional encoding and the 8-d action (next keyframe position, quaternion x y z w, gripper open). Output
 Δμ (3) and Δr (4); the future Gaussians are θ(t+1) = (μ.detach() + Δμ, normalize(r.detach() + Δr)) with colour, scale, opacity and
-semantic feature carried over detached (paper eq. 3). Its last layer starts at zero, so the initial future equals the present.
+semantic feature carried over detached (paper eq. 3). Its last layer starts at zero, so the initial future equals the present
+(the official one is Kaiming-normal: docs/fidelity.md); during the warm-up the trainer gives the branch zero gradients, as
+the official graph does.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 PE_FREQUENCIES = 6
+PE_FREQ_FACTOR = 1.5  # the official PositionalEncoding's freq_factor (M.yaml), on coordinates in [0, 1]
 LATENT_BLOCKS = 3  # the latent is injected into the first 3 residual blocks
 
 
@@ -56,11 +64,12 @@ def normalize_to_bounds(points: torch.Tensor, bounds: torch.Tensor) -> torch.Ten
     return 2.0 * (points - lo) / (hi - lo) - 1.0
 
 
-def positional_encoding(x: torch.Tensor, frequencies: int = PE_FREQUENCIES) -> torch.Tensor:
-    """NeRF encoding [..., 3] -> [..., 3 + 6 * frequencies]: x, then sin and cos of 2^k pi x."""
+def positional_encoding(x: torch.Tensor, frequencies: int = PE_FREQUENCIES, factor: float = PE_FREQ_FACTOR) -> torch.Tensor:
+    """NeRF encoding [..., 3] -> [..., 3 + 6 * frequencies]: x, then sin and cos of factor * 2^k * x (the official layout:
+    per k the three sines, then the three cosines)."""
     out = [x]
     for k in range(frequencies):
-        f = (2.0**k) * math.pi
+        f = factor * 2.0**k
         out += [torch.sin(f * x), torch.cos(f * x)]
     return torch.cat(out, -1)
 
@@ -84,6 +93,13 @@ class ResidualTrunk(nn.Module):
         self.lat = nn.ModuleList([nn.Linear(latent_dim, width) for _ in range(min(LATENT_BLOCKS, blocks))])
         self.blocks = nn.ModuleList([nn.Sequential(nn.ReLU(), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width)) for _ in range(blocks)])
         self.out = nn.Sequential(nn.ReLU(), nn.Linear(width, out_dim))
+        # the official ResnetFC's init: Kaiming-normal fan-in layers, each block's second layer zero, zero biases
+        for layer in [self.inp, *self.lat, *(b[1] for b in self.blocks), self.out[-1]]:
+            nn.init.kaiming_normal_(layer.weight, a=0, mode="fan_in")
+            nn.init.zeros_(layer.bias)
+        for b in self.blocks:
+            nn.init.zeros_(b[3].weight)
+            nn.init.zeros_(b[3].bias)
 
     def forward(self, x: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         h = self.inp(x)
@@ -123,16 +139,15 @@ class GaussianRegressor(nn.Module):
         """volume [B,C,D^3 grid], lifted points [B,N,3], valid [B,N] -> (Gaussians, latent [B,N,C], encoding [B,N,39])."""
         pn = normalize_to_bounds(points, bounds)
         latent = sample_volume(volume, pn)
-        pe = positional_encoding(pn)
+        pe = positional_encoding((pn + 1.0) / 2.0)  # the official canonical coordinates: [0, 1] over the bounds
         raw = self.trunk(pe, latent)
         off, op, sc, rot, sh, sem = raw.split(self.split, -1)
-        inside = valid & (pn.abs() <= 1.0).all(-1)
         B, N = valid.shape
         g = Gaussians(
             means=points + off,
             quats=F.normalize(rot, dim=-1, eps=1e-8),
             scales=torch.exp(sc).clamp(max=self.max_scale),
-            opacities=torch.sigmoid(op[..., 0]) * inside.to(op.dtype),
+            opacities=torch.sigmoid(op[..., 0]) * valid.to(op.dtype),
             sh=sh.reshape(B, N, self.sh_coeffs, 3),
             semantic=sem,
         )
@@ -145,6 +160,8 @@ class DeformationPredictor(nn.Module):
     def __init__(self, feature_dim: int, gaussian_dim: int, width: int, blocks: int):
         super().__init__()
         self.trunk = ResidualTrunk(3 + 6 * PE_FREQUENCIES + gaussian_dim + self.ACTION_DIM, feature_dim, width, blocks, 7)
+        # zero, not the official Kaiming layer: that one moves the Gaussians by a median 2 m at the paper's sizes, out of every
+        # view, until LAMB's 3,000 zero-gradient steps have decayed it; with Adam or a short warm-up L_dyna would start blind
         last = self.trunk.out[-1]
         nn.init.zeros_(last.weight)
         nn.init.zeros_(last.bias)

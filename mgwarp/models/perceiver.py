@@ -174,10 +174,10 @@ def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None, w
     limit = MAX_CONV_ELEMENTS if limit is None else limit
     per_sample = x.shape[1] * math.prod(d + 2 * p for d, p in zip(x.shape[2:], conv.padding))
     n = max(1, limit // per_sample)
-    w, b = (conv.weight, conv.bias) if weight is None else (weight, bias)
+    run = conv if weight is None else (lambda t: conv._conv_forward(t, weight, bias))  # the module itself: its hooks fire
     if n >= x.shape[0]:
-        return conv._conv_forward(x, w, b)
-    return torch.cat([conv._conv_forward(part, w, b) for part in x.split(n)], 0)
+        return run(x)
+    return torch.cat([run(part) for part in x.split(n)], 0)
 
 
 def pool_features(x: torch.Tensor) -> torch.Tensor:

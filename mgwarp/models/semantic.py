@@ -195,14 +195,16 @@ def top_eigenvectors(cov: torch.Tensor, k: int, sweeps: int = 20, power: int = 8
 
 
 def pca_reduce(features: torch.Tensor, k: int) -> torch.Tensor:
-    """Per-image PCA: [C, H, W] -> [k, H, W] (projections on the top-k principal components of the pixels' features).
-    The covariance and the projection run on the features' device, the small eigenproblem on the CPU (top_eigenvectors)."""
+    """Per-image PCA: [C, H, W] -> [k, H, W]: the pixels' features (uncentred, as the official ``A @ V`` of
+    ``torch.pca_lowrank``'s output) projected on the top-k principal directions of the centred features, each sign fixed
+    (largest loading positive: a sign flipping between images would give contradictory cosine targets). The covariance
+    and the projection run on the features' device, the small eigenproblem on the CPU (top_eigenvectors)."""
     C, H, W = features.shape
     if k > C:
         raise ValueError(f"model.semantic_channels: expected at most the teacher's {C} channels, got {k}")
     X = features.reshape(C, -1).T.double()
-    X = X - X.mean(0, keepdim=True)
-    cov = X.T @ X / max(1, X.shape[0] - 1)
+    Xc = X - X.mean(0, keepdim=True)
+    cov = Xc.T @ Xc / max(1, X.shape[0] - 1)
     V = top_eigenvectors(cov, k)
     sign = torch.sign(V.gather(0, V.abs().argmax(0, keepdim=True)))
     V = V * torch.where(sign == 0, torch.ones_like(sign), sign)

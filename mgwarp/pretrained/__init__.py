@@ -14,6 +14,7 @@ from pathlib import Path
 
 from mgwarp.config import absolute_paths, dump_yaml, load_experiment
 from mgwarp.io import atomic_write_text
+from mgwarp.runs import checkpoints_dir, config_path
 
 HERE = Path(__file__).resolve().parent
 POLICIES = ("cpu_learn_turn_tap",)
@@ -34,18 +35,18 @@ def install_run(name: str, run_dir: str | Path, data_root: str | Path) -> Path:
     """A run directory for the shipped policy ``name`` (config.yaml with ``data.root`` = ``data_root``, the weights as
     ``checkpoints/last.safetensors``), made once; the weights' checksum is verified when they are read
     (:func:`mgwarp.checkpoint.read_checkpoint`), so a damaged copy is refused, not used."""
-    from mgwarp.checkpoint import read_checkpoint
+    from mgwarp.checkpoint import LAST, read_checkpoint
 
     src, run = _folder(name), Path(run_dir)
-    exp = load_experiment(src / "config.yaml", [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}"])
-    weights = run / "checkpoints" / "last.safetensors"
+    exp = load_experiment(config_path(src), [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}"])
+    weights = checkpoints_dir(run) / LAST
     read_checkpoint(src / "policy.safetensors")  # the shipped file itself is intact
     if not weights.is_file() or weights.read_bytes() != (src / "policy.safetensors").read_bytes():
         weights.parent.mkdir(parents=True, exist_ok=True)
         tmp = weights.with_suffix(".tmp")
         shutil.copyfile(src / "policy.safetensors", tmp)
         tmp.replace(weights)
-    atomic_write_text(run / "config.yaml", dump_yaml(absolute_paths(exp)))
+    atomic_write_text(config_path(run), dump_yaml(absolute_paths(exp)))
     atomic_write_text(run / "card.json", json.dumps(card(name), indent=2) + "\n")
     return run
 

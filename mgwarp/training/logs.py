@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from mgwarp.runs import metrics_path
+
 from .metrics import ACCURACY_TERMS
 from .validation import VAL_COLUMNS
 
@@ -19,7 +21,7 @@ class MetricsLog:
     """metrics.csv (+ TensorBoard when importable); a resumed run drops rows past its checkpoint."""
 
     def __init__(self, run_dir: Path, resume_step: int | None):
-        self.path = run_dir / "metrics.csv"
+        self.path = metrics_path(run_dir)
         self.fields = ["step", "lr", *LOG_TERMS, "it_per_s", "wall_s", *(f"val_{k}" for k in VAL_COLUMNS)]
         rows = []
         if resume_step is not None and self.path.is_file():

@@ -68,6 +68,16 @@ class Lamb(torch.optim.Optimizer):
         return loss
 
 
+def zero_missing_grads(module: torch.nn.Module) -> None:
+    """Give ``module``'s parameters that got no gradient a zero one. The deformation predictor during its warm-up: the
+    official code runs the branch with lambda_dyna = 0 (its graph exists, its gradients are zeros), so LAMB still steps it
+    with the weight-decay term alone, p <- (1 - lr) p while |p| <= 10 (x0.22 over the paper's 3,000 steps); a branch
+    that is not computed would have no gradient and no step (docs/fidelity.md)."""
+    for p in module.parameters():
+        if p.requires_grad and p.grad is None:
+            p.grad = torch.zeros_like(p)
+
+
 def make_optimizer(params, cfg: OptimConfig) -> torch.optim.Optimizer:
     """The optimizer of ``optim`` (its values were range-checked when the experiment loaded, :func:`mgwarp.config.validate`)."""
     if cfg.name == "lamb":
@@ -102,5 +112,5 @@ def make_scheduler(opt: torch.optim.Optimizer, cfg: OptimConfig, total_steps: in
 
 
 __all__ = [
-    "Lamb", "lr_factor", "make_optimizer", "make_scheduler",
+    "Lamb", "lr_factor", "make_optimizer", "make_scheduler", "zero_missing_grads",
 ]

@@ -3,7 +3,7 @@
 Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s made agent inputs, action labels and
 render targets by :func:`mgwarp.training.batch.prepare_batch` (its own SE(3) augmentation per sample); the agent's forward with
 the branches the loss weights ask for (L_dyna and the deformation predictor stay off for the first ``train.dyna_warmup``
-steps); the loss; backward; the optimizer and schedule step. After each step, in order (:meth:`Trainer._after_step`): the time
+steps, with zero gradients then, as the official branch at lambda 0); the loss; backward; the optimizer and schedule step. After each step, in order (:meth:`Trainer._after_step`): the time
 budget, the log row, validation, the preview, the checkpoint, the test hook, stopping.
 
 Outputs in the run directory: ``metrics.csv`` (:mod:`~mgwarp.training.logs`), with ``val_*`` columns from the validation pass
@@ -28,8 +28,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgwarp.checkpoint import load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
+from mgwarp.checkpoint import LAST, load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
 from mgwarp.config import Experiment
+from mgwarp.runs import checkpoints_dir
 from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
 from mgwarp.device import resolve_device
 from mgwarp.models.agent import Branches, ManiGaussianAgent
@@ -40,7 +41,7 @@ from .batch import FrozenEncoders, loss_weights, prepare_batch
 from .logs import MetricsLog, read_terms
 from .losses import total_loss
 from .metrics import action_accuracy
-from .optim import make_optimizer, make_scheduler
+from .optim import make_optimizer, make_scheduler, zero_missing_grads
 from .preview import save_preview
 from .runtime import configure_torch
 from .validation import VAL_COLUMNS, Validator, score, summary_line, training_episodes
@@ -93,7 +94,7 @@ class Trainer:
         self.step = 0
         if resume:
             ck = resume_checkpoint(self.run_dir, log=lambda m: print(f"resume: {m}", file=sys.stderr) if self.dist.is_main else None)
-            self.step = load_checkpoint(ck or self.run_dir / "checkpoints" / "last.safetensors", self.model, self.optimizer, self.scheduler)
+            self.step = load_checkpoint(ck or checkpoints_dir(self.run_dir) / LAST, self.model, self.optimizer, self.scheduler)
         self.net = self.model  # what the forward goes through: the module itself, or its DDP wrapper
         self.find_unused = False
         if self.dist.enabled:
@@ -133,6 +134,8 @@ class Trainer:
         with timer("backward"):
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
+            if exp.loss.dyna > 0 and weights["dyna"] == 0:  # the deformation predictor's warm-up: zero gradients, as the official
+                zero_missing_grads(self.model.deformation)
         with timer("optimizer"):
             self.optimizer.step()
             self.scheduler.step()
@@ -209,7 +212,8 @@ class Trainer:
 
         t, info = self.exp.train, self.dist
         logs = MetricsLog(self.run_dir, self.step if self.step > 0 else None) if info.is_main else None
-        self.sampler = StepSampler(self.dataset, t.batch_size, t.seed, self.step, t.steps, info.rank, info.world_size)
+        self.sampler = StepSampler(self.dataset, t.batch_size, t.seed, self.step, t.steps, info.rank, info.world_size,
+                                   self.exp.data.task_weights)
         loader = make_loader(self.dataset, self.sampler, t.workers)
         progress = Progress(
             TextColumn("[bold]train[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.config import load_experiment
+from mgwarp.runs import config_path
 from mgwarp.data.episode import read_episode
 from mgwarp.geometry import quat_to_matrix
 from mgwarp.io import atomic_path
@@ -248,7 +249,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
         if k not in rec:
             raise ValueError(f"{eval_dir / 'episodes.jsonl'}:{episode + 1}: record has no {k!r}")
     size, views, bounds = 128, 0, None
-    cfg = eval_dir.parent.parent / "config.yaml"
+    cfg = config_path(eval_dir.parent.parent)
     if cfg.is_file():
 
         exp = load_experiment(cfg)
@@ -364,7 +365,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     run_dir, episode_path = Path(run_dir), Path(episode_path)
     if not episode_path.is_file():
         raise FileNotFoundError(f"--gaussians: episode file not found: {episode_path}")
-    exp = load_experiment(run_dir / "config.yaml")
+    exp = load_experiment(config_path(run_dir))
     ep = read_episode(episode_path)
     size = exp.data.image_size
     if FRONT not in ep.cameras or tuple(ep.cameras[FRONT].rgb.shape[1:3]) != (size, size):
