@@ -49,7 +49,8 @@ def quickstart(
     overrides: list[str] = typer.Argument(None, help="Dotted overrides of configs/quick.yaml, e.g. train.steps=50."),
     config: str = typer.Option("quick", "--config", help="Experiment YAML file or shipped name."),
     pretrained: bool = typer.Option(True, "--pretrained/--no-pretrained",
-                                    help="Also evaluate the policy shipped with mgwarp (configs/cpu_learn.yaml, trained 30 min on 2 CPU cores)."),
+                                    help="Also evaluate the policy shipped with mgwarp (configs/cpu_multi.yaml's three tasks, trained on an H100; "
+                                         "its card says how and what it measured)."),
 ) -> None:
     """generate-demos -> train -> eval on ``configs/quick.yaml``: the whole pipeline, resumable at every stage.
 
@@ -94,17 +95,24 @@ def quickstart(
         shipped_policy(exp, console)
 
 
-def shipped_policy(exp, console, name: str = "cpu_learn_turn_tap") -> dict:
-    """Step 4 of the quickstart: the policy shipped in mgwarp.pretrained, evaluated closed-loop on its test episodes (built
-    here when missing, under data.root's parent), so a newcomer sees a policy that works beside the few-step one above."""
+def shipped_policy(exp, console, name: str | None = None) -> dict:
+    """Step 4 of the quickstart: the policy shipped in mgwarp.pretrained (``QUICKSTART`` unless ``name``), evaluated
+    closed-loop on its card's quickstart subset of its test episodes (built here when missing, under data.root's parent),
+    so a newcomer sees a policy that works beside the few-step one above."""
     from mgwarp.evaluation.evaluate import evaluate
     from mgwarp.evaluation.tables import text_lines
-    from mgwarp.pretrained import card, install_run
+    from mgwarp.pretrained import QUICKSTART, card, install_run, quickstart_overrides
 
+    name = name or QUICKSTART
     info = card(name)
     console.rule("4/4 a policy that learned")
     console.print(f"{name}: {info['what']} Reproduce it with `{info['command']}` ({info['measured']}).", markup=False)
-    run = install_run(name, Path(exp.run_root) / "pretrained" / name, Path(exp.data.root).parent / info["data_root"])
+    q = info.get("quickstart")
+    if q is not None:
+        console.print(f"Here on its first {q['episodes']} {', '.join(q['tasks'])} test episode(s) (where it was measured: "
+                      f"{q['successes']}/{q['episodes'] * len(q['tasks'])}).", markup=False)
+    run = install_run(name, Path(exp.run_root) / "pretrained" / name, Path(exp.data.root).parent / info["data_root"],
+                      quickstart_overrides(name))
     summary, out_dir = evaluate(run)
     for line in text_lines(summary):
         console.print(f"  {line}", markup=False)

@@ -449,7 +449,7 @@ def test_patch_matmul_matches_convolution():
 
 def test_translation_offset_head_starts_at_the_centres_and_learns():
     """model.translation_offset: [B, 3, D^3], exactly 0 at initialisation (voxel-centre decoding), and its L1 term in L_act
-    reaches the head (a few Adam steps bring two samples' offsets near their labels)."""
+    reaches the head (200 Adam steps bring two samples' offsets near their labels)."""
     from mgwarp.training.losses import action_loss
 
     torch.manual_seed(0)
@@ -462,7 +462,7 @@ def test_translation_offset_head_starts_at_the_centres_and_learns():
     first = action_loss(out, labels)
     assert float(first["offset"]) == pytest.approx((0.6 + 0.85) / 2)
     opt = torch.optim.Adam(pol.offset_decoder.parameters(), lr=0.01)
-    for _ in range(100):
+    for _ in range(200):  # the official sigma-1 position encoding makes the final volume's features larger and rougher
         opt.zero_grad()
         action_loss(pol(x, pr, lang), labels)["offset"].backward()
         opt.step()

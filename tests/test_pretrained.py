@@ -1,5 +1,6 @@
-"""The policy shipped in mgwarp.pretrained (the quickstart's step 4): it loads into today's model, its files are verified,
-and closed-loop it still succeeds on its 10 test episodes as its card says, so it cannot rot when the model changes."""
+"""The policies shipped in mgwarp.pretrained (the quickstart's step 4): they load into today's model, their files are
+verified, and closed-loop the quickstart's one still succeeds on its card's 10 test episodes, so it cannot rot when the
+model changes."""
 
 from __future__ import annotations
 
@@ -12,26 +13,27 @@ from rich.console import Console
 
 from mgwarp.checkpoint import CheckpointError, load_checkpoint, read_checkpoint
 from mgwarp.config import load_experiment
-from mgwarp.pretrained import HERE, POLICIES, card, install_run
+from mgwarp.pretrained import HERE, POLICIES, QUICKSTART, card, install_run, quickstart_overrides
 
 NAME = "cpu_learn_turn_tap"
 
 
-def test_shipped_weights_load_strictly_into_todays_model():
+@pytest.mark.parametrize("name", POLICIES)
+def test_shipped_weights_load_strictly_into_todays_model(name):
     from mgwarp.models.agent import ManiGaussianAgent
     from mgwarp.models.language import make_language_encoder
 
-    exp = load_experiment(HERE / NAME / "config.yaml")
-    info = card(NAME)
+    exp = load_experiment(HERE / name / "config.yaml")
+    info = card(name)
     for key in ("what", "command", "measured", "git", "steps", "data_root", "test_successes", "test_episodes"):
         assert key in info, key
-    tensors, meta = read_checkpoint(HERE / NAME / "policy.safetensors")  # checksum verified
+    tensors, meta = read_checkpoint(HERE / name / "policy.safetensors")  # checksum verified
     assert meta["weights_only"] == "1" and int(meta["step"]) == info["steps"] and not any(k.startswith("optim.") for k in tensors)
     lang = make_language_encoder(exp.model.language_encoder, exp.model.language_tokens)
     model = ManiGaussianAgent(exp, lang.dim)
-    assert load_checkpoint(HERE / NAME / "policy.safetensors", model, restore_rng=False) == info["steps"]  # strict
+    assert load_checkpoint(HERE / name / "policy.safetensors", model, restore_rng=False) == info["steps"]  # strict
     with pytest.raises(CheckpointError, match="weights-only"):
-        load_checkpoint(HERE / NAME / "policy.safetensors", model, torch.optim.Adam(model.parameters()))
+        load_checkpoint(HERE / name / "policy.safetensors", model, torch.optim.Adam(model.parameters()))
 
 
 def test_a_damaged_copy_is_refused(tmp_path):
@@ -50,20 +52,26 @@ def test_a_damaged_copy_is_refused(tmp_path):
     read_checkpoint(weights)
     with pytest.raises(ValueError, match="pretrained policy"):
         install_run("nope", tmp_path / "x", tmp_path / "data")
-    assert POLICIES == (NAME,)
+    assert set(POLICIES) == {NAME, "cpu_multi_gpu12k"} and QUICKSTART in POLICIES
+    # the quickstart's subset: its card's tasks and episode count, the rest of its config as trained
+    q = card(QUICKSTART)["quickstart"]
+    sub = load_experiment(install_run(QUICKSTART, tmp_path / "q", tmp_path / "data", quickstart_overrides(QUICKSTART)) / "config.yaml")
+    assert sub.tasks == q["tasks"] == ["turn_tap"] and sub.eval.episodes == q["episodes"] == 10
+    assert load_experiment(HERE / QUICKSTART / "config.yaml").tasks == ["open_drawer", "meat_off_grill", "turn_tap"]
 
 
 def test_the_quickstart_step_shows_the_shipped_policy_succeeding(tmp_path):
-    """mg quickstart's step 4 on a fresh data root: it builds the 10 turn_tap test episodes, evaluates the shipped policy
-    and gets at least 7 of 10 (its card's number is what it got where it was measured; another CPU's float rounding may
-    flip an episode, so that is not asserted)."""
+    """mg quickstart's step 4 on a fresh data root: it builds the shipped policy's quickstart episodes (the first 10
+    turn_tap test episodes of base seed 0), evaluates it and gets at least 7 of 10 (its card's number, 9, is what it got
+    where it was measured; another CPU's float rounding may flip an episode, so that is not asserted)."""
     from mgwarp.cli.info import shipped_policy
 
     exp = load_experiment("quick", [f"data.root={tmp_path / 'data' / 'quick'}", f"run_root={tmp_path / 'runs'}"])
     out = io.StringIO()
     summary = shipped_policy(exp, Console(file=out, width=120))
-    info = card(NAME)
+    info = card(QUICKSTART)
     k = summary["stats"]["tasks"]["turn_tap"]
-    assert k["episodes"] == info["test_episodes"] == 10
+    assert list(summary["stats"]["tasks"]) == ["turn_tap"]
+    assert k["episodes"] == info["quickstart"]["episodes"] == 10
     assert k["successes"] >= 7, (k, out.getvalue())
-    assert "turn_tap" in out.getvalue() and info["command"] in out.getvalue()
+    assert info["command"] in out.getvalue()

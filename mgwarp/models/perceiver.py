@@ -6,8 +6,10 @@ docs/benchmarks.md), the
 proprioception is projected to C and tiled onto every patch token (2C-d tokens; with ``language_tiling``, not in the paper, the
 instruction's mean token feature projected to C is added to it), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
-cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
-are read back by a decoder cross-attention whose queries are the tokens.
+cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4), and
+are read back by a decoder cross-attention whose queries are the tokens. ``dropout`` acts on the attention weights of the
+encoder cross-attention and the self-attentions (the official code's; none in the feed-forwards or the decoder); the
+latents and the position encoding start at sigma 1, as the official ``torch.randn``.
 
 Heads, as the official ManiGaussian/PerAct code builds them (``Conv3DUpsampleBlock``, ``final``, ``trans_decoder``; C = feature_dim,
 128 in the paper): the decoder's token volume [2C, g^3] goes through a p^3 conv to C (LeakyReLU), trilinear x p upsampling to D^3
@@ -59,16 +61,17 @@ class Attention(nn.Module):
 
 
 class GEGLUFeedForward(nn.Module):
-    def __init__(self, dim: int, mult: int, dropout: float):
+    """Pre-norm GEGLU feed-forward; no dropout (the official ``FeedForward`` has none: dropout acts on attention weights)."""
+
+    def __init__(self, dim: int, mult: int):
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.fc1 = nn.Linear(dim, dim * mult * 2)
         self.fc2 = nn.Linear(dim * mult, dim)
-        self.drop = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a, g = self.fc1(self.norm(x)).chunk(2, -1)
-        return self.drop(self.fc2(a * F.gelu(g)))
+        return self.fc2(a * F.gelu(g))
 
 
 def _coordinate_grid(shape, device) -> torch.Tensor:
@@ -229,12 +232,15 @@ class PerceiverIOPolicy(nn.Module):
         if self.lang_film is not None:
             nn.init.zeros_(self.lang_film.weight)
             nn.init.zeros_(self.lang_film.bias)
-        self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok) * 0.02)
-        self.latents = nn.Parameter(torch.randn(num_latents, latent_dim) * 0.02)
-        self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, 0.0)
-        self.cross_ff = GEGLUFeedForward(latent_dim, FF_MULT, dropout)
+        # sigma 1, as the official code's torch.randn (docs/fidelity.md)
+        self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok))
+        self.latents = nn.Parameter(torch.randn(num_latents, latent_dim))
+        # dropout on the attention weights of the encoder cross-attention and the self-attentions, none in the
+        # feed-forwards or the decoder: the official input_dropout / attn_dropout / decoder_dropout 0.1, 0.1, 0
+        self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, dropout)
+        self.cross_ff = GEGLUFeedForward(latent_dim, FF_MULT)
         self.self_attn = nn.ModuleList(
-            [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT, dropout)]) for _ in range(layers)]
+            [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT)]) for _ in range(layers)]
         )
         self.decoder_attn = Attention(tok, latent_dim, CROSS_HEADS, DIM_HEAD, 0.0)
         self.up0 = UpsampleConv(tok, C, patch_size)

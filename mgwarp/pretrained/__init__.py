@@ -2,8 +2,10 @@
 
 Each lives in a folder of this package: ``config.yaml`` (the experiment it was trained with, as its run recorded it, paths
 made relative), ``policy.safetensors`` (the weights alone, :func:`mgwarp.checkpoint.export_weights`) and ``card.json``
-(the command that reproduces it, the git revision, steps, minutes and the success it measured). :func:`install_run` turns
-one into an ordinary run directory that ``mg eval`` reads; nothing is downloaded.
+(the command that reproduces it, the git revision, steps, minutes and the success it measured; optionally ``quickstart``:
+the tasks and episode count ``mg quickstart`` evaluates it on, and what that subset measured). :func:`install_run` turns
+one into an ordinary run directory that ``mg eval`` reads; nothing is downloaded. ``QUICKSTART`` is the one the
+quickstart shows.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from mgwarp.io import atomic_write_text
 from mgwarp.runs import checkpoints_dir, config_path
 
 HERE = Path(__file__).resolve().parent
-POLICIES = ("cpu_learn_turn_tap",)
+POLICIES = ("cpu_learn_turn_tap", "cpu_multi_gpu12k")
+QUICKSTART = "cpu_multi_gpu12k"  # three tasks, 9/10 on the quickstart's turn_tap episodes (cpu_learn_turn_tap: 7/10)
 
 
 def _folder(name: str) -> Path:
@@ -31,14 +34,16 @@ def card(name: str) -> dict:
     return json.loads((_folder(name) / "card.json").read_text())
 
 
-def install_run(name: str, run_dir: str | Path, data_root: str | Path) -> Path:
-    """A run directory for the shipped policy ``name`` (config.yaml with ``data.root`` = ``data_root``, the weights as
-    ``checkpoints/last.safetensors``), made once; the weights' checksum is verified when they are read
-    (:func:`mgwarp.checkpoint.read_checkpoint`), so a damaged copy is refused, not used."""
+def install_run(name: str, run_dir: str | Path, data_root: str | Path, overrides: list[str] | None = None) -> Path:
+    """A run directory for the shipped policy ``name`` (config.yaml with ``data.root`` = ``data_root`` and ``overrides``,
+    e.g. the quickstart's tasks and episode count; the weights as ``checkpoints/last.safetensors``), made once; the
+    weights' checksum is verified when they are read (:func:`mgwarp.checkpoint.read_checkpoint`), so a damaged copy is
+    refused, not used."""
     from mgwarp.checkpoint import LAST, read_checkpoint
 
     src, run = _folder(name), Path(run_dir)
-    exp = load_experiment(config_path(src), [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}"])
+    exp = load_experiment(config_path(src), [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}",
+                                             *(overrides or [])])
     weights = checkpoints_dir(run) / LAST
     read_checkpoint(src / "policy.safetensors")  # the shipped file itself is intact
     if not weights.is_file() or weights.read_bytes() != (src / "policy.safetensors").read_bytes():
@@ -51,4 +56,10 @@ def install_run(name: str, run_dir: str | Path, data_root: str | Path) -> Path:
     return run
 
 
-__all__ = ["POLICIES", "card", "install_run"]
+def quickstart_overrides(name: str) -> list[str]:
+    """The overrides that restrict the shipped policy ``name`` to its card's quickstart subset (none without one)."""
+    q = card(name).get("quickstart")
+    return [] if q is None else [f"tasks=[{','.join(q['tasks'])}]", f"eval.episodes={int(q['episodes'])}"]
+
+
+__all__ = ["POLICIES", "QUICKSTART", "card", "install_run", "quickstart_overrides"]
