@@ -68,7 +68,7 @@ def test_the_quickstart_step_shows_the_shipped_policy_succeeding(tmp_path):
 
     exp = load_experiment("quick", [f"data.root={tmp_path / 'data' / 'quick'}", f"run_root={tmp_path / 'runs'}"])
     out = io.StringIO()
-    summary = shipped_policy(exp, Console(file=out, width=120))
+    summary = shipped_policy(exp, Console(file=out, width=1000))  # wide: the card's lines unwrapped
     info = card(QUICKSTART)
     k = summary["stats"]["tasks"]["turn_tap"]
     assert list(summary["stats"]["tasks"]) == ["turn_tap"]
