@@ -125,7 +125,7 @@ BAD_VALUES = {
     "name": "a/b", "run_root": "' '", "device": "gpu", "tasks": "[]",
     "data.root": "''", "data.train_episodes": "-1", "data.image_size": "0",
     "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
-    "data.instructions_per_scene": "0", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
+    "data.instructions_per_scene": "0", "data.task_weights": "[1,-1]", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
     "model.language_tokens": "0", "model.language_features": "/nonexistent/features.safetensors", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
     "model.latent_dim": "0", "model.self_attention_layers": "-1", "model.attention_heads": "0", "model.dropout": "1.0",
