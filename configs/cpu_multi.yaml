@@ -1,15 +1,17 @@
 # Issue 26 §1: one policy for three tasks (open_drawer, meat_off_grill, turn_tap: gpu_budget.yaml's) on 2 CPU cores.
 # configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no augmentation, Gaussian losses
-# off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only) and
-# the budget. Keys not given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, "Three tasks,
-# one policy"): these settings, 60 min, 3,533 steps: 42/75 test episodes (56.0 % [44.7, 66.7]); 30 min: 32/75; with the
-# official sampling (data.sample_every: 10) and 60 min: 15/75. Issue 26's goal (>= 60 % per task) is not reached yet.
+# off); what differs is the data (100 demos per task = 50 scenes under two instructions each, keyframe states only), a
+# coarser grid (30^3: 2.2x the steps of 40^3; the offset head keeps the decoded ceiling at 30/30) and the budget. Keys not
+# given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, sessions 10-12): these settings,
+# 60 min, 10,485 steps: 48/75 test episodes (64.0 % [52.7, 73.9]; open_drawer 14, meat_off_grill 9, turn_tap 25 of 25);
+# with 60 demos: 44/75 (10,271 steps); at 40^3 with 60 demos: 42/75 (3,533 steps). Issue 26's goal (>= 60 % on each
+# task, mean >= 70 %) is not reached yet.
 name: cpu_multi
 device: cpu
 tasks: [open_drawer, meat_off_grill, turn_tap]
 data:
   root: data/cpu_multi
-  train_episodes: 60         # per task: 30 scenes x 2 instructions
+  train_episodes: 100        # per task: 50 scenes x 2 instructions (60: 44/75, more open_drawer and turn_tap, less meat_off_grill)
   val_episodes: 2            # per task, one scene under two instructions; validation only
   instructions_per_scene: 2  # not in the paper (docs/results.md: without it the policy ignored the instruction)
   image_size: 64
@@ -18,7 +20,7 @@ data:
                              # policy meets in closed loop (720 samples, not 3,845); 42.7 % against 20.0 % (p = 0.003)
   workers: 2
 model:
-  voxel_size: 40
+  voxel_size: 30             # 3.3 cm voxels, 6^3 tokens of patch 5 (40: 1.2 it/s here, 30: 2.7 it/s)
   encoder_channels: [8, 8, 16, 16]
   feature_dim: 16
   patch_size: 5
