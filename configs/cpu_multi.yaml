@@ -1,17 +1,16 @@
 # Issue 26 §1: one policy for three tasks (open_drawer, meat_off_grill, turn_tap: gpu_budget.yaml's) on 2 CPU cores.
 # configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no augmentation, Gaussian losses
-# off); what differs is the data (100 demos per task = 50 scenes under two instructions each, keyframe states only), a
+# off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only), a
 # coarser grid (30^3: 2.2x the steps of 40^3; the offset head keeps the decoded ceiling at 30/30) and the budget. Keys not
-# given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, sessions 10-12): these settings,
-# 60 min, 10,485 steps: 48/75 test episodes (64.0 % [52.7, 73.9]; open_drawer 14, meat_off_grill 9, turn_tap 25 of 25);
-# with 60 demos: 44/75 (10,271 steps); at 40^3 with 60 demos: 42/75 (3,533 steps). Issue 26's goal (>= 60 % on each
-# task, mean >= 70 %) is not reached yet.
+# given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, session 12, run S12-v30fid): these
+# settings with the official PerceiverIO dropout and init, 60 min, 12,506 steps: 70/75 test episodes (93.3 % [85.3, 97.1];
+# open_drawer 23, meat_off_grill 22, turn_tap 25 of 25). With the earlier init and dropout: 44/75 (60 demos), 48/75 (100).
 name: cpu_multi
 device: cpu
 tasks: [open_drawer, meat_off_grill, turn_tap]
 data:
   root: data/cpu_multi
-  train_episodes: 100        # per task: 50 scenes x 2 instructions (60: 44/75, more open_drawer and turn_tap, less meat_off_grill)
+  train_episodes: 60         # per task: 30 scenes x 2 instructions
   val_episodes: 2            # per task, one scene under two instructions; validation only
   instructions_per_scene: 2  # not in the paper (docs/results.md: without it the policy ignored the instruction)
   image_size: 64

@@ -40,6 +40,7 @@ LEARN = [
     "data.bounds=[-0.05,-0.25,0.6,0.55,0.35,1.2]", "model.voxel_size=20", "model.patch_size=5", "model.encoder_channels=[8,8]", "model.feature_dim=16", "model.num_latents=32",
     "model.latent_dim=64", "model.self_attention_layers=1", "model.attention_heads=2", "model.dropout=0.0",
     "model.regressor_width=16", "model.regressor_blocks=1", "model.translation_offset=true",
+    "model.language_film=true",  # with the official sigma-1 init the instruction's tokens alone left one demo's drawer unread
     "loss.geo=0", "loss.sem=0", "loss.dyna=0", "train.augment.enabled=false",
     "optim.lr=3e-3", "optim.schedule=constant", "optim.warmup_steps=1", "train.batch_size=4", "train.workers=0",
     "train.steps=1000", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",

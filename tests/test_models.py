@@ -449,7 +449,7 @@ def test_patch_matmul_matches_convolution():
 
 def test_translation_offset_head_starts_at_the_centres_and_learns():
     """model.translation_offset: [B, 3, D^3], exactly 0 at initialisation (voxel-centre decoding), and its L1 term in L_act
-    reaches the head (a few Adam steps bring two samples' offsets near their labels)."""
+    reaches the head (200 Adam steps bring two samples' offsets near their labels)."""
     from mgwarp.training.losses import action_loss
 
     torch.manual_seed(0)
@@ -462,7 +462,7 @@ def test_translation_offset_head_starts_at_the_centres_and_learns():
     first = action_loss(out, labels)
     assert float(first["offset"]) == pytest.approx((0.6 + 0.85) / 2)
     opt = torch.optim.Adam(pol.offset_decoder.parameters(), lr=0.01)
-    for _ in range(100):
+    for _ in range(200):  # the official sigma-1 position encoding makes the final volume's features larger and rougher
         opt.zero_grad()
         action_loss(pol(x, pr, lang), labels)["offset"].backward()
         opt.step()
@@ -495,11 +495,35 @@ def test_convs_past_the_32_bit_index_limit_run_in_batch_slices(monkeypatch):
     calls = []
     orig = perceiver.conv_in_slices
     monkeypatch.setattr(perceiver, "MAX_CONV_ELEMENTS", 16 * 12**3)  # one sample of the final conv's input per slice
-    monkeypatch.setattr(perceiver, "conv_in_slices", lambda conv, x, limit=None: calls.append(x.shape[0]) or orig(conv, x, limit))
+    monkeypatch.setattr(perceiver, "conv_in_slices", lambda conv, x, limit=None, **kw: calls.append(x.shape[0]) or orig(conv, x, limit, **kw))
     out, g = run()
-    assert calls == [3, 3, 3]
+    assert calls == [3, 3]  # the final conv, then the translation and offset heads as one
     torch.testing.assert_close(out, ref_out)
     for a, b in zip(g, ref_g):
+        torch.testing.assert_close(a, b)
+
+
+def test_merged_translation_heads_equal_the_two_convs():
+    """The translation logit and offset heads run as one conv over the final volume: the same values and gradients as
+    each head's own conv (float64, so only the summation order could differ)."""
+    torch.manual_seed(0)
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, translation_offset=True).double()
+    with torch.no_grad():
+        pol.offset_decoder.weight.normal_()  # zero-initialised: give the offset head something to compute
+        pol.offset_decoder.bias.normal_()
+    inputs = torch.randn(2, 8, 10, 10, 10, dtype=torch.float64), torch.randn(2, 4, dtype=torch.float64), torch.randn(2, 77, 384, dtype=torch.float64)
+    captured = {}
+    hook = pol.final.register_forward_hook(lambda m, i, o: captured.setdefault("final", o))
+    out = pol(*inputs)
+    hook.remove()
+    final = captured["final"]  # the final volume: the forward's LeakyReLU acts on this tensor in place (no FiLM here)
+    assert pol.lang_film is None
+    torch.testing.assert_close(out["trans"], pol.trans_decoder(final).flatten(1))
+    torch.testing.assert_close(out["trans_offset"], pol.offset_decoder(final).flatten(2).float())  # the head returns float32
+    params = [pol.trans_decoder.weight, pol.offset_decoder.weight, pol.offset_decoder.bias]
+    g = torch.autograd.grad(out["trans"].square().sum() + out["trans_offset"].double().square().sum(), params, retain_graph=True)
+    ref = torch.autograd.grad(pol.trans_decoder(final).square().sum() + pol.offset_decoder(final).float().double().square().sum(), params)
+    for a, b in zip(g, ref):
         torch.testing.assert_close(a, b)
 
 

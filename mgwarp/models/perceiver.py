@@ -6,8 +6,10 @@ docs/benchmarks.md), the
 proprioception is projected to C and tiled onto every patch token (2C-d tokens; with ``language_tiling``, not in the paper, the
 instruction's mean token feature projected to C is added to it), the instruction's language tokens are projected to
 2C and prepended, and a learned position encoding is added. ``num_latents`` latents of ``latent_dim`` read the tokens with one
-cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4, dropout), and
-are read back by a decoder cross-attention whose queries are the tokens.
+cross-attention (1 head of 64), go through ``layers`` self-attention blocks (``heads`` x 64, GEGLU feed-forward x4), and
+are read back by a decoder cross-attention whose queries are the tokens. ``dropout`` acts on the attention weights of the
+encoder cross-attention and the self-attentions (the official code's; none in the feed-forwards or the decoder); the
+latents and the position encoding start at sigma 1, as the official ``torch.randn``.
 
 Heads, as the official ManiGaussian/PerAct code builds them (``Conv3DUpsampleBlock``, ``final``, ``trans_decoder``; C = feature_dim,
 128 in the paper): the decoder's token volume [2C, g^3] goes through a p^3 conv to C (LeakyReLU), trilinear x p upsampling to D^3
@@ -59,16 +61,17 @@ class Attention(nn.Module):
 
 
 class GEGLUFeedForward(nn.Module):
-    def __init__(self, dim: int, mult: int, dropout: float):
+    """Pre-norm GEGLU feed-forward; no dropout (the official ``FeedForward`` has none: dropout acts on attention weights)."""
+
+    def __init__(self, dim: int, mult: int):
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.fc1 = nn.Linear(dim, dim * mult * 2)
         self.fc2 = nn.Linear(dim * mult, dim)
-        self.drop = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a, g = self.fc1(self.norm(x)).chunk(2, -1)
-        return self.drop(self.fc2(a * F.gelu(g)))
+        return self.fc2(a * F.gelu(g))
 
 
 def _coordinate_grid(shape, device) -> torch.Tensor:
@@ -166,15 +169,18 @@ def _init_like_peract(layer: nn.Module, activation: bool) -> None:
 MAX_CONV_ELEMENTS = 2**31 - 1
 
 
-def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None) -> torch.Tensor:
+def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None, weight: torch.Tensor | None = None,
+                   bias: torch.Tensor | None = None) -> torch.Tensor:
     """``conv(x)``, on slices of the batch whose padded input stays within ``limit`` (default MAX_CONV_ELEMENTS) elements
-    each; the same numbers as one call (the batch's samples are independent)."""
+    each; the same numbers as one call (the batch's samples are independent). ``weight``/``bias``: run conv's geometry
+    (kernel, padding and its mode) with these instead of its own (several heads over one volume as one conv)."""
     limit = MAX_CONV_ELEMENTS if limit is None else limit
     per_sample = x.shape[1] * math.prod(d + 2 * p for d, p in zip(x.shape[2:], conv.padding))
     n = max(1, limit // per_sample)
+    run = conv if weight is None else (lambda t: conv._conv_forward(t, weight, bias))  # the module itself: its hooks fire
     if n >= x.shape[0]:
-        return conv(x)
-    return torch.cat([conv(part) for part in x.split(n)], 0)
+        return run(x)
+    return torch.cat([run(part) for part in x.split(n)], 0)
 
 
 def pool_features(x: torch.Tensor) -> torch.Tensor:
@@ -226,12 +232,15 @@ class PerceiverIOPolicy(nn.Module):
         if self.lang_film is not None:
             nn.init.zeros_(self.lang_film.weight)
             nn.init.zeros_(self.lang_film.bias)
-        self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok) * 0.02)
-        self.latents = nn.Parameter(torch.randn(num_latents, latent_dim) * 0.02)
-        self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, 0.0)
-        self.cross_ff = GEGLUFeedForward(latent_dim, FF_MULT, dropout)
+        # sigma 1, as the official code's torch.randn (docs/fidelity.md)
+        self.pos = nn.Parameter(torch.randn(1, language_tokens + self.grid**3, tok))
+        self.latents = nn.Parameter(torch.randn(num_latents, latent_dim))
+        # dropout on the attention weights of the encoder cross-attention and the self-attentions, none in the
+        # feed-forwards or the decoder: the official input_dropout / attn_dropout / decoder_dropout 0.1, 0.1, 0
+        self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, dropout)
+        self.cross_ff = GEGLUFeedForward(latent_dim, FF_MULT)
         self.self_attn = nn.ModuleList(
-            [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT, dropout)]) for _ in range(layers)]
+            [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT)]) for _ in range(layers)]
         )
         self.decoder_attn = Attention(tok, latent_dim, CROSS_HEADS, DIM_HEAD, 0.0)
         self.up0 = UpsampleConv(tok, C, patch_size)
@@ -278,12 +287,14 @@ class PerceiverIOPolicy(nn.Module):
         if self.lang_film is not None:
             scale, shift = self.lang_film(sentence).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
             final = final * (1 + scale) + shift
-        trans = conv_in_slices(self.trans_decoder, final).flatten(1)
+        heads = [self.trans_decoder] + ([self.offset_decoder] if self.offset_decoder is not None else [])
+        # the translation logit and the offsets read the same volume: one conv of 1 + 3 outputs, not two passes over it
+        y = conv_in_slices(self.trans_decoder, final, weight=torch.cat([h.weight for h in heads]), bias=torch.cat([h.bias for h in heads]))
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
-        out = {"trans": trans, "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+        out = {"trans": y[:, 0].flatten(1), "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
         if self.offset_decoder is not None:
-            out["trans_offset"] = conv_in_slices(self.offset_decoder, final).flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
+            out["trans_offset"] = y[:, 1:].flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
         return out
 
 
