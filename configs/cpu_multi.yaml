@@ -1,9 +1,10 @@
 # Issue 26 §1: one policy for three tasks (open_drawer, meat_off_grill, turn_tap: gpu_budget.yaml's) on 2 CPU cores.
 # configs/cpu_learn.yaml's sizes and switches (scene groups, FiLM, the offset head, Adam, no augmentation, Gaussian losses
-# off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only) and
-# the budget. Keys not given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, "Three tasks,
-# one policy"): these settings, 60 min, 3,533 steps: 42/75 test episodes (56.0 % [44.7, 66.7]); 30 min: 32/75; with the
-# official sampling (data.sample_every: 10) and 60 min: 15/75. Issue 26's goal (>= 60 % per task) is not reached yet.
+# off); what differs is the data (60 demos per task = 30 scenes under two instructions each, keyframe states only), a
+# coarser grid (30^3: 2.2x the steps of 40^3; the offset head keeps the decoded ceiling at 30/30) and the budget. Keys not
+# given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, session 12, run S12-v30fid): these
+# settings with the official PerceiverIO dropout and init, 60 min, 12,506 steps: 70/75 test episodes (93.3 % [85.3, 97.1];
+# open_drawer 23, meat_off_grill 22, turn_tap 25 of 25). With the earlier init and dropout: 44/75 (60 demos), 48/75 (100).
 name: cpu_multi
 device: cpu
 tasks: [open_drawer, meat_off_grill, turn_tap]
@@ -18,7 +19,7 @@ data:
                              # policy meets in closed loop (720 samples, not 3,845); 42.7 % against 20.0 % (p = 0.003)
   workers: 2
 model:
-  voxel_size: 40
+  voxel_size: 30             # 3.3 cm voxels, 6^3 tokens of patch 5 (40: 1.2 it/s here, 30: 2.7 it/s)
   encoder_channels: [8, 8, 16, 16]
   feature_dim: 16
   patch_size: 5

@@ -125,7 +125,7 @@ BAD_VALUES = {
     "name": "a/b", "run_root": "' '", "device": "gpu", "tasks": "[]",
     "data.root": "''", "data.train_episodes": "-1", "data.image_size": "0",
     "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
-    "data.instructions_per_scene": "0", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
+    "data.instructions_per_scene": "0", "data.task_weights": "[1,-1]", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
     "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
     "model.language_tokens": "0", "model.language_features": "/nonexistent/features.safetensors", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
     "model.latent_dim": "0", "model.self_attention_layers": "-1", "model.attention_heads": "0", "model.dropout": "1.0",
@@ -174,6 +174,11 @@ def test_range_errors_name_value_range_and_line(tmp_path):
         load_experiment(p)
     with pytest.raises(ConfigError, match=r"model.dropout: expected a number in \[0, 1\), got 1.5 at command line"):
         load_experiment(None, ["model.dropout=1.5"])
+    with pytest.raises(ConfigError, match=r"data.task_weights: expected \[\] or one positive weight per task \(2: open_drawer, turn_tap\)"):
+        load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,2,3]"])
+    with pytest.raises(ConfigError, match="data.task_weights"):
+        load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,0]"])
+    assert load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[2,1]"]).data.task_weights == [2.0, 1.0]
     # the constraints across keys the model's layers need, at load time too (the decoder's 'same' convs need an odd patch)
     with pytest.raises(ConfigError, match=r"model.patch_size: expected an odd divisor of model.voxel_size=100, got 4"):
         load_experiment(None, ["model.patch_size=4"])

@@ -107,12 +107,29 @@ def test_regressor_and_deformation_shapes_and_masking():
     assert latent.shape == (2, 50, 8) and pe.shape == (2, 50, 39)
     assert torch.allclose(g.quats.norm(dim=-1), torch.ones(2, 50), atol=1e-5)
     assert float(g.scales.detach().max()) <= 0.05 + 1e-7
-    assert g.opacities[0, 0] == 0 and g.opacities[1, 3] == 0 and bool((g.opacities[0, 1:] > 0).all())  # no weight outside / invalid
-    assert torch.all(latent[0, 0] == 0)  # zero features outside the bounds
+    # no weight without a valid depth; a point outside the bounds keeps its Gaussian (the official code's), with zero features
+    assert g.opacities[1, 3] == 0 and bool((g.opacities[0] > 0).all())
+    assert torch.all(latent[0, 0] == 0)
+    # the official ResnetFC init: every residual block starts as the identity (its second layer zero)
+    h = torch.randn(5, 16)
+    for blk in reg.trunk.blocks:
+        assert torch.equal(blk(h), torch.zeros_like(h))
     deform = DeformationPredictor(8, reg.param_dim, 16, 2)
     fut = deform(g, latent, pe, torch.randn(2, 8))
     assert torch.allclose(fut.means, g.means) and torch.allclose(fut.quats, g.quats)  # zero-initialised last layer: identity
-    assert fut.opacities.shape == (2, 50)
+    assert torch.equal(fut.scales, g.scales) and torch.equal(fut.opacities, g.opacities) and fut.opacities.shape == (2, 50)
+
+
+def test_positional_encoding_is_the_official_layout_and_frequencies():
+    """x in [0, 1]^3, then per k = 0..5 the sines and the cosines of 1.5 * 2^k * x (the official PositionalEncoding with
+    freq_factor 1.5: sin(x * f + phase), phases 0 and pi/2)."""
+    x = torch.rand(7, 3, dtype=torch.float64)
+    pe = positional_encoding(x)
+    assert pe.shape == (7, 39) and torch.equal(pe[:, :3], x)
+    for k in range(6):
+        f = 1.5 * 2.0**k
+        torch.testing.assert_close(pe[:, 3 + 6 * k : 6 + 6 * k], torch.sin(f * x))
+        torch.testing.assert_close(pe[:, 6 + 6 * k : 9 + 6 * k], torch.sin(f * x + torch.pi / 2))
 
 
 def test_sample_volume_hits_voxel_centres():
@@ -172,6 +189,8 @@ def test_mobilenet_teacher_loads_every_key_and_pca(tmp_path):
     var = r.reshape(3, -1).double().var(1)
     w = torch.linalg.eigvalsh(X.T @ X / (X.shape[0] - 1))
     assert torch.allclose(var, w.flip(0)[:3], rtol=1e-3)  # projections carry the top-3 principal variances
+    # uncentred, as the official A @ V: the maps keep the mean feature's projection (ReLU features: a non-zero mean)
+    assert float(r.reshape(3, -1).double().mean(1).abs().max()) > 1e-3
     cache = TeacherCache(t, 3)
     a = cache.get([(0, 1, 2), (0, 1, 3)], img)
     assert a.shape == (2, 3, 32, 32) and len(cache) == 2
@@ -430,7 +449,7 @@ def test_patch_matmul_matches_convolution():
 
 def test_translation_offset_head_starts_at_the_centres_and_learns():
     """model.translation_offset: [B, 3, D^3], exactly 0 at initialisation (voxel-centre decoding), and its L1 term in L_act
-    reaches the head (a few Adam steps bring two samples' offsets near their labels)."""
+    reaches the head (200 Adam steps bring two samples' offsets near their labels)."""
     from mgwarp.training.losses import action_loss
 
     torch.manual_seed(0)
@@ -443,7 +462,7 @@ def test_translation_offset_head_starts_at_the_centres_and_learns():
     first = action_loss(out, labels)
     assert float(first["offset"]) == pytest.approx((0.6 + 0.85) / 2)
     opt = torch.optim.Adam(pol.offset_decoder.parameters(), lr=0.01)
-    for _ in range(100):
+    for _ in range(200):  # the official sigma-1 position encoding makes the final volume's features larger and rougher
         opt.zero_grad()
         action_loss(pol(x, pr, lang), labels)["offset"].backward()
         opt.step()
@@ -476,11 +495,35 @@ def test_convs_past_the_32_bit_index_limit_run_in_batch_slices(monkeypatch):
     calls = []
     orig = perceiver.conv_in_slices
     monkeypatch.setattr(perceiver, "MAX_CONV_ELEMENTS", 16 * 12**3)  # one sample of the final conv's input per slice
-    monkeypatch.setattr(perceiver, "conv_in_slices", lambda conv, x, limit=None: calls.append(x.shape[0]) or orig(conv, x, limit))
+    monkeypatch.setattr(perceiver, "conv_in_slices", lambda conv, x, limit=None, **kw: calls.append(x.shape[0]) or orig(conv, x, limit, **kw))
     out, g = run()
-    assert calls == [3, 3, 3]
+    assert calls == [3, 3]  # the final conv, then the translation and offset heads as one
     torch.testing.assert_close(out, ref_out)
     for a, b in zip(g, ref_g):
+        torch.testing.assert_close(a, b)
+
+
+def test_merged_translation_heads_equal_the_two_convs():
+    """The translation logit and offset heads run as one conv over the final volume: the same values and gradients as
+    each head's own conv (float64, so only the summation order could differ)."""
+    torch.manual_seed(0)
+    pol = PerceiverIOPolicy(10, 8, 384, 77, 5, 8, 16, 1, 2, 0.0, 72, translation_offset=True).double()
+    with torch.no_grad():
+        pol.offset_decoder.weight.normal_()  # zero-initialised: give the offset head something to compute
+        pol.offset_decoder.bias.normal_()
+    inputs = torch.randn(2, 8, 10, 10, 10, dtype=torch.float64), torch.randn(2, 4, dtype=torch.float64), torch.randn(2, 77, 384, dtype=torch.float64)
+    captured = {}
+    hook = pol.final.register_forward_hook(lambda m, i, o: captured.setdefault("final", o))
+    out = pol(*inputs)
+    hook.remove()
+    final = captured["final"]  # the final volume: the forward's LeakyReLU acts on this tensor in place (no FiLM here)
+    assert pol.lang_film is None
+    torch.testing.assert_close(out["trans"], pol.trans_decoder(final).flatten(1))
+    torch.testing.assert_close(out["trans_offset"], pol.offset_decoder(final).flatten(2).float())  # the head returns float32
+    params = [pol.trans_decoder.weight, pol.offset_decoder.weight, pol.offset_decoder.bias]
+    g = torch.autograd.grad(out["trans"].square().sum() + out["trans_offset"].double().square().sum(), params, retain_graph=True)
+    ref = torch.autograd.grad(pol.trans_decoder(final).square().sum() + pol.offset_decoder(final).float().double().square().sum(), params)
+    for a, b in zip(g, ref):
         torch.testing.assert_close(a, b)
 
 
