@@ -107,18 +107,22 @@ def ablate(
     workers: int = typer.Option(1, "--workers", help="Variants trained at once."),
     backend: str = typer.Option("local", "--backend", help="local (processes) or ray (Ray tasks)."),
     address: str = typer.Option(None, "--address", help="Ray cluster address, e.g. auto (default: start a local Ray instance)."),
+    variants: str = typer.Option(None, "--variants", help="Comma-separated rows to train, e.g. none,geo+sem+dyna (default: all); "
+                                 "the table shows every finished row of the sweep."),
 ) -> None:
     from rich.console import Console
 
     from mgwarp import ablate as ab
 
     loss_list, seed_list = ab.parse_losses(losses), ab.parse_seeds(seeds)
+    variant_list = ab.parse_variants(variants, loss_list)
     ab.plan(config, overrides or [], loss_list, seed_list)  # every variant's experiment checked before Warp starts
     start_warp()
     console = Console()
     try:
         rows, root = ab.run_sweep(config, overrides or [], loss_list, seed_list, workers, backend, address,
-                                  progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"))
+                                  progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"),
+                                  variants=variant_list)
     except KeyboardInterrupt as e:
         console.print(f"mg ablate: {str(e) or 'interrupted'}; run the same command again to resume")
         raise typer.Exit(130) from None

@@ -64,6 +64,18 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def parse_variants(text: str | None, losses: list[str]) -> list[str] | None:
+    """``--variants``: the rows of Table 2 to train (None: all of them)."""
+    if text is None:
+        return None
+    names = [tables.variant_name(t) for t in tables.ablation_variants(losses)]
+    chosen = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in chosen if v not in names]
+    if not chosen or bad or len(set(chosen)) != len(chosen):
+        raise ValueError(f"--variants: expected distinct names from {', '.join(names)}, got {text!r}")
+    return chosen
+
+
 def variant_overrides(exp: Experiment, terms: tuple[str, ...], losses: list[str], seed: int) -> list[str]:
     """A variant keeps the experiment's weight for its terms and sets the other ablated terms to 0 (skipping their branch)."""
     out = []
@@ -142,8 +154,11 @@ def _run_variant_plain(d: dict) -> dict:
 
 
 def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[int], workers: int = 1, backend: str = "local",
-              address: str | None = None, progress=None) -> tuple[list[dict], Path]:
+              address: str | None = None, progress=None, variants: list[str] | None = None) -> tuple[list[dict], Path]:
     """Run every (variant, seed) and write Table 2 (markdown, CSV, JSON, bar plot) into the sweep directory.
+
+    ``variants`` (names, e.g. ``["none", "geo+sem+dyna"]``) restricts what is trained; the tables hold every (variant, seed)
+    of the sweep that has finished, whichever command trained it.
 
     ``backend="local"`` runs the variants in this process (``workers=1``) or a pool of ``workers`` processes; ``"ray"`` runs
     each as a Ray task (:func:`_run_ray`) on a local Ray instance or the cluster at ``address``. Both run
@@ -173,7 +188,7 @@ def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[
         finished = summary_path(Path(job.run_dir))
         if finished.is_file():
             collect(job, tables.read_summary(finished.parent))
-        else:
+        elif variants is None or job.variant in variants:
             todo.append(job)
     if todo and backend == "ray":
         _run_ray(todo, workers, address, collect, failures)
@@ -379,6 +394,6 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
 
 __all__ = [
     "bar_plot", "demos_missing", "LOSS_TERMS", "parse_losses", "parse_seeds", "plan", "prepare_demos", "ray_resources",
-    "run_sweep", "run_variant", "summary_path", "sweep_dir", "variant_overrides", "VariantJob", "VariantsFailed",
+    "parse_variants", "run_sweep", "run_variant", "summary_path", "sweep_dir", "variant_overrides", "VariantJob", "VariantsFailed",
     "write_tables",
 ]

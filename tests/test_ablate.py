@@ -69,6 +69,8 @@ def test_sweep_interrupted_then_resumed(tmp_path, monkeypatch):
     ckpt_none = (root / "none-s0" / "checkpoints" / "last.safetensors").stat().st_mtime_ns
 
     monkeypatch.setattr(tr.Trainer, "train_step", real_step)
+    rows, _ = ab.run_sweep("quick", ov, ["geo"], [0], variants=["none"])  # only the finished row: nothing is trained
+    assert not ab.summary_path(root / "geo-s0").exists() and [r["seeds"] for r in rows] == [1, 0]
     from mgwarp.cli.app import app
 
     r = CliRunner().invoke(app, ["ablate", *ov, "--config", "quick", "--losses", "geo", "--seeds", "0"])
@@ -159,3 +161,11 @@ def test_local_workers_match_sequential(tmp_path):
     assert json.loads((par / "table2.json").read_text()) == json.loads((seq / "table2.json").read_text())
     for v in ("none", "geo"):
         assert _csv_rows(par / f"{v}-s0" / "metrics.csv") == _csv_rows(seq / f"{v}-s0" / "metrics.csv")
+
+
+def test_variants_are_rows_of_the_table():
+    assert ab.parse_variants(None, ["geo", "sem"]) is None
+    assert ab.parse_variants("none, geo+sem", ["geo", "sem"]) == ["none", "geo+sem"]
+    for bad in ["", "geo+dyna", "none,none", "sem"]:
+        with pytest.raises(ValueError, match="--variants: expected distinct names from none, geo, geo\\+sem"):
+            ab.parse_variants(bad, ["geo", "sem"])
