@@ -46,7 +46,8 @@ def main():
 
     from mgwarp.config import load_experiment
     from mgwarp.data.fixture import write_fixture_demos
-    from mgwarp.evaluation.evaluate import Policy, stored_test_episodes
+    from mgwarp.evaluation.episodes import stored_test_episodes
+    from mgwarp.evaluation.policy import Policy
     from mgwarp.runs import create_run_dir
     from mgwarp.training.trainer import Trainer
 
@@ -77,7 +78,7 @@ def main():
 
 
 def measure(policy, specs, max_steps: int, worlds: int):
-    from mgwarp.evaluation import evaluate as ev
+    from mgwarp.evaluation import rollout as ev
 
     t0 = time.perf_counter()  # untimed warm-up: Warp compiles (or loads) the kernels of this path on first use
     if worlds:
@@ -118,7 +119,7 @@ class ExpertReplay:
 
         from mgwarp.data.dataset import time_feature
         from mgwarp.data.episode import read_episode
-        from mgwarp.evaluation import evaluate as ev
+        from mgwarp.evaluation import rollout as ev
 
         self.policy, self.exp, self.cameras, self.device = policy, policy.exp, policy.cameras, policy.device
         files = find_episodes(exp.data.root, "test", exp.tasks, exp.eval.episodes)

@@ -36,7 +36,7 @@ def view(
     if gaussians is not None:
         if export is not None:
             raise ValueError("--export: writes the bodies of a replay (a demo or an evaluation episode), not Gaussians")
-        from mgwarp.evaluation.evaluate import Policy
+        from mgwarp.evaluation.policy import Policy
         from mgwarp.runs import open_run_dir
 
         run = open_run_dir(target)

@@ -113,7 +113,7 @@ def prepare_demos(job: VariantJob) -> None:
     """The sweep's train and test demos, made once before any variant runs (every variant shares them: only loss weights and
     train.seed differ), so parallel variants never generate the same episode files at once. The same calls as ``mg train``
     and ``mg eval`` make (including eval's check that a stored test split has the base seed eval.seed)."""
-    from mgwarp.evaluation.evaluate import stored_test_episodes
+    from mgwarp.evaluation.episodes import stored_test_episodes
 
     exp = load_experiment(job.config, job.overrides)
     stages.demos(exp, "train")

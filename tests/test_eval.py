@@ -80,7 +80,9 @@ def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatc
     from mgwarp.data.store import find_episodes
     from mgwarp.data.dataset import time_feature
     from mgwarp.data.episode import read_episode
-    from mgwarp.evaluation.evaluate import Policy, run_episode, stored_test_episodes
+    from mgwarp.evaluation.episodes import stored_test_episodes
+    from mgwarp.evaluation.policy import Policy
+    from mgwarp.evaluation.rollout import run_episode
 
     policy = Policy(trained_run, "last")
     assert policy.exp.eval.max_steps == 2
@@ -104,9 +106,11 @@ def test_non_finite_policy_output_fails_the_episode_and_warns_once(trained_run, 
 
     import torch
 
-    from mgwarp.evaluation import evaluate as E
+    from mgwarp.evaluation import policy as P
+    from mgwarp.evaluation.episodes import EpisodeSpec
+    from mgwarp.evaluation.rollout import run_episode
 
-    policy = E.Policy(trained_run, "last", "cpu")
+    policy = P.Policy(trained_run, "last", "cpu")
     forward = policy.model.forward
 
     def nan_logits(batch):
@@ -115,14 +119,14 @@ def test_non_finite_policy_output_fails_the_episode_and_warns_once(trained_run, 
         return out
 
     monkeypatch.setattr(policy.model, "forward", nan_logits)
-    monkeypatch.setattr(E, "_warned_non_finite", False)
-    spec = E.EpisodeSpec("open_drawer", 0, 0, 5)
+    monkeypatch.setattr(P, "_warned_non_finite", False)
+    spec = EpisodeSpec("open_drawer", 0, 0, 5)
     with pytest.warns(RuntimeWarning, match="non-finite policy output"):
-        rec = E.run_episode(policy, spec, 2)
+        rec = run_episode(policy, spec, 2)
     assert rec["success"] is False and rec["reason"] == "non-finite policy output" and rec["steps"] == 0
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # warned once: the second episode only records it
-        assert E.run_episode(policy, spec, 2)["reason"] == "non-finite policy output"
+        assert run_episode(policy, spec, 2)["reason"] == "non-finite policy output"
 
 
 def test_eval_refuses_a_corrupt_checkpoint_and_a_corrupt_test_demo(trained_run, tmp_path):
@@ -137,7 +141,7 @@ def test_eval_refuses_a_corrupt_checkpoint_and_a_corrupt_test_demo(trained_run, 
     r = CliRunner().invoke(app, ["eval", str(run)])
     assert r.exit_code == 2 and f"{last}: truncated" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     # the run's config.yaml holds absolute paths: the test split is the shared one (built by the first test, or now)
-    from mgwarp.evaluation.evaluate import stored_test_episodes
+    from mgwarp.evaluation.episodes import stored_test_episodes
 
     exp = load_experiment(run / "config.yaml")
     stored_test_episodes(exp, exp.tasks, 1)

@@ -36,7 +36,7 @@ class Replay:
 
     def __init__(self, monkeypatch, experts: dict[str, np.ndarray]):
         from mgwarp.data.dataset import time_feature
-        from mgwarp.evaluation.evaluate import Policy
+        from mgwarp.evaluation.policy import Policy
 
         real = Policy.act
         self.seen: dict[tuple[str, int], np.ndarray] = {}
@@ -54,7 +54,7 @@ class Replay:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from mgwarp.evaluation.evaluate import stored_test_episodes
+    from mgwarp.evaluation.episodes import stored_test_episodes
     from mgwarp.training.trainer import Trainer
 
     root = tmp_path_factory.mktemp("eval_batch")
@@ -83,7 +83,9 @@ def _strip(records):
 
 
 def test_batched_eval_tables_and_independence_of_grouping(trained, monkeypatch):
-    from mgwarp.evaluation.evaluate import Policy, evaluate, run_batched, run_episode
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.evaluation.policy import Policy
+    from mgwarp.evaluation.rollout import run_batched, run_episode
 
     run, specs, experts = trained
     replay = Replay(monkeypatch, experts)
@@ -118,13 +120,14 @@ def test_batched_eval_tables_and_independence_of_grouping(trained, monkeypatch):
 
 def test_a_batch_failure_fails_only_its_episode(trained, monkeypatch):
     """A world that overflows aborts its whole batch; the wave is rerun one world at a time, so only that episode fails."""
-    import mgwarp.evaluation.evaluate as ev
+    import mgwarp.evaluation.rollout as ev
     import mgwarp.tasks.batch as batch
+    from mgwarp.evaluation.policy import Policy
     from mgwarp.tasks.base import SETTLE_START_FRAMES
 
     run, specs, experts = trained
     Replay(monkeypatch, experts)
-    policy = ev.Policy(run, "last", "cpu")
+    policy = Policy(run, "last", "cpu")
     clean = ev.run_batched(policy, specs, MAX_STEPS, 2)
 
     current = threading.local()
@@ -168,7 +171,8 @@ def test_batch_worlds_errors(trained):
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA test: batched eval worlds on the GPU")
 def test_cuda_batched_eval_independent_of_grouping(trained, monkeypatch):
-    from mgwarp.evaluation.evaluate import Policy, run_batched
+    from mgwarp.evaluation.policy import Policy
+    from mgwarp.evaluation.rollout import run_batched
 
     run, specs, experts = trained
     Replay(monkeypatch, experts)

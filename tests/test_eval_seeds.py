@@ -3,7 +3,7 @@ several seeds pooled, one-line option errors, and determinism: episodes.jsonl by
 
 What is compared: episodes.jsonl whole. It holds only what an episode's inputs determine (spec, instruction, actions,
 success, reason, steps); each episode's wall time, the one measured quantity, is written to timing.jsonl instead, and the
-episode loop runs with one torch thread in every process (mgwarp.evaluation.evaluate.torch_threads), as the workers do.
+episode loop runs with one torch thread in every process (mgwarp.evaluation.rollout.torch_threads), as the workers do.
 """
 
 from __future__ import annotations
@@ -60,7 +60,8 @@ def test_unknown_task_is_refused_before_the_policy_loads(run):
 
 def test_another_seed_builds_its_split_beside_the_runs_and_keeps_eval_last(run):
     from mgwarp.data.store import split_base_seed
-    from mgwarp.evaluation.evaluate import evaluate, seed_split_root
+    from mgwarp.evaluation.episodes import seed_split_root
+    from mgwarp.evaluation.evaluate import evaluate
 
     exp = load_experiment(run / "config.yaml")
     root = Path(exp.data.root)

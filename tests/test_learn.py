@@ -239,7 +239,7 @@ def test_validation_off_and_config_checks(fixture_demos, tmp_path):
 
 
 def test_eval_splits_pick_the_training_and_validation_demos(fixture_demos, tmp_path):
-    from mgwarp.evaluation.evaluate import stored_episodes
+    from mgwarp.evaluation.episodes import stored_episodes
 
     exp = _tiny(fixture_demos, tmp_path)
     tasks = exp.tasks

@@ -141,18 +141,19 @@ def trained(newton):
 
 
 def test_train_and_eval_with_several_cameras(trained, monkeypatch):
-    from mgwarp.evaluation import evaluate as ev
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.evaluation.policy import Policy
 
     seen, order = [], []
-    act = ev.Policy.act
+    act = Policy.act
 
     def spy(self, frames, proprio, instruction):
         order.append(list(frames))
         seen.append(tuple(np.concatenate([np.asarray(frames[c][k]) for c in frames]) for k in ("rgb", "depth", "viewmat")))
         return act(self, frames, proprio, instruction)
 
-    monkeypatch.setattr(ev.Policy, "act", spy)
-    summary, out = ev.evaluate(trained)  # builds the missing Newton test split (with the run's cameras) first
+    monkeypatch.setattr(Policy, "act", spy)
+    summary, out = evaluate(trained)  # builds the missing Newton test split (with the run's cameras) first
     for name in ("episodes.jsonl", "summary.json", "success.md", "success.csv"):
         assert (out / name).is_file()
     assert summary["checkpoint_step"] == 2 and "| Average |" in (out / "success.md").read_text()
@@ -168,7 +169,7 @@ def test_train_and_eval_with_several_cameras(trained, monkeypatch):
             vm = f[f"cameras/{cam}/viewmat"][()]
             np.testing.assert_allclose(v[c], vm[0] if vm.ndim == 3 else vm, atol=1e-4)
 
-    pol = ev.Policy(trained, "last")
+    pol = Policy(trained, "last")
     with pytest.raises(ValueError, match=r"frames: expected the input cameras .* missing \['left_shoulder', 'wrist'\]"):
         pol.act({"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}}, np.zeros(4, np.float32), "open the drawer")
 

@@ -47,7 +47,7 @@ from mgwarp.models.agent import Branches
 from mgwarp.models.observation import episode_frames, episode_proprio
 from mgwarp.viz import tile, to_uint8, upscale
 
-from .evaluate import Policy
+from .policy import Policy
 
 COLUMNS = ["GT current", "render current", "GT next", "render future", "semantic (current)"]
 DEFAULT_MAX_VIEWS = 4

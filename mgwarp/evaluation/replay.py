@@ -4,7 +4,7 @@ A perfect imitator outputs exactly the demos' keyframe labels; what reaches the 
 of the label's voxel, the rotation bins' angles, the two flags). :func:`quantize` runs an action through the policy's own
 path, ``encode_action`` -> one-hot logits -> ``decode_action``, at the experiment's grid, bounds and rotation resolution,
 and :func:`replay` executes a list of actions through ``TaskEnv.step`` with the evaluation's rules
-(:func:`~mgwarp.evaluation.evaluate.execute_step`, at most ``max_steps`` keyframes). Replaying the raw actions measures
+(:func:`~mgwarp.evaluation.rollout.execute_step`, at most ``max_steps`` keyframes). Replaying the raw actions measures
 what the keyframe heuristic keeps of the expert; replaying the decoded ones measures the ceiling no training can pass.
 
 Episodes come from stored demos (their (variation, seed) and ``/keyframes/action``) or from fresh expert runs
@@ -25,7 +25,7 @@ from mgwarp.data.episode import EpisodeFile
 from mgwarp.data.store import find_episodes
 from mgwarp.models.actions import decode_action, encode_action, rotation_bins
 
-from .evaluate import execute_step
+from .rollout import execute_step
 
 MODES = ("raw", "decoded")
 DIVERGENCE_M = 0.01  # an object 1 cm away from where the raw replay left it: the decoded replay has diverged

@@ -29,6 +29,7 @@ CATEGORIES: dict[str, list[str]] = {
     "Occlusion": ["open_drawer"],
 }
 assert sorted(t for ts in CATEGORIES.values() for t in ts) == sorted(PAPER_TASKS)
+CATEGORY_OF = {t: c for c, ts in CATEGORIES.items() for t in ts}  # task -> its Table 1 category
 
 CONFIDENCE = "95 %"
 INTERVAL_NOTE = (f"Intervals: Wilson {CONFIDENCE} score intervals (z = {stats.Z95:.6f}) of successes/episodes. "
@@ -319,7 +320,7 @@ def to_json(obj) -> str:
 
 
 __all__ = [
-    "ablation_variants", "average", "average_stat", "by_category", "CATEGORIES", "cell", "count_stats", "fmt_stat", "GROUPS",
+    "ablation_variants", "average", "average_stat", "by_category", "CATEGORIES", "CATEGORY_OF", "cell", "count_stats", "fmt_stat", "GROUPS",
     "INTERVAL_NOTE", "interval", "mean_std", "pooled_over_seeds", "read_records", "read_summary", "success_by_task",
     "summarize", "summary_markdown", "summary_rows", "table2", "table2_csv", "table2_json", "table2_pooled_rows",
     "task_counts", "task_stat", "text_lines", "text_rows", "to_csv", "to_json", "to_markdown", "variant_name",

@@ -7,7 +7,7 @@ it (``TaskEnv.reset`` is deterministic). Their poses per frame come from
 - a demo: its recorded ``/state/body_q``; a demo written before that dataset existed is replayed by running the task's expert
   again on CPU MuJoCo, accepted only if the replay reproduces the recorded gripper trajectory (else: an error naming the file);
 - an evaluation episode (one line of ``episodes.jsonl``): the recorded actions executed again from the episode's reset, step
-  by step as :func:`~mgwarp.evaluation.evaluate.run_episode` does. CPU physics is bit-for-bit repeatable, so the replay
+  by step as :func:`~mgwarp.evaluation.rollout.run_episode` does. CPU physics is bit-for-bit repeatable, so the replay
   reaches the recorded outcome; where it does not (an evaluation made with ``--batch-worlds``, whose mujoco_warp physics is
   not CPU MuJoCo's) the page says so beside the recorded outcome.
 
@@ -235,10 +235,10 @@ def eval_records(eval_dir: str | Path) -> list[dict]:
 
 def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory: its actions through
-    evaluation's own :func:`~mgwarp.evaluation.evaluate.execute_step`, in a scene planning within the run's data.bounds."""
+    evaluation's own :func:`~mgwarp.evaluation.rollout.execute_step`, in a scene planning within the run's data.bounds."""
     from mgwarp.tasks.scene import FRAME_DT
 
-    from mgwarp.evaluation.evaluate import execute_step
+    from mgwarp.evaluation.rollout import execute_step
 
     eval_dir = Path(eval_dir)
     records = eval_records(eval_dir)
@@ -359,7 +359,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     from mgwarp.models.agent import Branches
     from mgwarp.models.observation import episode_frames, episode_proprio
 
-    from mgwarp.evaluation.evaluate import Policy
+    from mgwarp.evaluation.policy import Policy
     from mgwarp.evaluation.episode_renders import keyframe_transitions
 
     run_dir, episode_path = Path(run_dir), Path(episode_path)
