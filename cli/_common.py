@@ -68,7 +68,7 @@ def _no_bool_placeholder() -> None:
             return None
         return original(self, ctx)
 
-    display_type_rich._mgwarp = True
+    display_type_rich._mgwarp = True  # type: ignore[attr-defined]  # marks the patch as applied
     TyperOption.display_type_rich = display_type_rich
 
 

@@ -18,7 +18,7 @@ def register(app: typer.Typer) -> None:
 def parse_seeds(text: str) -> list[int]:
     """'1000-1024' or '5,7,9' -> seeds; one line naming --seeds when malformed."""
     try:
-        seeds = []
+        seeds: list[int] = []
         for part in text.split(","):
             part = part.strip()
             if "-" in part:

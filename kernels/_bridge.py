@@ -31,7 +31,7 @@ def init() -> None:
 _devices: dict = {}
 
 
-def device_of(t: torch.Tensor) -> wp.context.Device:
+def device_of(t: torch.Tensor) -> wp.Device:
     d = _devices.get(t.device)
     if d is None:
         init()

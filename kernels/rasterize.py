@@ -191,7 +191,8 @@ class Plan:
         self.w_keys, self.w_vals = _bridge.to_wp(self.keys), _bridge.to_wp(self.vals)
         # Sort only the bits in use: the depth's and enough for the (view, tile) index up to the sentinel.
         self.end_bit = min(TILE_KEY_BITS + max(1, self.VT.bit_length()), 63)
-        self.graphs, self.warm = {}, set()
+        self.graphs: dict = {}  # captured CUDA graphs of this plan's stages
+        self.warm: set = set()
 
     # ------------------------------------------------------------------ stages (launched on the current Warp stream)
     def _launch(self, kernel, dim, inputs, outputs=()):

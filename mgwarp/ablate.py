@@ -267,7 +267,7 @@ def ray_resources(device: str, workers: int, cluster: dict, node_cpus: list[floa
     if device == "cuda" and gpus <= 0:
         raise ValueError("device: 'cuda' asked for, but the Ray cluster has no GPU resources (use device=cpu or auto)")
     want = device == "cuda" or (device == "auto" and gpus > 0)
-    res = {"num_cpus": cpus}
+    res: dict[str, float] = {"num_cpus": cpus}
     if want:
         res["num_gpus"] = 1 if gpus >= workers else math.floor(gpus / workers * 1e4) / 1e4 or 1e-4
     return res

@@ -207,8 +207,8 @@ def obb_overlap(c1, R1, h1, c2, R2, h2, margin: float = 0.0) -> bool:
             if n > 1e-6:
                 axes.append(a / n)
     for ax in axes:
-        r1 = np.sum(h1 * np.abs(R1.T @ ax))
-        r2 = np.sum(h2 * np.abs(R2.T @ ax))
+        r1 = float(np.sum(h1 * np.abs(R1.T @ ax)))
+        r2 = float(np.sum(h2 * np.abs(R2.T @ ax)))
         if abs(float(d @ ax)) > r1 + r2:
             return False
     return True

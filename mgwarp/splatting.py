@@ -138,6 +138,7 @@ def rasterize(
         deg = -1
         shc = colors.unsqueeze(-2)
     else:
+        assert sh is not None  # exactly one of colors and sh, checked above
         check_float_tensor(sh, "sh")
         if sh.ndim != 3 + lead or list(sh.shape[: lead + 1]) != pre or sh.shape[-1] != 3:
             raise ValueError(f"sh: expected shape {pre + ['K', 3]} to match means, got {list(sh.shape)}")

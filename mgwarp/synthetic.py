@@ -54,6 +54,8 @@ def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, boxes=(), spheres=()
     """Ray-cast axis-aligned ``boxes`` (centre, half extents, colour) and ``spheres`` (centre, radius, colour) standing on
     the table: (rgb float [H, W, 3] in [0, 1], forward depth float32 [H, W], 0 where nothing is hit)."""
     c2w = invert_rigid(viewmat)
+    j: np.ndarray
+    i: np.ndarray
     j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
     dirs_cam = np.stack([(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1)
     d = dirs_cam @ c2w[:3, :3].T  # not normalised: t along d is then the forward depth itself

@@ -15,10 +15,10 @@ from __future__ import annotations
 from .base import Task, TaskEnv, StepResult
 from .motion import Action, PlanningError
 
-_REGISTRY: dict[str, type] = {}
+_REGISTRY: dict[str, type[Task]] = {}
 
 
-def register(cls: type) -> type:
+def register(cls: type[Task]) -> type[Task]:
     _REGISTRY[cls.name] = cls
     return cls
 

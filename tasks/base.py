@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, field
+from typing import Any
 from collections.abc import Iterator
 
 import numpy as np
@@ -97,7 +98,7 @@ class TaskEnv:
     bounds: tuple = SCENE_BOUNDS
     handles: dict = field(default_factory=dict)
     frames: list = field(default_factory=list)
-    sim_factory: object = None  # (scene, robot) -> Sim-like; None: the scene's own CPU Sim (tasks.batch gives batched worlds)
+    sim_factory: Any = None  # (scene, robot) -> Sim-like; None: the scene's own CPU Sim (tasks.batch gives batched worlds)
 
     def reset(self, variation: int, seed: int) -> None:
         variation = self.task.check_variation(variation)
@@ -107,7 +108,7 @@ class TaskEnv:
         self.rng = episode_rng(self.task.name, seed)
         self.handles = {}
         self.frames = []
-        self.last = None  # the latest physics frame, recorded or not
+        self.last: Frame | None = None  # the latest physics frame, recorded or not
         self.frame_count = 0  # physics frames since reset (the settle frames excluded), with or without recording
         self.scene = Scene()
         self.robot = self.robot_factory()
@@ -184,6 +185,7 @@ class TaskEnv:
                 if k < len(ramp):
                     self.robot.set_finger_targets(self.sim, ramp[k])
                 self._frame(keep=False)
+                assert self.last is not None  # _frame() just set it
                 v = np.abs(self.last.joint_velocities)
                 if k + 1 >= len(ramp) + GRIPPER_FRAMES[0] and np.all(v < 0.05):  # fingers closed (within 0.1 mm) or open
                     break
@@ -191,6 +193,7 @@ class TaskEnv:
         else:
             for k in range(SETTLE_FRAMES[1]):
                 self._frame()
+                assert self.last is not None  # _frame() just set it
                 if k + 1 >= SETTLE_FRAMES[0] and np.all(np.abs(self.last.joint_velocities) < 0.05):
                     break
         return StepResult(True, "", self.frame_count - n0)

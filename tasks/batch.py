@@ -158,14 +158,14 @@ class WorldView(Sim):
 
 
 @wp.kernel
-def _ramp(prev: wp.array(dtype=wp.float32), target: wp.array(dtype=wp.float32), a: wp.float32, out: wp.array(dtype=wp.float32)):
+def _ramp(prev: wp.array(dtype=wp.float32), target: wp.array(dtype=wp.float32), a: wp.float32, out: wp.array(dtype=wp.float32)):  # type: ignore[valid-type]
     # scene.ramp_target on the device: substep targets linear from the last frame's to this one's (a = (substep + 1) / SUBSTEPS)
     i = wp.tid()
     out[i] = prev[i] + a * (target[i] - prev[i])
 
 
 @wp.kernel
-def _or_flags(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
+def _or_flags(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):  # type: ignore[valid-type]
     i = wp.tid()
     dst[i] = dst[i] | src[i]
 
@@ -408,9 +408,9 @@ class BatchSim:
             raise
         for t in threads:
             t.join()
-        for e in self._errors:
-            if e is not None:
-                raise e
+        for err in self._errors:
+            if err is not None:
+                raise err
         return list(self._results)
 
     def _build(self, views: list[WorldView]) -> None:

@@ -6,6 +6,8 @@ into the sensor's OpenGL-style frame (looks along -Z, +Y up), so what is recorde
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import warp as wp
 
@@ -30,20 +32,22 @@ class Renderer:
         cfg = SensorCamera.RenderConfig()
         cfg.enable_shadows = False
         self.config = cfg
-        self._rays = {}
-        self._buffers = {}
+        self._rays: dict[tuple, Any] = {}
+        self._buffers: dict[int, Any] = {}
 
     def _rays_for(self, K: np.ndarray):
         key = tuple(np.round(np.asarray(K, np.float64).ravel(), 6))
         if key not in self._rays:
             n = self.size
             u = np.arange(n) + 0.5
+            uu: np.ndarray
+            vv: np.ndarray
             uu, vv = np.meshgrid(u, u)  # [row, col]
             x = (uu - K[0, 2]) / K[0, 0]
             y = (vv - K[1, 2]) / K[1, 1]
             d = np.stack([x, -y, -np.ones_like(x)], -1)  # OpenGL camera frame
             d /= np.linalg.norm(d, axis=-1, keepdims=True)
-            rays = np.zeros((n, n, 1, 2, 3), np.float32)
+            rays: np.ndarray = np.zeros((n, n, 1, 2, 3), np.float32)
             rays[:, :, 0, 1] = d
             self._rays[key] = wp.array(rays.reshape(n, n, 1, 2, 3), dtype=wp.vec3f, device=self.model.device)
         return self._rays[key]

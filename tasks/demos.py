@@ -131,8 +131,8 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
     renderer = Renderer(env.sim.model, image_size)
     _, (sv, sK) = rig(image_size, views)
     st = env.sim.model.state()
-    rgb = {c: np.zeros((T, image_size, image_size, 3), np.uint8) for c in cameras}
-    dep = {c: np.zeros((T, image_size, image_size), np.float32) for c in cameras}
+    rgb: dict[str, np.ndarray] = {c: np.zeros((T, image_size, image_size, 3), np.uint8) for c in cameras}
+    dep: dict[str, np.ndarray] = {c: np.zeros((T, image_size, image_size), np.float32) for c in cameras}
     vms: dict[str, list] = {c: [] for c in cameras}
     Ks = {}
     for t, f in enumerate(frames):
@@ -143,7 +143,8 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
     streams = {c: CameraStream(rgb=rgb[c], depth=dep[c], K=Ks[c], viewmat=np.stack(vms[c]) if c in MOVING_CAMERAS else np.asarray(vms[c][0]))
                for c in cameras}
     view_frames = np.unique(np.concatenate([np.arange(0, T, sample_every), kf])).astype(np.int64)
-    vr = vd = None
+    vr: np.ndarray | None = None
+    vd: np.ndarray | None = None
     if views > 0:
         vr = np.zeros((len(view_frames), views, image_size, image_size, 3), np.uint8)
         vd = np.zeros((len(view_frames), views, image_size, image_size), np.float32)
@@ -248,7 +249,7 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
     for job in jobs:
         _check_cameras(job["cameras"])
     # Task-major job order keeps each wave to few structures (one model per structure, each stepped every frame).
-    queue = deque((job, 0, [], Timing()) for job in jobs)
+    queue: deque[tuple] = deque((job, 0, [], Timing()) for job in jobs)
     reports = []
     waves = 0
     # One writer thread: HDF5 writing mostly runs outside the GIL, so episode i is written while episode i + 1 renders.
@@ -409,6 +410,6 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
     reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
                        batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds,
                        scene_group=d.instructions_per_scene if split == "train" else 1)
-    bad = [r["path"] for r in reports if not r["ok"]]
-    if bad:
-        raise RuntimeError(f"demo generation failed after retries for: {', '.join(bad)}")
+    failed = [r["path"] for r in reports if not r["ok"]]
+    if failed:
+        raise RuntimeError(f"demo generation failed after retries for: {', '.join(failed)}")

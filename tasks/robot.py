@@ -13,6 +13,7 @@ A full arm can replace it: anything with the :class:`Robot` interface (build, bi
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -36,10 +37,10 @@ WRIST_Z = PALM_Z - PALM_HALF[2] - WRIST_HALF[2]
 MAX_MIDDLE_ANGLE = math.radians(80.0)
 
 
-class Robot:
+class Robot(Protocol):
     """Interface the tasks, motion layer and recorder use. Subclasses build their bodies into a Scene."""
 
-    name = "robot"
+    name: str = "robot"
     joint_names: list[str] = []
     body_ids: list[int] = []
 

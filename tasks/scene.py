@@ -11,6 +11,7 @@ impratio 10, 10 substeps per 0.05 s frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -47,7 +48,7 @@ class BoxShape:
 class Scene:
     """A ModelBuilder plus the names tasks need (bodies, joints, shapes). ``finalize()`` gives a :class:`Sim`."""
 
-    builder: object = None
+    builder: Any = None  # newton.ModelBuilder
     bodies: dict = field(default_factory=dict)
     joints: dict = field(default_factory=dict)
     boxes: list = field(default_factory=list)
@@ -187,7 +188,8 @@ class Sim:
             if b.body < 0:
                 c, q = b.pos, b.quat
             else:
-                p, r = bq[b.body, :3].astype(np.float64), bq[b.body, 3:].astype(np.float64)
+                p: np.ndarray = bq[b.body, :3].astype(np.float64)
+                r: np.ndarray = bq[b.body, 3:].astype(np.float64)
                 c = p + quat_to_matrix(r) @ b.pos
                 q = quat_mul(r, b.quat)
             out.append((c, quat_to_matrix(q), b.half, b.body, b.name))

@@ -225,6 +225,7 @@ def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf"
                 g.create_dataset("K", data=np.asarray(cam.K, np.float32))
                 g.create_dataset("viewmat", data=np.asarray(cam.viewmat, np.float32))
             if ep.view_rgb is not None:
+                assert ep.view_depth is not None  # validate() requires both
                 v = f.create_group("views")
                 v.create_dataset("frame_index", data=np.asarray(ep.view_frames, np.int64))
                 v.create_dataset("rgb", data=ep.view_rgb, chunks=(1, 1) + ep.view_rgb.shape[2:], **kw)

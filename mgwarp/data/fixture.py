@@ -35,7 +35,7 @@ def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, fr
     kf = np.array([frames // 2 - 1, frames - 1])
     pos = np.concatenate([np.linspace(way[0], way[1], kf[0] + 1), np.linspace(way[1], way[2], frames - kf[0])[1:]])
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1))  # x, y, z, w: gripper pointing down (180 degrees about x)
-    opened = np.ones(frames, np.float32)
+    opened: np.ndarray = np.ones(frames, np.float32)
     opened[kf[0] + 1 :] = 0.0
     fv, fK = front_camera(image_size)
     sv, sK = supervision_cameras(views, image_size)

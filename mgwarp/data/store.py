@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from mgwarp.data.episode import check_episode_file, file_sha256, read_episode
 from mgwarp.io import atomic_write_text
@@ -83,7 +84,7 @@ def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), 
     d = split_dir(root, split)
     old, _ = read_index(root, split)
     fresh = {str(Path(f)) for f in fresh}
-    entries = []
+    entries: list[dict[str, Any]] = []
     for p in sorted(d.glob(f"*/{EPISODE_GLOB}")):
         rel = str(p.relative_to(d))
         prev = old.get(rel)

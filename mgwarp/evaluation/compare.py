@@ -44,8 +44,8 @@ def resolve_eval_dir(path: str | Path, name: str = "last") -> Path:
 def load_eval(d: Path) -> tuple[dict, list[dict] | None]:
     """(summary with counts, the episode records or None when there is no episodes.jsonl)."""
     if not (d / "summary.json").is_file():
-        records = tables.read_records(d / "episodes.jsonl")
-        return tables.summarize(records), records
+        read = tables.read_records(d / "episodes.jsonl")
+        return tables.summarize(read), read
     summary = tables.read_summary(d)
     records = tables.read_records(d / "episodes.jsonl") if (d / "episodes.jsonl").is_file() else None
     return summary, records

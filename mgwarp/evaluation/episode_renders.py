@@ -63,7 +63,7 @@ def psnr(pred: np.ndarray, gt: np.ndarray) -> float:
 def false_colour(features: np.ndarray, alpha: np.ndarray, threshold: float = 0.05) -> np.ndarray:
     """Rendered features [H, W, F] and alpha [H, W] -> [H, W, 3] in [0, 1] (see the module docstring)."""
     H, W, F = features.shape
-    x = features.reshape(-1, F).astype(np.float64)
+    x: np.ndarray = features.reshape(-1, F).astype(np.float64)
     covered = alpha.reshape(-1) > threshold
     if F == 0 or not covered.any():
         return np.zeros((H, W, 3))
@@ -163,6 +163,7 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
         raise ValueError(f"--episode: supervision views of {episode_path} are {ep.view_rgb.shape[2]}x{ep.view_rgb.shape[3]}, the run was "
                          f"trained at data.image_size={size}")
     chosen = _choose_views(views, int(ep.view_rgb.shape[1]))
+    assert ep.view_viewmat is not None and ep.view_K is not None  # an episode's views come whole (episode.validate)
     transitions = keyframe_transitions(ep)
     if not transitions:
         raise ValueError(f"--episode: no keyframe transition of {episode_path} has supervision views at both its observation and "

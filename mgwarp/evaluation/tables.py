@@ -38,7 +38,8 @@ INTERVAL_NOTE = (f"Intervals: Wilson {CONFIDENCE} score intervals (z = {stats.Z9
 
 def task_counts(records: list[dict]) -> dict[str, tuple[int, int]]:
     """(successes, episodes) per task, tasks in the paper's order, then any others alphabetically."""
-    n, s = defaultdict(int), defaultdict(int)
+    n: defaultdict[str, int] = defaultdict(int)
+    s: defaultdict[str, int] = defaultdict(int)
     for r in records:
         if "task" not in r or "success" not in r:
             raise ValueError(f"episode record: expected keys 'task' and 'success', got {sorted(r)}")

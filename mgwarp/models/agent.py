@@ -106,7 +106,9 @@ class ManiGaussianAgent(nn.Module):
         return out
 
     def world_model(self, volume: torch.Tensor, points: torch.Tensor, valid: torch.Tensor, action: torch.Tensor | None = None,
-                    views=None, future_views=None, semantic: bool = False, timer=NO_TIMER) -> dict:
+                    views: tuple[torch.Tensor, torch.Tensor] | None = None,
+                    future_views: tuple[torch.Tensor, torch.Tensor] | None = None, semantic: bool = False,
+                    timer=NO_TIMER) -> dict:
         """The Gaussian world model on a representation volume [B,C,D,D,D] (:attr:`encoder`'s output): the current Gaussians
         regressed at the front camera's points [B,N,3] (``valid`` [B,N]) -> ``gaussians``; rendered into ``views``
         (viewmats [B,C,4,4], Ks [B,C,3,3]; with the semantic features when ``semantic``) -> ``render``; deformed with

@@ -48,6 +48,7 @@ def _pin_hf_kernels_package() -> None:
         return
     if init.is_file():
         real = importlib.util.spec_from_file_location("kernels", init, submodule_search_locations=[str(init.parent)])
+        assert real is not None and real.loader is not None  # a file location always gives a spec with a loader
         mod = importlib.util.module_from_spec(real)
         sys.modules["kernels"] = mod
         real.loader.exec_module(mod)

@@ -59,7 +59,7 @@ def live_frames(images: Mapping[str, tuple]) -> dict[str, dict]:
 
 def episode_proprio(ep: Episode, frame: int, step: int, max_steps: int) -> np.ndarray:
     """The proprioception [4] at ``frame`` of a stored episode, ``step`` being the walk step (the time channel)."""
-    return proprioception(ep.gripper_open[frame], ep.finger_positions[frame], step, max_steps)
+    return proprioception(float(ep.gripper_open[frame]), ep.finger_positions[frame], step, max_steps)
 
 
 def policy_inputs(frames: Mapping[str, Mapping], proprio, lang: torch.Tensor, cameras, bounds, voxel_size: int, device,

@@ -52,7 +52,7 @@ class Attention(nn.Module):
     def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None) -> torch.Tensor:
         """Pre-norm attention of x over ctx (self-attention when ctx is None); returns the update (no residual)."""
         xq = self.norm_q(x)
-        c = xq if ctx is None else self.norm_kv(ctx)
+        c = xq if ctx is None or self.norm_kv is None else self.norm_kv(ctx)
         B, N, _ = x.shape
         q = self.to_q(xq).view(B, N, self.heads, self.dim_head).transpose(1, 2)
         k, v = self.to_kv(c).view(B, c.shape[1], 2, self.heads, self.dim_head).permute(2, 0, 3, 1, 4)

@@ -83,6 +83,7 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
             "has_next": upload(batch["has_next"], dev, None),
         }
         if weights.get("sem", 0) > 0:
+            assert frozen.teacher is not None  # FrozenEncoders makes it whenever L_sem is on
             keys = [tuple(int(x) for x in k) for k in batch["cur_key"]]
             targets["teacher"] = frozen.teacher.get(keys, targets["cur_rgb"])
     return inputs, labels, targets

@@ -125,7 +125,7 @@ def mean_across(values: dict[str, float], info: DistInfo, device: torch.device) 
     return dict(zip(keys, t.tolist()))
 
 
-def broadcast_str(text: str | None, info: DistInfo, device: torch.device) -> str:
+def broadcast_str(text: str | None, info: DistInfo, device: torch.device) -> str | None:
     """Rank 0's ``text`` on every rank (UTF-8 bytes in a tensor; no pickling). One process: ``text`` itself."""
     if not info.enabled:
         return text

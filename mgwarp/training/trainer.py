@@ -24,6 +24,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -52,7 +53,7 @@ class _Loop:
     """What one :meth:`Trainer.run` carries from step to step."""
 
     budget: TimeBudget
-    progress: object
+    progress: Any  # rich's Progress (or mgwarp.training.logs' quiet stand-in)
     logs: MetricsLog | None
     bar: int = 0
     pending: list = field(default_factory=list)  # this interval's (step, terms), still on the device
@@ -60,7 +61,7 @@ class _Loop:
     t_interval: float = 0.0
     it_s: float = float("nan")
     status: str = "finished"
-    loader: object = None
+    loader: Any = None
 
 
 class Trainer:
@@ -120,7 +121,7 @@ class Trainer:
         weights = loss_weights(exp, step)
         branches = Branches.from_weights(weights["geo"], weights["sem"], weights["dyna"])
         self.model.train()
-        skip = ()
+        skip: tuple | list = ()
         if self.dist.enabled:
             torch.manual_seed(distributed.step_seed(exp.train.seed, step, self.dist.rank))  # dropout: per rank, per step
             skip = self._actions_before_slice(step)
@@ -162,6 +163,7 @@ class Trainer:
     # ------------------------------------------------------------------------------------------------------ validation
     def validate(self, step: int, console=None) -> dict:
         """A validation pass (:mod:`mgwarp.training.validation`) after ``step``; writes ``best`` when it scores best so far."""
+        assert self.validator is not None  # the loop validates only where a validator was made
         m = self.validator.run(self.model, loss_weights(self.exp, step))
         s = score(m)
         is_best = self.best is None or s > self.best[1]
@@ -250,6 +252,7 @@ class Trainer:
         if done % t.log_every == 0 or last:
             self._log(loop, val)
         elif val is not None:
+            assert loop.logs is not None  # validation runs on the main process, which logs
             loop.logs.write({"step": done, **val})
         loop.progress.update(loop.bar, completed=done)
         if main and done % t.preview_every == 0:
@@ -276,7 +279,7 @@ class Trainer:
         info, done, budget = self.dist, self.step, loop.budget
         now = time.perf_counter()
         loop.it_s = len(loop.interval["loss"]) / max(now - loop.t_interval, 1e-9)
-        means = {k: np.mean(v) for k, v in loop.interval.items()}
+        means: dict[str, float] = {k: float(np.mean(v)) for k, v in loop.interval.items()}
         if budget.enabled:
             means["_horizon"] = budget.horizon(done, now)
         if info.enabled:  # every rank reaches the same log steps with the same terms
@@ -287,6 +290,7 @@ class Trainer:
             row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{loop.it_s:.4f}",
                    "wall_s": f"{now - budget.t0:.3f}"}  # since this process began training
             row.update({k: f"{v:.6g}" for k, v in means.items()})
+            assert loop.logs is not None  # the main process logs
             loop.logs.write(row | (val or {}))
         shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
         shown += f" action acc={100 * means['acc_action']:.0f}%"

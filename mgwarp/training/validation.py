@@ -21,6 +21,7 @@ deformed Gaussians' render of the next keyframe (when L_dyna is on and past its 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,7 +65,7 @@ class Validator:
         self.dataset = DemoDataset(episodes, KEYFRAME_WALK, exp.eval.max_steps, d.image_size, d.input_cameras)
         V = [max(1, self.dataset.views_of(i)) for i in range(len(self.dataset))]  # the files' view counts
         self.items = [(i, i % V[i], (i + 1) % V[i]) for i in range(len(self.dataset))]
-        self.task_of = np.empty(len(self.dataset), np.int64)
+        self.task_of: np.ndarray = np.empty(len(self.dataset), np.int64)
         for t, ids in enumerate(self.dataset.task_samples):
             self.task_of[ids] = t
 
@@ -111,7 +112,7 @@ class Validator:
         finally:
             model.train(was_training)
         N = len(self.items)
-        res = {k: v / N for k, v in sums.items()}
+        res: dict[str, Any] = {k: v / N for k, v in sums.items()}
         res["psnr"] = float(np.mean(psnr_cur)) if psnr_cur else math.nan
         res["psnr_next"] = float(np.mean(psnr_next)) if psnr_next else math.nan
         ok = np.concatenate(action_ok) if action_ok else np.zeros(0)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import re
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -63,7 +64,7 @@ def frame_points(points, direction, fov_deg: float = FOV_DEG, aspect: float = PA
         depth = d - toward
         out = []
         for u, k, lo, hi in axes:
-            a, b = np.max(u - k * depth * hi), np.min(u - k * depth * lo)  # the shift s must satisfy a <= s <= b
+            a, b = float(np.max(u - k * depth * hi)), float(np.min(u - k * depth * lo))  # the shift s must satisfy a <= s <= b
             if a > b:
                 return None
             out.append((a + b) / 2)
@@ -148,7 +149,7 @@ class ReplayPage(_Page):
         super().__init__(port)
         self.replay = r = replay
         s, gui = self.server.scene, self.server.gui
-        self.body_nodes: dict[str, object] = {}
+        self.body_nodes: dict[str, Any] = {}  # viser frame handles
         with self.server.atomic():
             for b in r.boxes:
                 if b.body < 0:
@@ -474,7 +475,7 @@ def png(driver, element=None, attempts: int = 6) -> bytes:
             return element.screenshot_as_png if element is not None else driver.get_screenshot_as_png()
         except TimeoutException:
             time.sleep(2.0)
-    args = {"format": "png"}
+    args: dict[str, Any] = {"format": "png"}
     if element is not None:
         r = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.x, r.y, r.width, r.height];", element)
         args["clip"] = {"x": r[0], "y": r[1], "width": r[2], "height": r[3], "scale": 1}

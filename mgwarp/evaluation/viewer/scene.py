@@ -66,7 +66,7 @@ class Camera:
 
     def image_at(self, t: int):
         """(frame, image) of the latest recorded image at or before frame ``t`` (the first one before any), or None."""
-        if self.images is None or not len(self.frames):
+        if self.images is None or self.frames is None or not len(self.frames):
             return None
         i = max(int(np.searchsorted(self.frames, t, side="right")) - 1, 0)
         return int(self.frames[i]), self.images[i]
@@ -113,11 +113,11 @@ def occupied_points(replay: Replay, reach: float = 0.2) -> np.ndarray:
             q = replay.body_q[:, b.body]  # [T, 7]
             q = q[np.isfinite(q).all(1)]  # an evaluation's last frame may hold a diverged (non-finite) state
             pts.append((np.einsum("tij,kj->tki", quat_to_matrix(q[:, 3:7]), local) + q[:, None, :3]).reshape(-1, 3))
-    pts = np.concatenate(pts) if pts else np.zeros((1, 3))
+    out = np.concatenate(pts) if pts else np.zeros((1, 3))
     if replay.bounds is not None:
         b = np.asarray(replay.bounds, np.float64)
-        pts = np.clip(pts, b[:3] - reach, b[3:] + reach)
-    return pts
+        out = np.clip(out, b[:3] - reach, b[3:] + reach)
+    return out
 
 
 def xyzw_to_wxyz(q) -> np.ndarray:
@@ -204,6 +204,7 @@ def load_demo(path: str | Path) -> Replay:
         cams.append(Camera(name, np.asarray(c.viewmat, np.float64), np.asarray(c.K, np.float64), (c.rgb.shape[2], c.rgb.shape[1]),
                            np.arange(ep.num_frames), c.rgb))
     if ep.view_rgb is not None:
+        assert ep.view_viewmat is not None and ep.view_K is not None  # an episode's views come whole (episode.validate)
         for v in range(ep.view_rgb.shape[1]):
             cams.append(Camera(f"view_{v:02d}", np.asarray(ep.view_viewmat[v], np.float64), np.asarray(ep.view_K[v], np.float64),
                                (ep.view_rgb.shape[3], ep.view_rgb.shape[2]), np.asarray(ep.view_frames), ep.view_rgb[:, v]))
@@ -390,6 +391,7 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
         predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
         g, fut = out["gaussians"], out["future_gaussians"]
     # ground truth of the next observation frame: its front and supervision depth as coloured world points
+    assert ep.view_rgb is not None and ep.view_depth is not None and ep.view_K is not None and ep.view_viewmat is not None  # transitions need views
     nxt = t["next_frame"]
     vm_next = front.viewmat[nxt] if front.viewmat.ndim == 3 else front.viewmat
     depths = [front.depth[nxt]] + [ep.view_depth[t["next_view_row"], v] for v in range(ep.view_depth.shape[1])]
