@@ -29,9 +29,18 @@ from mgwarp.tasks.scene import SCENE_BOUNDS
 
 
 def _job(root: Path, task: str, k: int, a) -> dict:
-    return {"task": task, "index": k, "base_seed": 0, "split": "train", "path": str(episode_path(root, "train", task, k)),
-            "image_size": a.image_size, "views": a.views, "cameras": ["front"], "sample_every": 10,
-            "bounds": list(SCENE_BOUNDS)}
+    return {
+        "task": task,
+        "index": k,
+        "base_seed": 0,
+        "split": "train",
+        "path": str(episode_path(root, "train", task, k)),
+        "image_size": a.image_size,
+        "views": a.views,
+        "cameras": ["front"],
+        "sample_every": 10,
+        "bounds": list(SCENE_BOUNDS),
+    }
 
 
 def _check(task: str, reports: list[dict]) -> None:
@@ -43,7 +52,15 @@ def _check(task: str, reports: list[dict]) -> None:
 def _row(reports: list[dict], wall: float) -> dict:
     n = len(reports)
     ph, re, wr = (sum(r["timing"][i] for r in reports) / n for i in range(3))
-    return {"n": n, "rate": 60 * n / wall, "s": wall / n, "ph": ph, "re": re, "wr": wr, "frames": sum(r["frames"] for r in reports) / n}
+    return {
+        "n": n,
+        "rate": 60 * n / wall,
+        "s": wall / n,
+        "ph": ph,
+        "re": re,
+        "wr": wr,
+        "frames": sum(r["frames"] for r in reports) / n,
+    }
 
 
 def cpu_mode(tasks: list[str], episodes: int, a, root: Path) -> dict:
@@ -64,8 +81,9 @@ def batch_mode(tasks: list[str], episodes: int, a, root: Path) -> tuple[dict, di
     if a.mixed:  # all tasks' jobs in one call, task-major, as mg generate-demos --batch-worlds runs them
         s = {}
         t0 = time.perf_counter()
-        reports = generate_batched([_job(root, t, k, a) for t in tasks for k in range(episodes)], a.batch_worlds, a.device,
-                                   stats=s, graph=graph)
+        reports = generate_batched(
+            [_job(root, t, k, a) for t in tasks for k in range(episodes)], a.batch_worlds, a.device, stats=s, graph=graph
+        )
         wall = time.perf_counter() - t0
         for t in tasks:
             mine = [r for r in reports if Path(r["path"]).parent.name == t]
@@ -98,10 +116,18 @@ def main() -> None:
     ap.add_argument("--tasks", default="all")
     ap.add_argument("--batch-worlds", type=int, default=0, help="0: the CPU path; K: batched worlds, waves of up to K episodes")
     ap.add_argument("--device", default="cuda", help="Warp device of --batch-worlds (cuda, cuda:N, cpu)")
-    ap.add_argument("--no-graph", action="store_true", help="with --batch-worlds: launch each substep's kernels from Python "
-                    "instead of replaying a captured graph per frame (CUDA graph; recorded launches on the CPU)")
-    ap.add_argument("--mixed", action="store_true", help="with --batch-worlds: one run over all tasks (waves may mix tasks), "
-                    "as mg generate-demos does; only the 'all' row's rate is measured")
+    ap.add_argument(
+        "--no-graph",
+        action="store_true",
+        help="with --batch-worlds: launch each substep's kernels from Python "
+        "instead of replaying a captured graph per frame (CUDA graph; recorded launches on the CPU)",
+    )
+    ap.add_argument(
+        "--mixed",
+        action="store_true",
+        help="with --batch-worlds: one run over all tasks (waves may mix tasks), "
+        "as mg generate-demos does; only the 'all' row's rate is measured",
+    )
     ap.add_argument("--compare", action="store_true", help="with --batch-worlds: also time the CPU path and print the ratio")
     ap.add_argument("--compare-episodes", type=int, default=3, help="episodes per task of the --compare CPU run")
     a = ap.parse_args()
@@ -124,10 +150,15 @@ def main() -> None:
         else:
             rows, stats = batch_mode(tasks, a.episodes, a, root / "batched")
             base = cpu_mode(tasks, a.compare_episodes, a, root / "cpu") if a.compare else {}
-            mode = (f"{a.batch_worlds} worlds {a.device}" + (", no graph replay" if a.no_graph else "")
-                    + (", all tasks in one run" if a.mixed else ""))
-    print(f"{a.image_size}px, {a.views} supervision views, {a.episodes} episode(s) per task, mode: {mode}"
-          + (f"; CPU path: {a.compare_episodes} episode(s) per task, one process" if base else ""))
+            mode = (
+                f"{a.batch_worlds} worlds {a.device}"
+                + (", no graph replay" if a.no_graph else "")
+                + (", all tasks in one run" if a.mixed else "")
+            )
+    print(
+        f"{a.image_size}px, {a.views} supervision views, {a.episodes} episode(s) per task, mode: {mode}"
+        + (f"; CPU path: {a.compare_episodes} episode(s) per task, one process" if base else "")
+    )
     head = "| task | demos/min | s/demo | physics s | rendering s | writing s | frames/demo |"
     head += " waves | step ms/frame |" if stats else ""
     head += " CPU demos/min | speed-up |" if base else ""
@@ -140,7 +171,11 @@ def main() -> None:
         per = "-" if shared else f"{r['s']:.2f}"
         line = f"| {t} | {rate} | {per} | {r['ph']:.2f} | {r['re']:.2f} | {r['wr']:.2f} | {r['frames']:.0f} |"
         if stats:
-            s = stats.get(t) if t != "all" or "all" in stats else {k: sum(x[k] for x in stats.values()) for k in ("waves", "frames", "step")}
+            s = (
+                stats.get(t)
+                if t != "all" or "all" in stats
+                else {k: sum(x[k] for x in stats.values()) for k in ("waves", "frames", "step")}
+            )
             line += f" {s['waves']} | {1000 * s['step'] / max(s['frames'], 1):.1f} |" if s else " | |"
         if base:
             b = base[t] if t != "all" else _total(base)

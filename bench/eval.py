@@ -54,11 +54,21 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="mgwarp-bench-eval-"))
     base = load_experiment(a.config, a.overrides)
     write_fixture_demos(tmp / "data", base.tasks, episodes=1, image_size=base.data.image_size, views=base.data.supervision_views)
-    exp = load_experiment(a.config, a.overrides + [
-        f"data.root={tmp / 'data'}", f"run_root={tmp / 'runs'}", "data.train_episodes=1", f"train.steps={a.train_steps}",
-        f"train.checkpoint_every={a.train_steps}", f"device={a.device}", f"eval.episodes={a.episodes}", "train.workers=0",
-        "data.val_episodes=0",
-    ])
+    exp = load_experiment(
+        a.config,
+        a.overrides
+        + [
+            f"data.root={tmp / 'data'}",
+            f"run_root={tmp / 'runs'}",
+            "data.train_episodes=1",
+            f"train.steps={a.train_steps}",
+            f"train.checkpoint_every={a.train_steps}",
+            f"device={a.device}",
+            f"eval.episodes={a.episodes}",
+            "train.workers=0",
+            "data.val_episodes=0",
+        ],
+    )
     run = create_run_dir(exp, ["bench/eval.py"])
     Trainer(exp, run).run()
     specs = stored_test_episodes(exp, exp.tasks, a.episodes)
@@ -66,15 +76,19 @@ def main():
     if a.replay_expert:
         policy = ExpertReplay(policy, exp, a.max_steps)
     name = torch.cuda.get_device_name() if a.device.startswith("cuda") else f"cpu ({torch.get_num_threads()} threads)"
-    print(f"bench/eval.py config={a.config} device={name} image={exp.data.image_size}px voxels={exp.model.voxel_size}^3"
-          + (" (expert actions replayed)" if a.replay_expert else ""))
+    print(
+        f"bench/eval.py config={a.config} device={name} image={exp.data.image_size}px voxels={exp.model.voxel_size}^3"
+        + (" (expert actions replayed)" if a.replay_expert else "")
+    )
     results = {}
-    for worlds in ([0] if not a.batch_worlds else [a.batch_worlds, 0] if a.compare else [a.batch_worlds]):
+    for worlds in [0] if not a.batch_worlds else [a.batch_worlds, 0] if a.compare else [a.batch_worlds]:
         results[worlds] = measure(policy, specs, a.max_steps, worlds)
     if a.compare:
         (wb, sb, _), (w1, s1, _) = results[a.batch_worlds], results[0]
-        print(f"batched ({a.batch_worlds} worlds) vs one by one: {w1 / wb:.2f}x faster wall"
-              + ("; same successes" if sb == s1 else f"; successes differ: {sb} batched, {s1} one by one (other physics engine)"))
+        print(
+            f"batched ({a.batch_worlds} worlds) vs one by one: {w1 / wb:.2f}x faster wall"
+            + ("; same successes" if sb == s1 else f"; successes differ: {sb} batched, {s1} one by one (other physics engine)")
+        )
 
 
 def measure(policy, specs, max_steps: int, worlds: int):
@@ -103,8 +117,10 @@ def measure(policy, specs, max_steps: int, worlds: int):
     if not worlds:
         per_step = (wall - timing.get("reset", 0.0)) / max(steps, 1)
         per_reset = timing.get("reset", 0.0) / max(episodes, 1)
-        print(f"seconds per keyframe step: {per_step:.3f}; per reset: {per_reset:.2f}; "
-              f"episodes/min at {max_steps} steps per episode: {60 / (per_reset + max_steps * per_step):.2f}")
+        print(
+            f"seconds per keyframe step: {per_step:.3f}; per reset: {per_reset:.2f}; "
+            f"episodes/min at {max_steps} steps per episode: {60 / (per_reset + max_steps * per_step):.2f}"
+        )
     return wall, successes, records
 
 
@@ -139,6 +155,7 @@ class ExpertReplay:
         spec = self.current.spec
         actions = self.actions[(spec.task, spec.index)]
         return actions[min(self.steps[round(float(proprio[3]), 5)], len(actions) - 1)].astype("float64")
+
 
 if __name__ == "__main__":
     main()

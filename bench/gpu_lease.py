@@ -83,8 +83,9 @@ def copy_atomic(src: Path, dst: Path) -> None:
 def tree_bytes() -> int | None:
     """Bytes of the working tree that travels with every call (tracked + untracked, not ignored), or None outside git."""
     try:
-        names = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True,
-                               check=True).stdout.split(b"\0")
+        names = subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True, check=True
+        ).stdout.split(b"\0")
     except (OSError, subprocess.CalledProcessError):
         return None
     return sum((REPO / n.decode()).stat().st_size for n in names if n and (REPO / n.decode()).is_file())
@@ -111,8 +112,10 @@ def cmd_stage(a) -> int:
     stage = stage_dir()
     if (stage / "lease.json").is_file() and not a.force:
         old = json.loads((stage / "lease.json").read_text())
-        raise SystemExit(f"stage: {stage} already holds the stage of run {old['run']} (pass --force to replace it and its "
-                         "returned checkpoints)")
+        raise SystemExit(
+            f"stage: {stage} already holds the stage of run {old['run']} (pass --force to replace it and its "
+            "returned checkpoints)"
+        )
     overrides = ["train.max_minutes=0", *a.overrides, "model.language_features="]
     exp = load_experiment(a.experiment, overrides)
     root = Path(exp.data.root)
@@ -139,8 +142,14 @@ def cmd_stage(a) -> int:
     shutil.copytree(run, stage / "run")
     names = ["demos.tar.gz", "language.safetensors", "run/config.yaml", "run/command.txt", "run/git.txt"]
     manifest = {
-        "run": str(run), "experiment": a.experiment, "overrides": overrides, "steps": exp.train.steps,
-        "tasks": exp.tasks, "episodes_per_task": n, "demo_bytes": raw, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "run": str(run),
+        "experiment": a.experiment,
+        "overrides": overrides,
+        "steps": exp.train.steps,
+        "tasks": exp.tasks,
+        "episodes_per_task": n,
+        "demo_bytes": raw,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "files": {k: {"bytes": (stage / k).stat().st_size, "sha256": sha256(stage / k)} for k in names},
     }
     manifest["stage_id"] = hashlib.sha256(json.dumps(manifest["files"], sort_keys=True).encode()).hexdigest()[:16]
@@ -148,12 +157,21 @@ def cmd_stage(a) -> int:
     staged = sum(p.stat().st_size for p in stage.rglob("*") if p.is_file())
     tree = tree_bytes()
     print(f"stage: run directory {run}")
-    print(f"stage: demos {sum(map(len, files.values()))} files ({len(exp.tasks)} tasks x {n}), {mib(raw)} -> demos.tar.gz "
-          f"{mib(manifest['files']['demos.tar.gz']['bytes'])} ({t_tar:.1f} s); language.safetensors "
-          f"{manifest['files']['language.safetensors']['bytes'] / 1024:.0f} KiB")
+    print(
+        f"stage: demos {sum(map(len, files.values()))} files ({len(exp.tasks)} tasks x {n}), {mib(raw)} -> demos.tar.gz "
+        f"{mib(manifest['files']['demos.tar.gz']['bytes'])} ({t_tar:.1f} s); language.safetensors "
+        f"{manifest['files']['language.safetensors']['bytes'] / 1024:.0f} KiB"
+    )
     total = staged + (tree or 0)
-    print(f"stage: staged {mib(staged)} under {stage}" + (f"; with the working tree ({mib(tree)}) one call carries {mib(total)} "
-          f"of {mib(CARRY_LIMIT)}" if tree is not None else "") + " (a returned checkpoint adds its size once landed)")
+    print(
+        f"stage: staged {mib(staged)} under {stage}"
+        + (
+            f"; with the working tree ({mib(tree)}) one call carries {mib(total)} of {mib(CARRY_LIMIT)}"
+            if tree is not None
+            else ""
+        )
+        + " (a returned checkpoint adds its size once landed)"
+    )
     if total > CARRY_LIMIT:
         print(f"stage: WARNING: {mib(total)} exceeds what one call carries ({mib(CARRY_LIMIT)})")
     print("stage: each device call (a fresh or a warm machine alike):")
@@ -201,9 +219,15 @@ def _run_dir(stage: Path, home: Path, manifest: dict) -> Path:
             copy_atomic(back / "best.safetensors", ck / "best.safetensors")
         if (back / "metrics.csv").is_file():
             copy_atomic(back / "metrics.csv", run / "metrics.csv")
-        print(f"lease: resuming from the carried checkpoint, step {carried}" + (f" (this machine had step {here})" if here is not None else ""))
+        print(
+            f"lease: resuming from the carried checkpoint, step {carried}"
+            + (f" (this machine had step {here})" if here is not None else "")
+        )
     elif here is not None:
-        print(f"lease: resuming from this machine's checkpoint, step {here}" + (f" (carried: step {carried})" if carried is not None else ""))
+        print(
+            f"lease: resuming from this machine's checkpoint, step {here}"
+            + (f" (carried: step {carried})" if carried is not None else "")
+        )
     else:
         print("lease: no checkpoint yet: a fresh run")
     return run
@@ -228,22 +252,39 @@ def cmd_train(a) -> int:
     from mgwarp.kernels import BACKEND
     from mgwarp.training.trainer import Trainer
 
-    overrides = [f"data.root={data}", f"model.language_features={stage / 'language.safetensors'}",
-                 f"device={os.environ.get('LEASE_DEVICE', 'auto')}", *os.environ.get("LEASE_OVERRIDES", "").split()]
+    overrides = [
+        f"data.root={data}",
+        f"model.language_features={stage / 'language.safetensors'}",
+        f"device={os.environ.get('LEASE_DEVICE', 'auto')}",
+        *os.environ.get("LEASE_OVERRIDES", "").split(),
+    ]
     exp = load_experiment(run / "config.yaml", overrides)
     resume = bool(checkpoint_candidates(run))
     trainer = Trainer(exp, run, resume=resume)
     start = trainer.step
     dev = trainer.device
     device_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else ""
-    record = {"stage_id": manifest["stage_id"], "start_step": start, "steps": exp.train.steps, "device": f"{dev} {device_name}".strip(),
-              "kernels": BACKEND, "overrides": overrides, "minutes": a.minutes, "t0": t0}
+    record = {
+        "stage_id": manifest["stage_id"],
+        "start_step": start,
+        "steps": exp.train.steps,
+        "device": f"{dev} {device_name}".strip(),
+        "kernels": BACKEND,
+        "overrides": overrides,
+        "minutes": a.minutes,
+        "t0": t0,
+    }
     why = {"stop": None}
 
     def export(final: bool) -> None:
         ck = run / "checkpoints"
-        rec = dict(record, end_step=trainer.step, final=final, train_s=round(time.time() - t_train, 1),
-                   imported={m: m in sys.modules for m in ("warp", "newton", "mujoco", "transformers")})
+        rec = dict(
+            record,
+            end_step=trainer.step,
+            final=final,
+            train_s=round(time.time() - t_train, 1),
+            imported={m: m in sys.modules for m in ("warp", "newton", "mujoco", "transformers")},
+        )
         rows = (run / "metrics.csv").read_text().splitlines() if (run / "metrics.csv").is_file() else []
         if len(rows) > 1:
             head = rows[0].split(",")
@@ -283,9 +324,12 @@ def cmd_train(a) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     t_train = time.time()
-    print(f"lease: run {run}, {record['device']}, kernels {BACKEND}, step {start} of {exp.train.steps}, "
-          f"{len(trainer.dataset)} samples; stop at {time.strftime('%H:%M:%S', time.localtime(deadline))}"
-          + (f" or after {max_steps} steps" if max_steps is not None else ""), flush=True)
+    print(
+        f"lease: run {run}, {record['device']}, kernels {BACKEND}, step {start} of {exp.train.steps}, "
+        f"{len(trainer.dataset)} samples; stop at {time.strftime('%H:%M:%S', time.localtime(deadline))}"
+        + (f" or after {max_steps} steps" if max_steps is not None else ""),
+        flush=True,
+    )
     if start >= exp.train.steps:
         why["stop"] = "finished earlier"
     else:
@@ -299,12 +343,15 @@ def cmd_train(a) -> int:
     row, val = r.get("last_row") or {}, r.get("last_val") or {}
     imported = [m for m, v in r["imported"].items() if v]
     logged = row and row.get("loss") and int(row["step"]) > start
-    print(f"lease summary: step {start} -> {r['end_step']} of {exp.train.steps} ({done} steps in {r['train_s']:.0f} s, "
-          f"{rate:.2f} it/s incl. validation, {r['device']}, kernels {BACKEND}); stopped: {why['stop']}"
-          + (f"; step {row['step']}: loss {row['loss']} acc_action {row['acc_action']} ({row['it_per_s']} it/s)" if logged else "")
-          + (f"; val acc_action {val.get('val_acc_action')} at step {val.get('step')}" if val else "")
-          + f"; imported: {', '.join(imported) or 'no warp/newton/mujoco/transformers'}; $OUT: "
-          + " ".join(f for f in OUT_FILES if (out / f).is_file()), flush=True)
+    print(
+        f"lease summary: step {start} -> {r['end_step']} of {exp.train.steps} ({done} steps in {r['train_s']:.0f} s, "
+        f"{rate:.2f} it/s incl. validation, {r['device']}, kernels {BACKEND}); stopped: {why['stop']}"
+        + (f"; step {row['step']}: loss {row['loss']} acc_action {row['acc_action']} ({row['it_per_s']} it/s)" if logged else "")
+        + (f"; val acc_action {val.get('val_acc_action')} at step {val.get('step')}" if val else "")
+        + f"; imported: {', '.join(imported) or 'no warp/newton/mujoco/transformers'}; $OUT: "
+        + " ".join(f for f in OUT_FILES if (out / f).is_file()),
+        flush=True,
+    )
     return 0
 
 
@@ -319,7 +366,9 @@ def cmd_land(a) -> int:
     if summary is None or not (src / "last.safetensors").is_file():
         raise SystemExit(f"land: {src} has no summary.json and last.safetensors (what a gpu_lease.sh train call returns)")
     if summary["stage_id"] != manifest["stage_id"]:
-        raise SystemExit(f"land: {src} belongs to stage {summary['stage_id']}, not to this one ({manifest['stage_id']}, run {manifest['run']})")
+        raise SystemExit(
+            f"land: {src} belongs to stage {summary['stage_id']}, not to this one ({manifest['stage_id']}, run {manifest['run']})"
+        )
     _, meta = read_checkpoint(src / "last.safetensors")  # verifies its tensors' checksum
     step = int(meta["step"])
     if (src / "best.safetensors").is_file():
@@ -342,9 +391,14 @@ def cmd_land(a) -> int:
     with open(run / "leases.jsonl", "a") as f:
         f.write(json.dumps(summary) + "\n")
     left = manifest["steps"] - step
-    print(f"land: {run} at step {step} of {manifest['steps']} (this lease: {summary['start_step']} -> {summary['end_step']} on "
-          f"{summary['device']}, stopped: {summary.get('stopped')}); <stage>/back/ is carried by the next call")
-    print(f"land: evaluate here: mg eval {run}" + ("" if left <= 0 else f"  ({left} steps left; next device call: {device_calls()[0]})"))
+    print(
+        f"land: {run} at step {step} of {manifest['steps']} (this lease: {summary['start_step']} -> {summary['end_step']} on "
+        f"{summary['device']}, stopped: {summary.get('stopped')}); <stage>/back/ is carried by the next call"
+    )
+    print(
+        f"land: evaluate here: mg eval {run}"
+        + ("" if left <= 0 else f"  ({left} steps left; next device call: {device_calls()[0]})")
+    )
     return 0
 
 
@@ -358,8 +412,10 @@ def cmd_status(a) -> int:
     staged = sum(p.stat().st_size for p in stage.rglob("*") if p.is_file())
     tree = tree_bytes() or 0
     print(f"status: stage {m['stage_id']} of {m['experiment']} ({', '.join(m['tasks'])}), run {run}")
-    print(f"status: run at step {checkpoint_step(run / 'checkpoints' / 'last.safetensors')} of {m['steps']}; carried back: step "
-          f"{checkpoint_step(stage / 'back' / 'last.safetensors')}; a call carries {mib(staged + tree)} of {mib(CARRY_LIMIT)}")
+    print(
+        f"status: run at step {checkpoint_step(run / 'checkpoints' / 'last.safetensors')} of {m['steps']}; carried back: step "
+        f"{checkpoint_step(stage / 'back' / 'last.safetensors')}; a call carries {mib(staged + tree)} of {mib(CARRY_LIMIT)}"
+    )
     leases = (run / "leases.jsonl").read_text().splitlines() if (run / "leases.jsonl").is_file() else []
     for line in leases:
         s = json.loads(line)

@@ -52,8 +52,10 @@ def main() -> None:
     with amp, torch.no_grad():
         diff = float((direct().float() - folded().float()).abs().max())
     macs = {"direct": C * C * p**3 * (g * p) ** 3 * a.batch, "folded": p**3 * C * C * 27 * g**3 * a.batch}
-    print(f"bench/heads.py  device={dev} ({torch.cuda.get_device_name(dev) if dev.type == 'cuda' else f'{torch.get_num_threads()} threads'})"
-          f"  {C}->{C} ch, {g}^3 -> {g * p}^3, batch {a.batch}, {a.precision}")
+    print(
+        f"bench/heads.py  device={dev} ({torch.cuda.get_device_name(dev) if dev.type == 'cuda' else f'{torch.get_num_threads()} threads'})"
+        f"  {C}->{C} ch, {g}^3 -> {g * p}^3, batch {a.batch}, {a.precision}"
+    )
     for name, fn in (("direct", direct), ("folded", folded)):
         for i in range(a.repeats + 1):  # the first call: cuDNN autotuning / allocator warm-up, not timed
             if i == 1:

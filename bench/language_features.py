@@ -38,7 +38,9 @@ def main(argv=None) -> int:
     ap.add_argument("experiment")
     ap.add_argument("overrides", nargs="*")
     ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--splits", default="train", help="comma-separated demo splits whose instructions are encoded (default train)")
+    ap.add_argument(
+        "--splits", default="train", help="comma-separated demo splits whose instructions are encoded (default train)"
+    )
     a = ap.parse_args(argv)
 
     import torch
@@ -56,10 +58,14 @@ def main(argv=None) -> int:
     fresh = make_language_encoder(m.language_encoder, m.language_tokens)  # a new encoder: no cache shared with the writer
     same = back.instructions == texts and all(torch.equal(back.encode([t])[0], fresh.encode([t])[0]) for t in texts)
     size = a.out.stat().st_size
-    print(f"{a.out}: {len(texts)} instructions x {back.tokens} tokens x {back.dim} (float32, {size / 1024:.0f} KiB), encoder "
-          f"{m.language_encoder} sha256 {back.encoder_sha256[:12]}, {time.perf_counter() - t0:.1f} s")
-    print(f"read back through model.language_features: {'identical to' if same else 'DIFFERENT from'} the live encoder "
-          f"(torch.equal, {len(texts)} instructions)")
+    print(
+        f"{a.out}: {len(texts)} instructions x {back.tokens} tokens x {back.dim} (float32, {size / 1024:.0f} KiB), encoder "
+        f"{m.language_encoder} sha256 {back.encoder_sha256[:12]}, {time.perf_counter() - t0:.1f} s"
+    )
+    print(
+        f"read back through model.language_features: {'identical to' if same else 'DIFFERENT from'} the live encoder "
+        f"(torch.equal, {len(texts)} instructions)"
+    )
     return 0 if same else 1
 
 

@@ -114,14 +114,17 @@ def ref_fns(data, grads, size=SIZE):
 
     def fwd():
         with torch.no_grad():
-            return rasterize_ref(means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=size, height=size)
+            return rasterize_ref(
+                means, quats, scales, opac, sh=sh, features=feats, viewmats=viewmats, Ks=Ks, width=size, height=size
+            )
 
     def fwd_bwd():
         # One view at a time: views are independent, and the dense graph of one view already holds ~16 GB.
         m, q, s, o, c, f = leaves
         for v in range(viewmats.shape[0]):
-            out = rasterize_ref(m, q, s, o, sh=c, features=f, viewmats=viewmats[v : v + 1], Ks=Ks[v : v + 1],
-                                width=size, height=size)
+            out = rasterize_ref(
+                m, q, s, o, sh=c, features=f, viewmats=viewmats[v : v + 1], Ks=Ks[v : v + 1], width=size, height=size
+            )
             torch.autograd.backward(list(out), [g_[v : v + 1] for g_ in grads])
 
     return fwd, fwd_bwd
@@ -140,8 +143,9 @@ def gsplat_fns(data, grads, size=SIZE):
         dirs = m[None] - campos[:, None]
         rgb = torch.clamp_min(spherical_harmonics(1, dirs, c[None].expand(C, -1, -1, -1)) + 0.5, 0.0)
         colors = torch.cat([rgb, f[None].expand(C, -1, -1)], -1)
-        img, alpha, _ = rasterization(m, q, s, o, colors, viewmats, Ks, size, size, near_plane=0.1, far_plane=4.0,
-                                      render_mode="RGB+ED")
+        img, alpha, _ = rasterization(
+            m, q, s, o, colors, viewmats, Ks, size, size, near_plane=0.1, far_plane=4.0, render_mode="RGB+ED"
+        )
         return img, alpha
 
     def fwd():
@@ -173,9 +177,19 @@ def gswarp_fns(data, grads, view, size=SIZE):
     full = (wv @ P.T).contiguous()
     campos = torch.linalg.inv(viewmats[view])[:3, 3].contiguous()
     settings = GaussianRasterizationSettings(
-        image_height=size, image_width=size, tanfovx=tanx, tanfovy=tany, bg=torch.zeros(3, device=dev),
-        scale_modifier=1.0, viewmatrix=wv, projmatrix=full, sh_degree=1, campos=campos, prefiltered=False,
-        debug=False, auto_tune_verbose=False,
+        image_height=size,
+        image_width=size,
+        tanfovx=tanx,
+        tanfovy=tany,
+        bg=torch.zeros(3, device=dev),
+        scale_modifier=1.0,
+        viewmatrix=wv,
+        projmatrix=full,
+        sh_degree=1,
+        campos=campos,
+        prefiltered=False,
+        debug=False,
+        auto_tune_verbose=False,
     )
     rast = GaussianRasterizer(settings)
     leaves = [x.clone().requires_grad_(True) for x in (means, quats, scales, opac, sh)]
@@ -214,6 +228,7 @@ def stage_breakdown(data, grads, run, reps, warm, size=SIZE):
         def go():
             with kr._stream_scope(plan.current_stream()):
                 fn()
+
         return go
 
     st = {
@@ -261,7 +276,9 @@ def main(argv=None):
         if gpu and "gsplat" not in skip:
             impls.append(("gsplat 1.5.3", lambda: gsplat_fns(data, grads, size), reps, warm))
         if gpu and "gswarp" not in skip:
-            impls.append(("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v, size) for v in range(C)], reps, warm))
+            impls.append(
+                ("gswarp 1.1.0 (RGB, per view)", lambda: [gswarp_fns(data, grads, v, size) for v in range(C)], reps, warm)
+            )
         res = {}
         for label, make, r, w in impls:
             try:
@@ -279,8 +296,10 @@ def main(argv=None):
                 print(f"  skip {label} (C={C}): {type(e).__name__}: {str(e).splitlines()[0][:160]}")
         st, total = stage_breakdown(data, grads, run, reps, warm, size)
         cap = st.pop("capacity")
-        print(f"C={C}: {total} tile intersections (capacity {cap}); eager stages (ms): "
-              + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+        print(
+            f"C={C}: {total} tile intersections (capacity {cap}); eager stages (ms): "
+            + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
+        )
         if "dense torch ref" in res and "ours (mgwarp)" in res:
             o, d = res["ours (mgwarp)"], res["dense torch ref"]
             print(f"C={C}: speed-up over the dense reference: forward {d[0] / o[0]:.1f}x, forward+backward {d[1] / o[1]:.1f}x")

@@ -48,15 +48,23 @@ def main() -> None:
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mgwarp-bench-"))
     base = load_experiment(a.config, a.overrides)
-    extra = [f"run_root={tmp / 'runs'}", "train.dyna_warmup=0", "train.checkpoint_every=1000000", "train.preview_every=1000000",
-             "train.log_every=1000000", "data.val_episodes=0"]  # steps only: no validation passes
+    extra = [
+        f"run_root={tmp / 'runs'}",
+        "train.dyna_warmup=0",
+        "train.checkpoint_every=1000000",
+        "train.preview_every=1000000",
+        "train.log_every=1000000",
+        "data.val_episodes=0",
+    ]  # steps only: no validation passes
     if a.device:
         extra.append(f"device={a.device}")
     if a.precision:
         extra.append(f"train.precision={a.precision}")
     if a.data is None:
         per = 2
-        write_fixture_demos(tmp / "demos", base.tasks, episodes=per, image_size=base.data.image_size, views=base.data.supervision_views)
+        write_fixture_demos(
+            tmp / "demos", base.tasks, episodes=per, image_size=base.data.image_size, views=base.data.supervision_views
+        )
         extra += [f"data.root={tmp / 'demos'}", f"data.train_episodes={per}"]
     else:
         extra.append(f"data.root={a.data}")
@@ -79,7 +87,9 @@ def main() -> None:
                     torch.cuda.synchronize()
                     torch.cuda.reset_peak_memory_stats()
                 if mode == "profile":
-                    acts = [torch.profiler.ProfilerActivity.CPU] + ([torch.profiler.ProfilerActivity.CUDA] if trainer.device.type == "cuda" else [])
+                    acts = [torch.profiler.ProfilerActivity.CPU] + (
+                        [torch.profiler.ProfilerActivity.CUDA] if trainer.device.type == "cuda" else []
+                    )
                     prof = torch.profiler.profile(activities=acts)
                     prof.__enter__()
                 marks["t0"] = time.perf_counter()
@@ -111,9 +121,16 @@ def main() -> None:
                 Path(a.json).with_suffix(".profile.txt").write_text(table)
         m = exp.model
         results["config"] = {
-            "name": a.config, "voxel_size": m.voxel_size, "batch_size": exp.train.batch_size, "image_size": exp.data.image_size,
-            "gaussians_per_sample": exp.data.image_size**2, "num_latents": m.num_latents, "latent_dim": m.latent_dim,
-            "precision": exp.train.precision, "steps": a.steps, "warmup": a.warmup,
+            "name": a.config,
+            "voxel_size": m.voxel_size,
+            "batch_size": exp.train.batch_size,
+            "image_size": exp.data.image_size,
+            "gaussians_per_sample": exp.data.image_size**2,
+            "num_latents": m.num_latents,
+            "latent_dim": m.latent_dim,
+            "precision": exp.train.precision,
+            "steps": a.steps,
+            "warmup": a.warmup,
         }
         del tr
     print(f"\nbench/train_step.py  config={a.config}  device={results['device']}  batch={results['config']['batch_size']}")
@@ -121,7 +138,9 @@ def main() -> None:
     for k, v in results["stages_ms"].items():
         print(f"{k:<12}{v:>10.1f}")
     print(f"{'sum':<12}{sum(results['stages_ms'].values()):>10.1f}")
-    print(f"it/s {results['it_per_s']:.3f} (untimed pass; {results['timed_it_per_s']:.3f} with stage timers)  peak memory {results['peak_memory_gib']:.2f} GiB")
+    print(
+        f"it/s {results['it_per_s']:.3f} (untimed pass; {results['timed_it_per_s']:.3f} with stage timers)  peak memory {results['peak_memory_gib']:.2f} GiB"
+    )
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=2))
 

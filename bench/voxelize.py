@@ -76,7 +76,14 @@ def main():
     # Lifting in float32 by two formulas can move a point across a voxel face by one ulp, so compare the grids on the
     # same lifted points, and count how many voxels the two whole pipelines place differently.
     r = lift_points(depth, K, c2w, rgb=rgb)
-    err = float((voxelize(r.points, r.colors, BOUNDS, a.voxels, valid=r.valid) - voxelize_ref(r.points, r.colors, BOUNDS, a.voxels, valid=r.valid)).abs().max())
+    err = float(
+        (
+            voxelize(r.points, r.colors, BOUNDS, a.voxels, valid=r.valid)
+            - voxelize_ref(r.points, r.colors, BOUNDS, a.voxels, valid=r.valid)
+        )
+        .abs()
+        .max()
+    )
     moved = int((ours()[:, 9] != ref()[:, 9]).sum())
     t_ours = timed(ours, dev, a.repeats)
     t_reuse = timed(ours_reuse, dev, a.repeats)

@@ -17,7 +17,9 @@ app = typer.Typer(
 
 @app.callback()
 def _root(
-    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks instead of one-line errors (and Warp's messages, as --verbose)."),
+    debug: bool = typer.Option(
+        False, "--debug", help="Show full tracebacks instead of one-line errors (and Warp's messages, as --verbose)."
+    ),
     verbose: bool = typer.Option(False, "--verbose", help="Show Warp's start banner and kernel-module loads (quiet by default)."),
 ):
     _common.set_verbosity(debug, verbose)

@@ -13,9 +13,14 @@ def register(app: typer.Typer) -> None:
     app.command("generate-demos", help="Build tasks in Newton and record expert demonstrations (one HDF5 file per episode).")(
         generate_demos
     )
-    app.command("inspect", help="Contact sheet of a demo's keyframes (front + supervision views, depth) and a text summary.")(inspect)
-    app.command("check-demos", help="Verify a dataset: every episode opens, has every dataset of the format, holds valid values and "
-                "matches its index.json size and sha256.")(check_demos)
+    app.command("inspect", help="Contact sheet of a demo's keyframes (front + supervision views, depth) and a text summary.")(
+        inspect
+    )
+    app.command(
+        "check-demos",
+        help="Verify a dataset: every episode opens, has every dataset of the format, holds valid values and "
+        "matches its index.json size and sha256.",
+    )(check_demos)
 
 
 def _parse_tasks(text: str, available: list[str]) -> list[str]:
@@ -32,17 +37,33 @@ def _parse_tasks(text: str, available: list[str]) -> list[str]:
 def generate_demos(
     config: Path = typer.Option(None, "--config", help="Experiment YAML; its data and tasks sections give the defaults below."),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated task names, or 'all'."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test; for train "
-                                 "data.train_episodes + data.val_episodes, the validation demos mg train holds out)."),
+    episodes: int = typer.Option(
+        None,
+        "--episodes",
+        help="Episodes per task (default: eval.episodes for test; for train "
+        "data.train_episodes + data.val_episodes, the validation demos mg train holds out).",
+    ),
     split: str = typer.Option("train", "--split", help="train or test."),
     out: Path = typer.Option(None, "--out", help="Dataset root directory."),
-    seed: int = typer.Option(None, "--seed", help="Base seed (default data.seed for train, eval.seed for test); episode k of a task uses a seed derived from it and the split."),
+    seed: int = typer.Option(
+        None,
+        "--seed",
+        help="Base seed (default data.seed for train, eval.seed for test); episode k of a task uses a seed derived from it and the split.",
+    ),
     workers: int = typer.Option(None, "--workers", help="Worker processes."),
     cameras: str = typer.Option(None, "--cameras", help="Extra input cameras (left_shoulder,right_shoulder,wrist)."),
-    batch_worlds: int = typer.Option(0, "--batch-worlds", help="0: CPU MuJoCo, one episode per worker process. K > 0: run the "
-                                     "episodes' physics K at a time as the worlds of mujoco_warp models (one per scene structure; needs CUDA unless "
-                                     "--batch-device cpu)."),
-    batch_device: str = typer.Option("cuda", "--batch-device", help="Warp device of --batch-worlds: cuda, cuda:N or cpu (mujoco_warp on the CPU: about the CPU path's speed; for testing)."),
+    batch_worlds: int = typer.Option(
+        0,
+        "--batch-worlds",
+        help="0: CPU MuJoCo, one episode per worker process. K > 0: run the "
+        "episodes' physics K at a time as the worlds of mujoco_warp models (one per scene structure; needs CUDA unless "
+        "--batch-device cpu).",
+    ),
+    batch_device: str = typer.Option(
+        "cuda",
+        "--batch-device",
+        help="Warp device of --batch-worlds: cuda, cuda:N or cpu (mujoco_warp on the CPU: about the CPU path's speed; for testing).",
+    ),
 ) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -57,7 +78,9 @@ def generate_demos(
     task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
     from mgwarp.config import train_split_episodes
 
-    n = episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)  # + validation demos
+    n = (
+        episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)
+    )  # + validation demos
     root = Path(out) if out is not None else Path(d.root)
     base = seed if seed is not None else (d.seed if split == "train" else exp.eval.seed)
     nw = workers if workers is not None else d.workers  # generate() validates these before any work
@@ -81,16 +104,39 @@ def generate_demos(
         check_device(batch_device, "--batch-device")
     check_writable(root / split, "--out")
     todo = missing_episodes(root, split, task_names, max(n, 0)) + len(verify_split(root, split, task_names, max(n, 0)))
-    print(f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
-          f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, "
-          + (f"{batch_worlds} batched worlds on {batch_device}" if batch_worlds else f"{nw} worker(s)"))
-    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+    print(
+        f"generate-demos: {len(task_names)} task(s) x {n} episode(s), split {split}, {d.image_size}px, {d.supervision_views} views, "
+        f"-> {root / split}; {len(task_names) * n - todo} already complete, {todo} to build, "
+        + (f"{batch_worlds} batched worlds on {batch_device}" if batch_worlds else f"{nw} worker(s)")
+    )
+    cols = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
     with Progress(*cols) as bar:
         tid = bar.add_task("episodes", total=todo)
-        reports = generate(task_names, n, split, root, base, nw, d.image_size, d.supervision_views, cams, d.sample_every,
-                           progress=lambda done, total: bar.update(tid, completed=done), batch_worlds=batch_worlds,
-                           batch_device=batch_device, log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True),
-                           bounds=d.bounds, scene_group=d.instructions_per_scene if split == "train" else 1)
+        reports = generate(
+            task_names,
+            n,
+            split,
+            root,
+            base,
+            nw,
+            d.image_size,
+            d.supervision_views,
+            cams,
+            d.sample_every,
+            progress=lambda done, total: bar.update(tid, completed=done),
+            batch_worlds=batch_worlds,
+            batch_device=batch_device,
+            log=lambda m: bar.console.print(m, markup=False, highlight=False, soft_wrap=True),
+            bounds=d.bounds,
+            scene_group=d.instructions_per_scene if split == "train" else 1,
+        )
     for r in reports:
         for f in r["failures"]:
             print(f"  retried: {f}")
@@ -99,7 +145,9 @@ def generate_demos(
     rend = sum(r["timing"][1] for r in reports)
     wr = sum(r["timing"][2] for r in reports)
     idx = root / split / "index.json"
-    print(f"built {len(reports) - len(bad)} episode(s) (physics {phys:.1f}s, rendering {rend:.1f}s, writing {wr:.1f}s); index {idx}")
+    print(
+        f"built {len(reports) - len(bad)} episode(s) (physics {phys:.1f}s, rendering {rend:.1f}s, writing {wr:.1f}s); index {idx}"
+    )
     if bad:
         for r in bad:
             print(f"  FAILED after retries: {r['path']}")
@@ -128,8 +176,11 @@ def inspect(
 @guarded("check-demos")
 def check_demos(
     root: Path = typer.Argument(..., help="Dataset root (the --out of mg generate-demos, data.root of an experiment)."),
-    deep: bool = typer.Option(False, "--deep", help="Also decompress every image dataset (finds a damaged chunk in a file "
-                              "index.json does not list; slower)."),
+    deep: bool = typer.Option(
+        False,
+        "--deep",
+        help="Also decompress every image dataset (finds a damaged chunk in a file index.json does not list; slower).",
+    ),
 ) -> None:
     """Exit 0 when every episode is complete and matches index.json, 1 when some are not (each listed on one line)."""
     from mgwarp.data.store import check_demos as check
@@ -148,10 +199,15 @@ def check_demos(
         for p in r["unindexed"]:
             print(f"  note: {p} is not listed in index.json (its checksum cannot be checked)")
         ok = r["files"] - len(r["bad"])
-        print(f"{Path(root) / split}: {ok} of {r['files']} episode(s) ok" + (f", {len(r['bad'])} corrupt" if r["bad"] else "")
-              + (f", {len(r['missing'])} missing" if r["missing"] else ""))
+        print(
+            f"{Path(root) / split}: {ok} of {r['files']} episode(s) ok"
+            + (f", {len(r['bad'])} corrupt" if r["bad"] else "")
+            + (f", {len(r['missing'])} missing" if r["missing"] else "")
+        )
         failed = failed or bool(r["bad"] or r["missing"])
     if failed:
-        print(f"rebuild with: mg generate-demos --out {root} --split SPLIT (with the dataset's --config/--seed/--episodes); "
-              "it rebuilds every corrupt or missing file")
+        print(
+            f"rebuild with: mg generate-demos --out {root} --split SPLIT (with the dataset's --config/--seed/--episodes); "
+            "it rebuilds every corrupt or missing file"
+        )
         raise typer.Exit(1)

@@ -10,36 +10,68 @@ from ._common import guarded, start_warp
 
 
 def register(app: typer.Typer) -> None:
-    app.command("eval", help="Run a trained policy closed-loop in Newton on the stored test episodes (or, --split train, on its "
-                "own training demos' episodes); write success tables.")(evaluate)
+    app.command(
+        "eval",
+        help="Run a trained policy closed-loop in Newton on the stored test episodes (or, --split train, on its "
+        "own training demos' episodes); write success tables.",
+    )(evaluate)
     app.command("ablate", help="Train and evaluate the loss variants of the paper's Table 2 and print the table.")(ablate)
-    app.command("render", help="Ground truth | current render | predicted future render for keyframes of a demo, with PSNR.")(render)
+    app.command("render", help="Ground truth | current render | predicted future render for keyframes of a demo, with PSNR.")(
+        render
+    )
     from .compare import compare  # registered here with the other result verbs (cli/app.py lists modules)
 
-    app.command("compare", help="Two evaluations side by side: success per task and pooled with 95 % intervals, the "
-                "difference and whether it is significant at the episodes evaluated.")(compare)
+    app.command(
+        "compare",
+        help="Two evaluations side by side: success per task and pooled with 95 % intervals, the "
+        "difference and whether it is significant at the episodes evaluated.",
+    )(compare)
 
 
 @guarded("eval")
 def evaluate(
     run: Path = typer.Argument(..., help="Run directory written by mg train."),
     ckpt: str = typer.Option("last", "--ckpt", help="last, best (best validation pass), or a step number."),
-    split: str = typer.Option("test", "--split", help="test: the stored test episodes; train: the training demos' own (variation, "
-                              "seed) episodes; val: the held-out validation demos' (data.val_episodes). Results in eval/CKPT "
-                              "(test) or eval/CKPT-SPLIT."),
+    split: str = typer.Option(
+        "test",
+        "--split",
+        help="test: the stored test episodes; train: the training demos' own (variation, "
+        "seed) episodes; val: the held-out validation demos' (data.val_episodes). Results in eval/CKPT "
+        "(test) or eval/CKPT-SPLIT.",
+    ),
     tasks: str = typer.Option(None, "--tasks", help="Comma-separated tasks (default: the run's tasks)."),
-    episodes: int = typer.Option(None, "--episodes", help="Episodes per task (default: eval.episodes for test, every demo for train/val)."),
-    max_steps: int = typer.Option(None, "--max-steps", help="Keyframe steps per episode (default: eval.max_steps); the time feature keeps the run's eval.max_steps."),
-    seed: int = typer.Option(None, "--seed", help="Base seed of the test episodes (default: eval.seed). Another seed's test split "
-                             "is built under DATA_ROOT/test-seedN/ (integrity-checked like every split); results in eval/CKPT-seedN."),
-    seeds: str = typer.Option(None, "--seeds", help="Comma-separated base seeds: each seed's test split evaluated as --seed does, "
-                              "then the counts pooled over them (eval/CKPT-seeds-A-B-...)."),
+    episodes: int = typer.Option(
+        None, "--episodes", help="Episodes per task (default: eval.episodes for test, every demo for train/val)."
+    ),
+    max_steps: int = typer.Option(
+        None,
+        "--max-steps",
+        help="Keyframe steps per episode (default: eval.max_steps); the time feature keeps the run's eval.max_steps.",
+    ),
+    seed: int = typer.Option(
+        None,
+        "--seed",
+        help="Base seed of the test episodes (default: eval.seed). Another seed's test split "
+        "is built under DATA_ROOT/test-seedN/ (integrity-checked like every split); results in eval/CKPT-seedN.",
+    ),
+    seeds: str = typer.Option(
+        None,
+        "--seeds",
+        help="Comma-separated base seeds: each seed's test split evaluated as --seed does, "
+        "then the counts pooled over them (eval/CKPT-seeds-A-B-...).",
+    ),
     workers: int = typer.Option(None, "--workers", help="Parallel workers."),
-    video: bool = typer.Option(None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."),
+    video: bool = typer.Option(
+        None, "--video/--no-video", help="Write a GIF per episode (front camera, predicted target marked)."
+    ),
     device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
-    batch_worlds: int = typer.Option(None, "--batch-worlds", help="0: episodes one by one on CPU MuJoCo (--workers processes "
-                                     "on any device). K > 0: waves of K episodes whose physics steps as K "
-                                     "batched mujoco_warp worlds on the policy's device (default: eval.batch_worlds)."),
+    batch_worlds: int = typer.Option(
+        None,
+        "--batch-worlds",
+        help="0: episodes one by one on CPU MuJoCo (--workers processes "
+        "on any device). K > 0: waves of K episodes whose physics steps as K "
+        "batched mujoco_warp worlds on the policy's device (default: eval.batch_worlds).",
+    ),
 ) -> None:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -54,26 +86,53 @@ def evaluate(
     if tasks is not None and not task_list:
         raise ValueError(f"--tasks: expected comma-separated task names, got {tasks!r}")
     console = Console()
-    with Progress(TextColumn("[bold]eval[/] {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=console) as bar:
+    with Progress(
+        TextColumn("[bold]eval[/] {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
+    ) as bar:
         if seed_list is None:
             tid = bar.add_task("", total=None)
-            summary, out_dir = run_eval(run_dir, ckpt, task_list, episodes, max_steps, workers, video, device, seed,
-                                        progress=lambda done, total: bar.update(tid, completed=done, total=total),
-                                        batch_worlds=batch_worlds, split=split)
+            summary, out_dir = run_eval(
+                run_dir,
+                ckpt,
+                task_list,
+                episodes,
+                max_steps,
+                workers,
+                video,
+                device,
+                seed,
+                progress=lambda done, total: bar.update(tid, completed=done, total=total),
+                batch_worlds=batch_worlds,
+                split=split,
+            )
         else:
             ids = {sd: bar.add_task(f"seed {sd}", total=None) for sd in seed_list}
             summary, out_dir, per_seed = evaluate_seeds(
-                run_dir, seed_list, ckpt, task_list, episodes, max_steps, workers, video, device,
-                progress=lambda sd, done, total: bar.update(ids[sd], completed=done, total=total), batch_worlds=batch_worlds)
+                run_dir,
+                seed_list,
+                ckpt,
+                task_list,
+                episodes,
+                max_steps,
+                workers,
+                video,
+                device,
+                progress=lambda sd, done, total: bar.update(ids[sd], completed=done, total=total),
+                batch_worlds=batch_worlds,
+            )
     if seed_list is None:
         where = f"{split} episodes" + (f", base seed {summary['seed']}" if split == "test" else "")
         console.print(success_table(summary, f"success — {run_dir} @ step {summary['checkpoint_step']}, {where}"))
     else:
         for sd, s, d in per_seed:
             console.print(success_table(s, f"success — base seed {sd} ({d})"))
-        console.print(success_table(summary, f"success pooled over base seeds {', '.join(map(str, seed_list))} — {run_dir} "
-                                             f"@ step {summary['checkpoint_step']}"))
+        console.print(
+            success_table(
+                summary,
+                f"success pooled over base seeds {', '.join(map(str, seed_list))} — {run_dir} "
+                f"@ step {summary['checkpoint_step']}",
+            )
+        )
     from mgwarp.evaluation.tables import INTERVAL_NOTE
 
     console.print(INTERVAL_NOTE, style="dim")
@@ -101,14 +160,20 @@ def success_table(summary: dict, title: str):
 @guarded("ablate")
 def ablate(
     overrides: list[str] = typer.Argument(None, help="Dotted overrides applied to every variant, e.g. train.steps=2000."),
-    losses: str = typer.Option("geo,sem,dyna", "--losses", help="Loss terms to ablate, comma-separated (first term is the base)."),
+    losses: str = typer.Option(
+        "geo,sem,dyna", "--losses", help="Loss terms to ablate, comma-separated (first term is the base)."
+    ),
     config: str = typer.Option("manigaussian", "--config", help="Experiment YAML file or shipped name."),
     seeds: str = typer.Option("0", "--seeds", help="Comma-separated training seeds (train.seed); mean ± std over them."),
     workers: int = typer.Option(1, "--workers", help="Variants trained at once."),
     backend: str = typer.Option("local", "--backend", help="local (processes) or ray (Ray tasks)."),
     address: str = typer.Option(None, "--address", help="Ray cluster address, e.g. auto (default: start a local Ray instance)."),
-    variants: str = typer.Option(None, "--variants", help="Comma-separated rows to train, e.g. none,geo+sem+dyna (default: all); "
-                                 "the table shows every finished row of the sweep."),
+    variants: str = typer.Option(
+        None,
+        "--variants",
+        help="Comma-separated rows to train, e.g. none,geo+sem+dyna (default: all); "
+        "the table shows every finished row of the sweep.",
+    ),
 ) -> None:
     from rich.console import Console
 
@@ -120,9 +185,17 @@ def ablate(
     start_warp()
     console = Console()
     try:
-        rows, root = ab.run_sweep(config, overrides or [], loss_list, seed_list, workers, backend, address,
-                                  progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"),
-                                  variants=variant_list)
+        rows, root = ab.run_sweep(
+            config,
+            overrides or [],
+            loss_list,
+            seed_list,
+            workers,
+            backend,
+            address,
+            progress=lambda d, n, j: console.print(f"ablate: {j.variant} seed {j.seed} done ({d}/{n})"),
+            variants=variant_list,
+        )
     except KeyboardInterrupt as e:
         console.print(f"mg ablate: {str(e) or 'interrupted'}; run the same command again to resume")
         raise typer.Exit(130) from None
@@ -130,8 +203,10 @@ def ablate(
         _print_table2(console, e.rows, e.root, loss_list)
         for job, err in e.failures:
             console.print(f"mg ablate: variant {job.variant} seed {job.seed} failed: {err}", soft_wrap=True)
-        console.print(f"mg ablate: {len(e.failures)} variant(s) failed, the others finished; fix the cause and run the same command "
-                      "again (finished variants are not retrained)")
+        console.print(
+            f"mg ablate: {len(e.failures)} variant(s) failed, the others finished; fix the cause and run the same command "
+            "again (finished variants are not retrained)"
+        )
         raise typer.Exit(1) from None
     _print_table2(console, rows, root, loss_list)
 
@@ -155,8 +230,10 @@ def _print_table2(console, rows, root, loss_list) -> None:
     for r in tables.table2_pooled_rows(rows):
         pooled.add_row(*[tables.cell(r.get(col, "")).replace("  ", "\n", 1) for col in cols])
     console.print(pooled)
-    console.print("The pooled interval covers the test episodes' sampling, not the spread between training seeds. "
-                  + tables.INTERVAL_NOTE, style="dim")
+    console.print(
+        "The pooled interval covers the test episodes' sampling, not the spread between training seeds. " + tables.INTERVAL_NOTE,
+        style="dim",
+    )
     console.print(f"tables (md, csv, json) and bar plot: {root}/table2.*")
 
 
@@ -164,7 +241,9 @@ def _print_table2(console, rows, root, loss_list) -> None:
 def render(
     run: Path = typer.Argument(..., help="Run directory written by mg train."),
     episode: Path = typer.Option(..., "--episode", help="Episode HDF5 file."),
-    views: str = typer.Option(None, "--views", help="Comma-separated supervision view indices (default: up to 4 spread over the episode's views)."),
+    views: str = typer.Option(
+        None, "--views", help="Comma-separated supervision view indices (default: up to 4 spread over the episode's views)."
+    ),
     out: Path = typer.Option(None, "--out", help="Output directory (default: RUN/render/<episode name>/)."),
     ckpt: str = typer.Option("last", "--ckpt", help="last, best, or a step number."),
     device: str = typer.Option(None, "--device", help="auto, cpu or cuda (default: the run's device key)."),
@@ -192,7 +271,9 @@ def render(
     for r in result["keyframes"]:
         for v in result["views"]:
             p = r["psnr"][str(v)]
-            table.add_row(str(r["keyframe"]), f"{r['obs_frame']}->{r['next_frame']}", str(v), f"{p['current']:.2f}", f"{p['future']:.2f}")
+            table.add_row(
+                str(r["keyframe"]), f"{r['obs_frame']}->{r['next_frame']}", str(v), f"{p['current']:.2f}", f"{p['future']:.2f}"
+            )
     m = result["mean_psnr"]
     table.add_row("mean", "", "", f"{m['current']:.2f}", f"{m['future']:.2f}", style="bold")
     console.print(table)

@@ -11,9 +11,9 @@ from ._common import guarded, start_warp
 
 def register(app: typer.Typer) -> None:
     app.command("info", help="Versions of mgwarp/warp/newton/torch, devices seen by Warp and torch, the Warp kernel cache.")(info)
-    app.command("quickstart", help="generate-demos -> train -> eval on configs/quick.yaml (resumable); says where the results are.")(
-        quickstart
-    )
+    app.command(
+        "quickstart", help="generate-demos -> train -> eval on configs/quick.yaml (resumable); says where the results are."
+    )(quickstart)
 
 
 @guarded("info")
@@ -48,9 +48,12 @@ def info() -> None:
 def quickstart(
     overrides: list[str] = typer.Argument(None, help="Dotted overrides of configs/quick.yaml, e.g. train.steps=50."),
     config: str = typer.Option("quick", "--config", help="Experiment YAML file or shipped name."),
-    pretrained: bool = typer.Option(True, "--pretrained/--no-pretrained",
-                                    help="Also evaluate the policy shipped with mgwarp (configs/cpu_multi.yaml's three tasks, trained on an H100; "
-                                         "its card says how and what it measured)."),
+    pretrained: bool = typer.Option(
+        True,
+        "--pretrained/--no-pretrained",
+        help="Also evaluate the policy shipped with mgwarp (configs/cpu_multi.yaml's three tasks, trained on an H100; "
+        "its card says how and what it measured).",
+    ),
 ) -> None:
     """generate-demos -> train -> eval on ``configs/quick.yaml``: the whole pipeline, resumable at every stage.
 
@@ -76,8 +79,13 @@ def quickstart(
     console.print(f"demos under {exp.data.root} (first front view voxelized: {picture})")
     console.rule(f"2/{parts} train")
     run = stages.run_directory(exp, ["mg", "quickstart", *(overrides or [])], reuse_latest=True)
-    result = stages.train(exp, run, on_start=lambda tr: console.print(
-        f"run {run}: step {tr.step} of {exp.train.steps} on {tr.device}, {len(tr.dataset)} samples"))
+    result = stages.train(
+        exp,
+        run,
+        on_start=lambda tr: console.print(
+            f"run {run}: step {tr.step} of {exp.train.steps} on {tr.device}, {len(tr.dataset)} samples"
+        ),
+    )
     if result.get("trained_before"):
         console.print(f"run {run}: already trained ({result['step']} steps)")
     elif not stages.ended(result):
@@ -109,10 +117,14 @@ def shipped_policy(exp, console, name: str | None = None) -> dict:
     console.print(f"{name}: {info['what']} Reproduce it with `{info['command']}` ({info['measured']}).", markup=False)
     q = info.get("quickstart")
     if q is not None:
-        console.print(f"Here on its first {q['episodes']} {', '.join(q['tasks'])} test episode(s) (where it was measured: "
-                      f"{q['successes']}/{q['episodes'] * len(q['tasks'])}).", markup=False)
-    run = install_run(name, Path(exp.run_root) / "pretrained" / name, Path(exp.data.root).parent / info["data_root"],
-                      quickstart_overrides(name))
+        console.print(
+            f"Here on its first {q['episodes']} {', '.join(q['tasks'])} test episode(s) (where it was measured: "
+            f"{q['successes']}/{q['episodes'] * len(q['tasks'])}).",
+            markup=False,
+        )
+    run = install_run(
+        name, Path(exp.run_root) / "pretrained" / name, Path(exp.data.root).parent / info["data_root"], quickstart_overrides(name)
+    )
     summary, out_dir = evaluate(run)
     for line in text_lines(summary):
         console.print(f"  {line}", markup=False)
@@ -133,10 +145,13 @@ def voxel_picture(exp) -> str:
     ep = read_episode(path)
     cam = ep.cameras[FRONT]
     rgb = cam.rgb[0].astype("float32") / 255.0
-    grid = observe(episode_frames(ep, 0, exp.data.input_cameras), exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size,
-                   "cpu")["voxels"][0].numpy()
+    grid = observe(
+        episode_frames(ep, 0, exp.data.input_cameras), exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size, "cpu"
+    )["voxels"][0].numpy()
     grid[:3] = (grid[:3] + 1.0) / 2.0  # the grid's colours are in [-1, 1]; the picture's in [0, 1]
     h = 3 * max(64, exp.data.image_size)
-    sheet = tile([upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)],
-                 labels=["front rgb", "front depth", "voxels: top | front | side"])
+    sheet = tile(
+        [upscale(rgb, h), upscale(depth_to_rgb(cam.depth[0]), h), upscale(voxel_projections(grid), h)],
+        labels=["front rgb", "front depth", "voxels: top | front | side"],
+    )
     return str(save_png(Path(exp.run_root) / exp.name / "voxels.png", sheet))

@@ -11,15 +11,24 @@ from ._common import guarded
 
 
 def register(app: typer.Typer) -> None:
-    app.command("view", help="Serve a 3D page on 127.0.0.1: DEMO.h5 | RUN/eval/CKPT [--episode K] | RUN --gaussians DEMO.h5 [--keyframe K].")(view)
+    app.command(
+        "view",
+        help="Serve a 3D page on 127.0.0.1: DEMO.h5 | RUN/eval/CKPT [--episode K] | RUN --gaussians DEMO.h5 [--keyframe K].",
+    )(view)
 
 
 @guarded("view")
 def view(
-    target: Path = typer.Argument(..., help="A demo (.h5), an evaluation directory (RUN/eval/last), or a run directory with --gaussians."),
+    target: Path = typer.Argument(
+        ..., help="A demo (.h5), an evaluation directory (RUN/eval/last), or a run directory with --gaussians."
+    ),
     episode: int = typer.Option(0, "--episode", help="Evaluation episode: its line in episodes.jsonl, from 0."),
-    gaussians: Path = typer.Option(None, "--gaussians", help="With a run directory: the demo whose keyframe Gaussians are shown."),
-    keyframe: int = typer.Option(0, "--keyframe", help="With --gaussians: the keyframe transition, from 0 (as mg render numbers them)."),
+    gaussians: Path = typer.Option(
+        None, "--gaussians", help="With a run directory: the demo whose keyframe Gaussians are shown."
+    ),
+    keyframe: int = typer.Option(
+        0, "--keyframe", help="With --gaussians: the keyframe transition, from 0 (as mg render numbers them)."
+    ),
     ckpt: str = typer.Option("last", "--ckpt", help="With --gaussians: last, best, or a step number."),
     device: str = typer.Option(None, "--device", help="With --gaussians: auto, cpu or cuda (default: the run's device key)."),
     port: int = typer.Option(8080, "--port", help="Port on 127.0.0.1 (the next free one if taken)."),
@@ -55,10 +64,14 @@ def view(
         elif target.is_dir() and (eval_root(target) / "last" / "episodes.jsonl").is_file():
             replay = v.load_eval_episode(eval_root(target) / "last", episode)
         elif target.is_dir() and config_path(target).is_file():
-            raise ValueError(f"{target}: a run directory; give --gaussians DEMO.h5, or its evaluation directory ({target}/eval/last)")
+            raise ValueError(
+                f"{target}: a run directory; give --gaussians DEMO.h5, or its evaluation directory ({target}/eval/last)"
+            )
         else:
-            raise FileNotFoundError(f"{target}: expected a demo file (.h5), an evaluation directory holding episodes.jsonl, or a run "
-                                    "directory with --gaussians")
+            raise FileNotFoundError(
+                f"{target}: expected a demo file (.h5), an evaluation directory holding episodes.jsonl, or a run "
+                "directory with --gaussians"
+            )
         if export is not None:
             out = v.export_usd(replay, export)
             print(f"wrote {out} ({replay.num_frames} frames, {len(replay.body_names)} bodies)")
@@ -68,7 +81,9 @@ def view(
         page = ReplayPage(replay, port=port)
         if frame is not None:
             if not -replay.num_frames <= frame < replay.num_frames:
-                raise ValueError(f"--frame: expected {-replay.num_frames}..{replay.num_frames - 1} (negative: from the end), got {frame}")
+                raise ValueError(
+                    f"--frame: expected {-replay.num_frames}..{replay.num_frames - 1} (negative: from the end), got {frame}"
+                )
             page.set_frame(frame % replay.num_frames)
         if camera is not None:
             names = [c.name for c in replay.cameras]

@@ -66,8 +66,18 @@ def main() -> None:
     background = torch.full((1, 3), 0.1, device=dev)  # dark grey where no Gaussian is hit
 
     with torch.no_grad():  # rendering only; with gradients on, the result is differentiable w.r.t. every Gaussian parameter
-        r = rasterize(gs["means"], gs["quats"], gs["scales"], gs["opacities"], colors=gs["colors"],
-                      viewmats=viewmats, Ks=Ks, width=args.size, height=args.size, background=background)
+        r = rasterize(
+            gs["means"],
+            gs["quats"],
+            gs["scales"],
+            gs["opacities"],
+            colors=gs["colors"],
+            viewmats=viewmats,
+            Ks=Ks,
+            width=args.size,
+            height=args.size,
+            background=background,
+        )
     rgb = r.rgb[0].cpu().numpy()  # [H, W, 3] in [0, 1]
     depth = r.depth[0, ..., 0].cpu().numpy()  # [H, W] metres along the view axis (alpha-weighted)
     alpha = r.alpha[0, ..., 0].cpu().numpy()  # [H, W] accumulated opacity
@@ -78,8 +88,10 @@ def main() -> None:
     print(f"rgb: {rgb_path}")
     print(f"depth: {depth_path}")
     covered = alpha > 0.5
-    print(f"rgb mean {rgb.mean():.4f} std {rgb.std():.4f}; covered pixels {covered.mean():.1%}; "
-          f"depth of covered pixels {depth[covered].min():.3f}..{depth[covered].max():.3f} m")
+    print(
+        f"rgb mean {rgb.mean():.4f} std {rgb.std():.4f}; covered pixels {covered.mean():.1%}; "
+        f"depth of covered pixels {depth[covered].min():.3f}..{depth[covered].max():.3f} m"
+    )
 
 
 if __name__ == "__main__":

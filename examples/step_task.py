@@ -53,8 +53,10 @@ def main() -> None:
         result = env.step(action)  # plan a path to the keyframe pose, simulate it, open/close the gripper on arrival
         steps += 1
         x, y, z = action.position
-        print(f"step {steps}: to ({x:.3f}, {y:.3f}, {z:.3f}) gripper {'open' if action.open else 'closed'}"
-              f" -> {'ok' if result.ok else 'failed: ' + result.reason} ({result.frames} physics frames)")
+        print(
+            f"step {steps}: to ({x:.3f}, {y:.3f}, {z:.3f}) gripper {'open' if action.open else 'closed'}"
+            f" -> {'ok' if result.ok else 'failed: ' + result.reason} ({result.frames} physics frames)"
+        )
         if not result.ok:  # a planning failure moves nothing; the expert's next actions would assume it had
             break
 

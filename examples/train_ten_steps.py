@@ -32,15 +32,24 @@ VIEWS = 2  # supervision cameras per frame
 
 # Overrides of configs/quick.yaml, the same tiny sizes the tests train with (tests/tiny.py).
 TINY_MODEL = [
-    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
-    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
+    "model.voxel_size=10",
+    "model.patch_size=5",
+    "model.encoder_channels=[4,4]",
+    "model.feature_dim=8",
+    "model.num_latents=8",
+    "model.latent_dim=16",
+    "model.self_attention_layers=1",
+    "model.attention_heads=1",
+    "model.regressor_width=16",
     "model.regressor_blocks=1",
 ]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=None, help="output directory for the demos and the run (default: a temporary one)")
+    ap.add_argument(
+        "--out", type=Path, default=None, help="output directory for the demos and the run (default: a temporary one)"
+    )
     ap.add_argument("--steps", type=int, default=10, help="training steps")
     ap.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     args = ap.parse_args()
@@ -50,14 +59,28 @@ def main() -> None:
     write_fixture_demos(out / "data", [TASK], episodes=1, image_size=IMAGE_SIZE, views=VIEWS)
 
     # 2. The experiment: configs/quick.yaml, then these overrides (each checked; a typo or a bad value is refused here).
-    exp = load_experiment("quick", TINY_MODEL + [
-        f"device={args.device}", f"tasks=[{TASK}]", f"data.root={out / 'data'}", f"run_root={out / 'runs'}",
-        f"data.image_size={IMAGE_SIZE}", f"data.supervision_views={VIEWS}", "data.train_episodes=1",
-        "data.val_episodes=0",  # the fixture holds training episodes only: no validation passes
-        f"train.steps={args.steps}", "train.batch_size=2", "train.workers=0", "train.log_every=1",
-        f"train.checkpoint_every={args.steps}", f"train.preview_every={args.steps}", "optim.warmup_steps=2",
-        "train.dyna_warmup=0",  # all three Gaussian losses from the first step (the paper waits 3000 steps for dyna)
-    ])
+    exp = load_experiment(
+        "quick",
+        TINY_MODEL
+        + [
+            f"device={args.device}",
+            f"tasks=[{TASK}]",
+            f"data.root={out / 'data'}",
+            f"run_root={out / 'runs'}",
+            f"data.image_size={IMAGE_SIZE}",
+            f"data.supervision_views={VIEWS}",
+            "data.train_episodes=1",
+            "data.val_episodes=0",  # the fixture holds training episodes only: no validation passes
+            f"train.steps={args.steps}",
+            "train.batch_size=2",
+            "train.workers=0",
+            "train.log_every=1",
+            f"train.checkpoint_every={args.steps}",
+            f"train.preview_every={args.steps}",
+            "optim.warmup_steps=2",
+            "train.dyna_warmup=0",  # all three Gaussian losses from the first step (the paper waits 3000 steps for dyna)
+        ],
+    )
 
     # 3. A fresh run directory <out>/runs/quick/<timestamp>/ and the training loop.
     run = create_run_dir(exp, ["examples/train_ten_steps.py"])

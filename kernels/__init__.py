@@ -25,5 +25,13 @@ def init_warp() -> None:
 
 
 __all__ = [
-    "BACKEND", "CHANNELS", "LiftResult", "check_float_tensor", "init_warp", "invert_rigid", "lift_points", "project", "upload",
+    "BACKEND",
+    "CHANNELS",
+    "LiftResult",
+    "check_float_tensor",
+    "init_warp",
+    "invert_rigid",
+    "lift_points",
+    "project",
+    "upload",
 ]

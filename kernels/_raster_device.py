@@ -13,9 +13,33 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from ._raster_constants import (ALPHA_MAX, ALPHA_MIN, CLAMP_MARGIN, COV_BLUR, DISC_EPS, QUAT_EPS2, SH_C0, SH_C1,
-                                SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4, SH_C3_0, SH_C3_1, SH_C3_2, SH_C3_3, SH_C3_4,
-                                SH_C3_5, SH_C3_6, SH_COLOUR_OFFSET, SIGMA_EXTENT, TILE, TILE_KEY_SHIFT, TILE_PIXELS)
+from ._raster_constants import (
+    ALPHA_MAX,
+    ALPHA_MIN,
+    CLAMP_MARGIN,
+    COV_BLUR,
+    DISC_EPS,
+    QUAT_EPS2,
+    SH_C0,
+    SH_C1,
+    SH_C2_0,
+    SH_C2_1,
+    SH_C2_2,
+    SH_C2_3,
+    SH_C2_4,
+    SH_C3_0,
+    SH_C3_1,
+    SH_C3_2,
+    SH_C3_3,
+    SH_C3_4,
+    SH_C3_5,
+    SH_C3_6,
+    SH_COLOUR_OFFSET,
+    SIGMA_EXTENT,
+    TILE,
+    TILE_KEY_SHIFT,
+    TILE_PIXELS,
+)
 
 # ------------------------------------------------------------------------------------------- integer pieces
 
@@ -135,9 +159,7 @@ def pieces(float_type) -> SimpleNamespace:
         return M * wp.transpose(M)
 
     @wp.func(module="unique", inline=True)
-    def ewa_covariance(
-        Sigma: mat33, pcx: F, pcy: F, pcz: F, VM: mat44, fx: F, fy: F, cx: F, cy: F, width: int, height: int
-    ):
+    def ewa_covariance(Sigma: mat33, pcx: F, pcy: F, pcz: F, VM: mat44, fx: F, fy: F, cx: F, cy: F, width: int, height: int):
         one = F(1.0)
         two = F(2.0)
         zero = F(0.0)
@@ -198,7 +220,13 @@ def pieces(float_type) -> SimpleNamespace:
         zero = F(0.0)
         return vec3(wp.max(col[0] + offset, zero), wp.max(col[1] + offset, zero), wp.max(col[2] + offset, zero))
 
-    _pieces_cache[F] = SimpleNamespace(splat_offset=splat_offset, splat_gauss=splat_gauss, splat_alpha=splat_alpha,
-                                       covariance=covariance, ewa_covariance=ewa_covariance, conic_radius=conic_radius,
-                                       sh_colour=sh_colour)
+    _pieces_cache[F] = SimpleNamespace(
+        splat_offset=splat_offset,
+        splat_gauss=splat_gauss,
+        splat_alpha=splat_alpha,
+        covariance=covariance,
+        ewa_covariance=ewa_covariance,
+        conic_radius=conic_radius,
+        sh_colour=sh_colour,
+    )
     return _pieces_cache[F]

@@ -27,7 +27,7 @@ def check_float_tensor(t, name: str, last_dims: tuple | None = None, ndim: int |
         raise ValueError(f"{name}: expected a floating-point tensor, got dtype {t.dtype}")
     if ndim is not None and t.ndim != ndim:
         raise ValueError(f"{name}: expected {ndim} dimensions, got shape {list(t.shape)}")
-    if last_dims is not None and tuple(t.shape[t.ndim - len(last_dims):]) != tuple(last_dims):
+    if last_dims is not None and tuple(t.shape[t.ndim - len(last_dims) :]) != tuple(last_dims):
         want = ", ".join(["..."] + [str(d) for d in last_dims])
         raise ValueError(f"{name}: expected shape [{want}], got {list(t.shape)}")
     return t

@@ -97,9 +97,15 @@ def covariance_ref(quats, scales):
     qw, qx, qy, qz = q.unbind(-1)
     Rq = torch.stack(
         [
-            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
-            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
-            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
+            1 - 2 * (qy * qy + qz * qz),
+            2 * (qx * qy - qw * qz),
+            2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz),
+            1 - 2 * (qx * qx + qz * qz),
+            2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy),
+            2 * (qy * qz + qw * qx),
+            1 - 2 * (qx * qx + qy * qy),
         ],
         -1,
     ).reshape(-1, 3, 3)
@@ -161,8 +167,23 @@ def sh_colour_ref(sh, deg, dirs):
 
 
 def rasterize_ref(
-    means, quats, scales, opacities, *, colors=None, sh=None, sh_degree=None, features=None, viewmats, Ks, width,
-    height, near=0.1, far=4.0, background=None, chunk=1024,
+    means,
+    quats,
+    scales,
+    opacities,
+    *,
+    colors=None,
+    sh=None,
+    sh_degree=None,
+    features=None,
+    viewmats,
+    Ks,
+    width,
+    height,
+    near=0.1,
+    far=4.0,
+    background=None,
+    chunk=1024,
 ):
     """Dense torch version of :func:`mgwarp.splatting.rasterize` (single scene): every Gaussian tested at every pixel.
 

@@ -108,8 +108,17 @@ class Plan:
     (:func:`feature_width`).
     """
 
-    def __init__(self, geo: Geometry, dtype: torch.dtype, device, num_sh_coeffs: int, sh_degree: int, feat_width: int,
-                 capacity: int | None = None, capture: bool = True):
+    def __init__(
+        self,
+        geo: Geometry,
+        dtype: torch.dtype,
+        device,
+        num_sh_coeffs: int,
+        sh_degree: int,
+        feat_width: int,
+        capacity: int | None = None,
+        capture: bool = True,
+    ):
         self.geo, self.dtype, self.device = geo, dtype, torch.device(device)
         self.num_sh_coeffs, self.sh_degree, self.feat_width = num_sh_coeffs, int(sh_degree), feat_width
         self.float_type = warp_float(dtype)
@@ -158,28 +167,83 @@ class Plan:
         m44, m33 = wp.types.matrix((4, 4), float_type), wp.types.matrix((3, 3), float_type)
         self.w_count, self.w_offsets, self.w_stats = w(self.count), w(self.offsets), w(self.stats)
         self.w_start, self.w_end = w(self.start), w(self.end)
-        proj_in = [w(self.means, v3), w(self.quats, v4), w(self.scales, v3), w(self.sh, v3),
-                   w(self.viewmats, m44), w(self.Ks, m33),
-                   geo.N, geo.views_per_scene, self.sh_degree, geo.width, geo.height, geo.near, geo.far,
-                   geo.tiles_x, geo.tiles_y]
-        proj_out = [w(self.xy, v2), w(self.conic, v3), w(self.rgbz, v4), w(self.radius), w(self.rect, wp.vec4i),
-                    self.w_count, self.w_stats]
+        proj_in = [
+            w(self.means, v3),
+            w(self.quats, v4),
+            w(self.scales, v3),
+            w(self.sh, v3),
+            w(self.viewmats, m44),
+            w(self.Ks, m33),
+            geo.N,
+            geo.views_per_scene,
+            self.sh_degree,
+            geo.width,
+            geo.height,
+            geo.near,
+            geo.far,
+            geo.tiles_x,
+            geo.tiles_y,
+        ]
+        proj_out = [
+            w(self.xy, v2),
+            w(self.conic, v3),
+            w(self.rgbz, v4),
+            w(self.radius),
+            w(self.rect, wp.vec4i),
+            self.w_count,
+            self.w_stats,
+        ]
         self.proj_in, self.proj_out = proj_in, proj_out
-        self.proj_adj_in = [w(self.d_means, v3), w(self.d_quats, v4), w(self.d_scales, v3), w(self.d_sh, v3),
-                            None, None, 0, 0, 0, 0, 0, 0.0, 0.0, 0, 0]
+        self.proj_adj_in = [
+            w(self.d_means, v3),
+            w(self.d_quats, v4),
+            w(self.d_scales, v3),
+            w(self.d_sh, v3),
+            None,
+            None,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0.0,
+            0.0,
+            0,
+            0,
+        ]
         # The adjoint replays the forward, which rewrites its outputs with the same values (each thread its own entry).
-        self.proj_adj_out = [w(self.d_xy, v2), w(self.d_conic, v3), w(self.d_rgbz, v4), w(self.d_radius), None, None,
-                             None]
-        blend_common = [w(self.opac), w(self.feats, vf), w(self.bg, v3), geo.N, geo.views_per_scene, geo.width,
-                        geo.height, geo.tiles_x, geo.tiles_per_view]
+        self.proj_adj_out = [w(self.d_xy, v2), w(self.d_conic, v3), w(self.d_rgbz, v4), w(self.d_radius), None, None, None]
+        blend_common = [
+            w(self.opac),
+            w(self.feats, vf),
+            w(self.bg, v3),
+            geo.N,
+            geo.views_per_scene,
+            geo.width,
+            geo.height,
+            geo.tiles_x,
+            geo.tiles_per_view,
+        ]
         self.blend_geom = [proj_out[0], proj_out[1], proj_out[2], proj_out[3]] + blend_common
-        self.fwd_out = [w(self.rgb.view(-1, 3), v3), w(self.feat.view(-1, feat_width), vf), w(self.depth.view(-1)),
-                        w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1))]
-        self.bwd_in = [w(self.depth.view(-1)), w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1)),
-                       w(self.g_rgb.view(-1, 3), v3), w(self.g_feat.view(-1, feat_width), vf), w(self.g_depth.view(-1)),
-                       w(self.g_alpha.view(-1))]
-        self.bwd_out = [self.proj_adj_out[0], self.proj_adj_out[1], self.proj_adj_out[2], w(self.d_opac),
-                        w(self.d_feat, vf)]
+        self.fwd_out = [
+            w(self.rgb.view(-1, 3), v3),
+            w(self.feat.view(-1, feat_width), vf),
+            w(self.depth.view(-1)),
+            w(self.alpha.view(-1)),
+            w(self.T.view(-1)),
+            w(self.last.view(-1)),
+        ]
+        self.bwd_in = [
+            w(self.depth.view(-1)),
+            w(self.alpha.view(-1)),
+            w(self.T.view(-1)),
+            w(self.last.view(-1)),
+            w(self.g_rgb.view(-1, 3), v3),
+            w(self.g_feat.view(-1, feat_width), vf),
+            w(self.g_depth.view(-1)),
+            w(self.g_alpha.view(-1)),
+        ]
+        self.bwd_out = [self.proj_adj_out[0], self.proj_adj_out[1], self.proj_adj_out[2], w(self.d_opac), w(self.d_feat, vf)]
         self.zero_fwd = [self.w_stats, self.w_start, self.w_end]
         self.zero_bwd = self.bwd_out + [self.proj_adj_out[3]] + self.proj_adj_in[:4]
 
@@ -208,8 +272,23 @@ class Plan:
         geo, VN = self.geo, self.geo.V * self.geo.N
         _, emit_kernel = project_kernels(self.float_type)
         wp.utils.array_scan(self.w_count, self.w_offsets, inclusive=False)
-        self._launch(emit_kernel, VN, [self.proj_out[4], self.w_count, self.w_offsets, self.proj_out[2], geo.N, geo.near,
-                                       geo.far, geo.tiles_per_view, geo.tiles_x, self.capacity], [self.w_keys, self.w_vals])
+        self._launch(
+            emit_kernel,
+            VN,
+            [
+                self.proj_out[4],
+                self.w_count,
+                self.w_offsets,
+                self.proj_out[2],
+                geo.N,
+                geo.near,
+                geo.far,
+                geo.tiles_per_view,
+                geo.tiles_x,
+                self.capacity,
+            ],
+            [self.w_keys, self.w_vals],
+        )
         sentinel = self.VT * TILE_KEY_SHIFT
         self._launch(pad_kernel, self.capacity, [self.w_offsets, self.w_count, VN - 1, sentinel], [self.w_keys, self.w_stats])
         wp.utils.radix_sort_pairs(self.w_keys, self.w_vals, self.capacity, 0, self.end_bit)
@@ -230,8 +309,16 @@ class Plan:
 
     def stage_project_backward(self):
         project_kernel, _ = project_kernels(self.float_type)
-        wp.launch(project_kernel, dim=(self.geo.V, self.geo.N), inputs=self.proj_in, outputs=self.proj_out,
-                  adj_inputs=self.proj_adj_in, adj_outputs=self.proj_adj_out, adjoint=True, device=self.wdev)
+        wp.launch(
+            project_kernel,
+            dim=(self.geo.V, self.geo.N),
+            inputs=self.proj_in,
+            outputs=self.proj_out,
+            adj_inputs=self.proj_adj_in,
+            adj_outputs=self.proj_adj_out,
+            adjoint=True,
+            device=self.wdev,
+        )
 
     def _ops(self, which):
         if which == "fwd":
@@ -273,8 +360,15 @@ class Plan:
     def load(self, means, quats, scales, opac, sh, feats, bg, viewmats, Ks):
         """Copy one render's inputs in. feats [B*N, F] with F <= feat_width fills the first F channels (the padding
         stays zero); bg None means black."""
-        for dst, src in ((self.means, means), (self.quats, quats), (self.scales, scales), (self.opac, opac),
-                         (self.sh, sh), (self.viewmats, viewmats), (self.Ks, Ks)):
+        for dst, src in (
+            (self.means, means),
+            (self.quats, quats),
+            (self.scales, scales),
+            (self.opac, opac),
+            (self.sh, sh),
+            (self.viewmats, viewmats),
+            (self.Ks, Ks),
+        ):
             dst.copy_(src.detach().reshape(dst.shape))
         F = feats.shape[1]
         if F:

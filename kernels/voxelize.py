@@ -176,7 +176,9 @@ def voxelize(
     else:
         counts_t = torch.as_tensor(counts)
         if counts_t.shape != (B,) or counts_t.is_floating_point():
-            raise ValueError(f"counts: expected {B} integer point counts, got shape {list(counts_t.shape)} dtype {counts_t.dtype}")
+            raise ValueError(
+                f"counts: expected {B} integer point counts, got shape {list(counts_t.shape)} dtype {counts_t.dtype}"
+            )
         host = counts_t.tolist()  # one read-back for device counts: the range check is worth it
         if any(c < 0 or c > N for c in host):
             raise ValueError(f"counts: expected values in [0, {N}], got {host}")
@@ -190,8 +192,12 @@ def voxelize(
 
     D = resolution
     shape = (B, NUM_CHANNELS, D, D, D)
-    if out is not None and (tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous()):
-        raise ValueError(f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}")
+    if out is not None and (
+        tuple(out.shape) != shape or out.dtype != torch.float32 or out.device != dev or not out.is_contiguous()
+    ):
+        raise ValueError(
+            f"out: expected a contiguous float32 tensor of shape {list(shape)} on {dev}, got {out.dtype} {list(out.shape)} on {out.device}"
+        )
     if not USE_WARP:
         grid = voxelize_ref(points.to(torch.float32), colors.to(torch.float32), b, D, counts_t, valid_t)
         return grid if out is None else out.copy_(grid)
@@ -212,7 +218,6 @@ def voxelize(
         cols = colors.to(torch.float32).contiguous()
         owner = torch.empty((B, N), dtype=torch.int32, device=dev)
         ow = ct(owner)
-        _scatter_launch((B, N), [ct(pts, wp.vec3), ct(cols, wp.vec3), ct(valid_t), ct(counts_t), ct(b), D, g, ow],
-                        like=points)
+        _scatter_launch((B, N), [ct(pts, wp.vec3), ct(cols, wp.vec3), ct(valid_t), ct(counts_t), ct(b), D, g, ow], like=points)
         _mean_launch((B, N), [ow, g], like=points)
     return grid.view(shape)

@@ -10,6 +10,24 @@ __version__ = "0.1.0"
 
 # the subpackages and modules (none imported here: each pulls what it needs)
 __all__ = [
-    "ablate", "checkpoint", "cli", "config", "configs", "data", "device", "evaluation", "geometry", "io", "kernels", "models", "procs",
-    "render", "runs", "synthetic", "tasks", "timing", "training", "viz",
+    "ablate",
+    "checkpoint",
+    "cli",
+    "config",
+    "configs",
+    "data",
+    "device",
+    "evaluation",
+    "geometry",
+    "io",
+    "kernels",
+    "models",
+    "procs",
+    "render",
+    "runs",
+    "synthetic",
+    "tasks",
+    "timing",
+    "training",
+    "viz",
 ]

@@ -82,7 +82,9 @@ def variant_overrides(exp: Experiment, terms: tuple[str, ...], losses: list[str]
     for t in losses:
         w = getattr(exp.loss, t)
         if t in terms and w <= 0:
-            raise ValueError(f"loss.{t}: the variant {tables.variant_name(terms)} needs a positive weight, the experiment has {w}")
+            raise ValueError(
+                f"loss.{t}: the variant {tables.variant_name(terms)} needs a positive weight, the experiment has {w}"
+            )
         out.append(f"loss.{t}={w if t in terms else 0.0}")
     out.append(f"train.seed={seed}")
     return out
@@ -123,9 +125,11 @@ def prepare_demos(job: VariantJob) -> None:
 def demos_missing(exp: Experiment) -> bool:
     """Whether :func:`prepare_demos` has anything to make (only looks for the files)."""
 
-
     root = Path(exp.data.root)
-    return bool(missing_episodes(root, "train", exp.tasks, train_split_episodes(exp)) + missing_episodes(root, "test", exp.tasks, exp.eval.episodes))
+    return bool(
+        missing_episodes(root, "train", exp.tasks, train_split_episodes(exp))
+        + missing_episodes(root, "test", exp.tasks, exp.eval.episodes)
+    )
 
 
 def run_variant(job: VariantJob) -> dict:
@@ -153,8 +157,17 @@ def _run_variant_plain(d: dict) -> dict:
     return run_variant(VariantJob(**d))
 
 
-def run_sweep(config: str, overrides: list[str], losses: list[str], seeds: list[int], workers: int = 1, backend: str = "local",
-              address: str | None = None, progress=None, variants: list[str] | None = None) -> tuple[list[dict], Path]:
+def run_sweep(
+    config: str,
+    overrides: list[str],
+    losses: list[str],
+    seeds: list[int],
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress=None,
+    variants: list[str] | None = None,
+) -> tuple[list[dict], Path]:
     """Run every (variant, seed) and write Table 2 (markdown, CSV, JSON, bar plot) into the sweep directory.
 
     ``variants`` (names, e.g. ``["none", "geo+sem+dyna"]``) restricts what is trained; the tables hold every (variant, seed)
@@ -246,8 +259,10 @@ class _in_dir:
 
     def __enter__(self):
         if not os.path.isdir(self.path):
-            raise FileNotFoundError(f"--backend ray: the sweep's working directory {self.path} does not exist on Ray node "
-                                    f"{os.uname().nodename}; the nodes need the driver's files at the same paths (a shared filesystem)")
+            raise FileNotFoundError(
+                f"--backend ray: the sweep's working directory {self.path} does not exist on Ray node "
+                f"{os.uname().nodename}; the nodes need the driver's files at the same paths (a shared filesystem)"
+            )
         self.old = os.getcwd()
         os.chdir(self.path)
 
@@ -263,7 +278,9 @@ def ray_resources(device: str, workers: int, cluster: dict, node_cpus: list[floa
     gpus = float(cluster.get("GPU", 0))
     device = "cuda" if device == "cuda:0" else device  # a task sees only its GPUs: its first is cuda:0
     if device.startswith("cuda:"):
-        raise ValueError(f"device: {device!r} pins a GPU; with --backend ray use device=cuda or auto (Ray gives each task its GPU)")
+        raise ValueError(
+            f"device: {device!r} pins a GPU; with --backend ray use device=cuda or auto (Ray gives each task its GPU)"
+        )
     if device == "cuda" and gpus <= 0:
         raise ValueError("device: 'cuda' asked for, but the Ray cluster has no GPU resources (use device=cpu or auto)")
     want = device == "cuda" or (device == "auto" and gpus > 0)
@@ -286,7 +303,9 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect,
     try:
         import ray
     except ImportError:
-        raise ValueError("--backend ray: the ray package is not installed (pip install -e '.[ray]', or pip install 'ray>=2.40')") from None
+        raise ValueError(
+            "--backend ray: the ray package is not installed (pip install -e '.[ray]', or pip install 'ray>=2.40')"
+        ) from None
     started = not ray.is_initialized()
     if started and address is None and not os.environ.get("RAY_ADDRESS"):
         ray.init(_node_ip_address="127.0.0.1")  # the sweep's own instance: on the loopback interface only
@@ -315,7 +334,9 @@ def _run_ray(jobs: list[VariantJob], workers: int, address: str | None, collect,
                     if failures is None:
                         raise
                     cause = getattr(e, "cause", None) or e
-                    failures.append((job, f"{type(cause).__name__}: {str(cause).strip().splitlines()[0] if str(cause).strip() else ''}"))
+                    failures.append(
+                        (job, f"{type(cause).__name__}: {str(cause).strip().splitlines()[0] if str(cause).strip() else ''}")
+                    )
                     continue
                 if "interrupted" in out:
                     raise KeyboardInterrupt(out["interrupted"])
@@ -339,10 +360,14 @@ def write_tables(root: Path, rows: list[dict], losses: list[str], seeds: list[in
     ``pooled``) and the bar plot."""
     cols = ["variant", *losses, *tables.GROUPS, "seeds"]
     header = f"Table 2 (mgwarp): success % per category, mean ± std over training seeds {seeds}\n\n"
-    pooled = (f"\nPooled over the seeds: successes/episodes, success % and its {tables.CONFIDENCE} interval\n\n"
-              + tables.to_markdown(tables.table2_pooled_rows(rows), ["variant", *tables.GROUPS, "seeds"]))
-    note = ("\nThe pooled interval covers the sampling of the test episodes only, not the spread between training seeds "
-            "(the std shows that). " + tables.INTERVAL_NOTE + "\n")
+    pooled = (
+        f"\nPooled over the seeds: successes/episodes, success % and its {tables.CONFIDENCE} interval\n\n"
+        + tables.to_markdown(tables.table2_pooled_rows(rows), ["variant", *tables.GROUPS, "seeds"])
+    )
+    note = (
+        "\nThe pooled interval covers the sampling of the test episodes only, not the spread between training seeds "
+        "(the std shows that). " + tables.INTERVAL_NOTE + "\n"
+    )
     atomic_write_text(root / "table2.md", header + tables.to_markdown(rows, cols) + pooled + note)
     atomic_write_text(root / "table2.csv", tables.table2_csv(rows, losses))
     atomic_write_text(root / "table2.json", tables.table2_json(rows))
@@ -353,7 +378,6 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
     """Grouped bars (variants) per category and the average (the mean over seeds), whiskers the interval of the count
     pooled over the seeds; drawn with Pillow (no plotting dependency)."""
     from PIL import Image, ImageDraw
-
 
     groups = [*tables.CATEGORIES, "Average"]
     colors = [(120, 120, 120), (66, 133, 244), (52, 168, 83), (251, 188, 5), (234, 67, 53), (155, 89, 182), (0, 172, 193)]
@@ -393,7 +417,21 @@ def bar_plot(path: Path, rows: list[dict]) -> Path:
 
 
 __all__ = [
-    "bar_plot", "demos_missing", "LOSS_TERMS", "parse_losses", "parse_seeds", "plan", "prepare_demos", "ray_resources",
-    "parse_variants", "run_sweep", "run_variant", "summary_path", "sweep_dir", "variant_overrides", "VariantJob", "VariantsFailed",
+    "bar_plot",
+    "demos_missing",
+    "LOSS_TERMS",
+    "parse_losses",
+    "parse_seeds",
+    "plan",
+    "prepare_demos",
+    "ray_resources",
+    "parse_variants",
+    "run_sweep",
+    "run_variant",
+    "summary_path",
+    "sweep_dir",
+    "variant_overrides",
+    "VariantJob",
+    "VariantsFailed",
     "write_tables",
 ]

@@ -124,7 +124,9 @@ def read_checkpoint(path: str | Path, verify: bool = True) -> tuple[dict[str, to
         raise CheckpointError(f"{path}: empty file (0 bytes), expected a safetensors checkpoint")
     n = int.from_bytes(data[:8], "little") if len(data) >= 8 else -1
     if n < 2 or 8 + n > len(data):
-        raise CheckpointError(f"{path}: truncated or not a safetensors file ({len(data)} bytes; its header needs {8 + max(n, 0)})")
+        raise CheckpointError(
+            f"{path}: truncated or not a safetensors file ({len(data)} bytes; its header needs {8 + max(n, 0)})"
+        )
     try:
         header = json.loads(data[8 : 8 + n])
     except (ValueError, UnicodeDecodeError):
@@ -134,7 +136,9 @@ def read_checkpoint(path: str | Path, verify: bool = True) -> tuple[dict[str, to
     meta = header.get("__metadata__") or {}
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: expected an mgwarp checkpoint ({FORMAT}), got format {meta.get('format')!r}")
-    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v]
+    ends = [
+        v["data_offsets"][1] for k, v in header.items() if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v
+    ]
     if 8 + n + max(ends, default=0) > len(data):
         raise CheckpointError(f"{path}: truncated ({len(data)} bytes, the header describes {8 + n + max(ends, default=0)})")
     try:
@@ -163,8 +167,10 @@ def checkpoint_path(run_dir: str | Path, ckpt: str, validated: bool = True) -> P
     elif ckpt == "best":
         p = d / BEST
         if not p.is_file() and (d / LAST).is_file():
-            raise FileNotFoundError(f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
-                                    f"steps and at the end; use --ckpt last)")
+            raise FileNotFoundError(
+                f"checkpoint not found: {p} (no validation pass has run yet: one runs every train.val_every "
+                f"steps and at the end; use --ckpt last)"
+            )
     elif ckpt.isdigit():
         p = d / f"step_{int(ckpt):07d}.safetensors"
     else:
@@ -213,8 +219,15 @@ def export_weights(src: str | Path, dst: str | Path, extra_meta: dict | None = N
     format with its own checksum, for a policy to ship or share; :func:`load_checkpoint` reads it without an optimizer."""
     tensors, meta = read_checkpoint(src)
     model = {k: v for k, v in tensors.items() if k.startswith("model.")}
-    out = {"format": FORMAT, "step": meta["step"], "optimizer": json.dumps({"scalars": {}, "param_groups": []}),
-           "scheduler": "{}", "weights_only": "1", "tensors_sha256": tensors_sha256(model), **(extra_meta or {})}
+    out = {
+        "format": FORMAT,
+        "step": meta["step"],
+        "optimizer": json.dumps({"scalars": {}, "param_groups": []}),
+        "scheduler": "{}",
+        "weights_only": "1",
+        "tensors_sha256": tensors_sha256(model),
+        **(extra_meta or {}),
+    }
     atomic_write_bytes(Path(dst), st_save(model, metadata=out))
     return Path(dst)
 
@@ -227,11 +240,15 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
     missing, unexpected = [k for k in own if k not in msd], [k for k in msd if k not in own]
     shape = [f"{k} {list(v.shape)} vs {list(own[k].shape)}" for k, v in msd.items() if k in own and v.shape != own[k].shape]
     if missing or unexpected or shape:  # checked here: load_state_dict reports a size mismatch as a multi-line traceback
-        raise ValueError(f"{path}: checkpoint does not match the model (missing {missing[:5]}, unexpected {unexpected[:5]}, shape "
-                         f"{shape[:3]}); was it made with another model config or an older mgwarp architecture?")
+        raise ValueError(
+            f"{path}: checkpoint does not match the model (missing {missing[:5]}, unexpected {unexpected[:5]}, shape "
+            f"{shape[:3]}); was it made with another model config or an older mgwarp architecture?"
+        )
     model.load_state_dict(msd)
     if meta.get("weights_only") == "1" and (optimizer is not None or scheduler is not None or restore_rng):
-        raise CheckpointError(f"{path}: a weights-only checkpoint (export_weights) holds no optimizer, scheduler or RNG state to resume")
+        raise CheckpointError(
+            f"{path}: a weights-only checkpoint (export_weights) holds no optimizer, scheduler or RNG state to resume"
+        )
     if optimizer is not None:
         sd = _join_optimizer(tensors, json.loads(meta["optimizer"]))
         optimizer.load_state_dict(sd)
@@ -247,7 +264,19 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer=None, sc
 
 
 __all__ = [
-    "BEST", "checkpoint_candidates", "checkpoint_path", "CheckpointError", "export_weights", "FORMAT",
-    "LAST", "load_checkpoint", "read_best",
-    "read_checkpoint", "resume_checkpoint", "resume_step", "save_best", "save_checkpoint", "tensors_sha256",
+    "BEST",
+    "checkpoint_candidates",
+    "checkpoint_path",
+    "CheckpointError",
+    "export_weights",
+    "FORMAT",
+    "LAST",
+    "load_checkpoint",
+    "read_best",
+    "read_checkpoint",
+    "resume_checkpoint",
+    "resume_step",
+    "save_best",
+    "save_checkpoint",
+    "tensors_sha256",
 ]

@@ -306,11 +306,15 @@ def _yaml_with_lines(text: str, source: str) -> tuple[Any, dict[str, str]]:
     except yaml.YAMLError as e:  # e.g. a !!python/object tag: safe_load refuses to build arbitrary objects
         raise _yaml_error(e, source, "refused YAML (only plain mappings, lists, numbers and strings are allowed)") from None
     if node is None:
-        raise ConfigError(f"{source}: the experiment file is empty; expected a mapping of keys (configs/manigaussian.yaml lists "
-                          "every key; an empty file would silently mean the full paper setup)")
+        raise ConfigError(
+            f"{source}: the experiment file is empty; expected a mapping of keys (configs/manigaussian.yaml lists "
+            "every key; an empty file would silently mean the full paper setup)"
+        )
     if not isinstance(node, yaml.MappingNode):
-        raise ConfigError(f"{source}:{node.start_mark.line + 1}: expected a mapping of keys at the top level, got a "
-                          f"{'list' if isinstance(node, yaml.SequenceNode) else 'single value'}")
+        raise ConfigError(
+            f"{source}:{node.start_mark.line + 1}: expected a mapping of keys at the top level, got a "
+            f"{'list' if isinstance(node, yaml.SequenceNode) else 'single value'}"
+        )
     walk(node, "")
     return data, where
 
@@ -372,7 +376,9 @@ def _coerce(value, tp, key: str, where: str):
 
 def _apply(obj, data: dict, prefix: str, where: dict[str, str], default_where: str) -> None:
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix or 'experiment'}: expected a mapping of keys, got {data!r} at {where.get(prefix, default_where)}")
+        raise ConfigError(
+            f"{prefix or 'experiment'}: expected a mapping of keys, got {data!r} at {where.get(prefix, default_where)}"
+        )
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
     for k, v in data.items():
@@ -382,7 +388,11 @@ def _apply(obj, data: dict, prefix: str, where: dict[str, str], default_where: s
             if key in _MOVED:
                 raise ConfigError(f"unknown key '{key}' at {loc}: {_MOVED[key]}")
             close = difflib.get_close_matches(str(k), names, n=1)
-            hint = f"; did you mean '{(prefix + '.') if prefix else ''}{close[0]}'?" if close else f"; valid keys: {', '.join(names)}"
+            hint = (
+                f"; did you mean '{(prefix + '.') if prefix else ''}{close[0]}'?"
+                if close
+                else f"; valid keys: {', '.join(names)}"
+            )
             raise ConfigError(f"unknown key '{key}' at {loc}{hint}")
         tp = hints[k]
         current = getattr(obj, k)
@@ -456,7 +466,9 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
     for t in exp.tasks:
         if t not in known:
             close = difflib.get_close_matches(t, known, n=1)
-            raise ConfigError(f"tasks: unknown task {t!r}" + (f"; did you mean {close[0]!r}?" if close else f"; known: {', '.join(known)}"))
+            raise ConfigError(
+                f"tasks: unknown task {t!r}" + (f"; did you mean {close[0]!r}?" if close else f"; known: {', '.join(known)}")
+            )
     if len(set(exp.tasks)) != len(exp.tasks):
         raise bad("tasks", "each task once", exp.tasks)
     for i, c in enumerate(exp.data.input_cameras):
@@ -477,8 +489,11 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
         raise bad("model.language_encoder", "'all-minilm-l6-v2' or 'hf:<directory of a saved text model>'", lang)
     feats = exp.model.language_features
     if feats and not Path(feats).expanduser().is_file():
-        raise bad("model.language_features", "'' (the live encoder) or an existing file of precomputed features "
-                  "(bench/language_features.py writes one)", feats)
+        raise bad(
+            "model.language_features",
+            "'' (the live encoder) or an existing file of precomputed features (bench/language_features.py writes one)",
+            feats,
+        )
     teacher = exp.model.semantic_teacher
     if not (teacher == "mobilenet_v2" or any(teacher.startswith(p) and len(teacher) > len(p) for p in ("mobilenet_v2:", "hf:"))):
         raise bad("model.semantic_teacher", "'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>'", teacher)
@@ -487,8 +502,12 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
         raise bad("data.task_weights", f"[] or one positive weight per task ({len(exp.tasks)}: {', '.join(exp.tasks)})", w)
     g = exp.data.instructions_per_scene
     if g > 1 and validation_enabled(exp) and exp.data.train_episodes % g:
-        raise bad("data.train_episodes", f"a multiple of data.instructions_per_scene={g} while validation is on (the "
-                  "validation demos must not share a training demo's scene)", exp.data.train_episodes)
+        raise bad(
+            "data.train_episodes",
+            f"a multiple of data.instructions_per_scene={g} while validation is on (the "
+            "validation demos must not share a training demo's scene)",
+            exp.data.train_episodes,
+        )
     if exp.data.supervision_views == 0 and (exp.loss.geo > 0 or exp.loss.sem > 0 or exp.loss.dyna > 0):
         raise bad("data.supervision_views", ">= 1 while loss.geo, loss.sem or loss.dyna is on (they render those views)", 0)
     if exp.render.far <= exp.render.near:
@@ -556,7 +575,24 @@ def all_keys(obj=None, prefix: str = "") -> list[str]:
 
 
 __all__ = [
-    "absolute_paths", "all_keys", "AugmentConfig", "ConfigError", "DataConfig", "dump_yaml", "EvalConfig", "Experiment",
-    "INF", "load_experiment", "LossConfig", "ModelConfig", "OptimConfig", "PAPER_TASKS", "RenderConfig",
-    "to_dict", "train_split_episodes", "TrainConfig", "validate", "validation_enabled",
+    "absolute_paths",
+    "all_keys",
+    "AugmentConfig",
+    "ConfigError",
+    "DataConfig",
+    "dump_yaml",
+    "EvalConfig",
+    "Experiment",
+    "INF",
+    "load_experiment",
+    "LossConfig",
+    "ModelConfig",
+    "OptimConfig",
+    "PAPER_TASKS",
+    "RenderConfig",
+    "to_dict",
+    "train_split_episodes",
+    "TrainConfig",
+    "validate",
+    "validation_enabled",
 ]

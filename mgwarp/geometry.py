@@ -215,7 +215,22 @@ def obb_overlap(c1, R1, h1, c2, R2, h2, margin: float = 0.0) -> bool:
 
 
 __all__ = [
-    "Q_DOWN", "down_quat", "euler_xyz_to_matrix", "euler_zxy_to_matrix", "matrix_to_euler_xyz", "matrix_to_euler_zxy",
-    "matrix_to_quat", "obb_overlap", "quat_angle", "quat_conj", "quat_from_axis_angle", "quat_mul", "quat_normalize",
-    "quat_slerp", "quat_to_matrix", "yaw_matrix", "yaw_quat", "yawed_frame",
+    "Q_DOWN",
+    "down_quat",
+    "euler_xyz_to_matrix",
+    "euler_zxy_to_matrix",
+    "matrix_to_euler_xyz",
+    "matrix_to_euler_zxy",
+    "matrix_to_quat",
+    "obb_overlap",
+    "quat_angle",
+    "quat_conj",
+    "quat_from_axis_angle",
+    "quat_mul",
+    "quat_normalize",
+    "quat_slerp",
+    "quat_to_matrix",
+    "yaw_matrix",
+    "yaw_quat",
+    "yawed_frame",
 ]

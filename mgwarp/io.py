@@ -66,5 +66,8 @@ def check_writable(path: str | Path, what: str) -> None:
 
 
 __all__ = [
-    "atomic_path", "atomic_write_bytes", "atomic_write_text", "check_writable",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_writable",
 ]

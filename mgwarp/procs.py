@@ -89,5 +89,10 @@ def init_warp_quietly() -> bool:
 
 
 __all__ = [
-    "CUDA_WARNING", "die_with_parent", "init_warp_quietly", "PR_SET_PDEATHSIG", "worker_executor", "worker_pool",
+    "CUDA_WARNING",
+    "die_with_parent",
+    "init_warp_quietly",
+    "PR_SET_PDEATHSIG",
+    "worker_executor",
+    "worker_pool",
 ]

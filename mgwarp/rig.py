@@ -91,12 +91,11 @@ def supervision_cameras(count: int, image_size: int, arc=ARC_DEGREES) -> tuple[n
     K = intrinsics_from_fov(RIG_FOV_DEG, image_size, image_size)
     return np.stack(views), np.repeat(K[None], count, 0)
 
+
 LEFT_SHOULDER_EYE = (-0.2, 0.55, 1.5)
 RIGHT_SHOULDER_EYE = (-0.2, -0.55, 1.5)
 SHOULDER_TARGET = (0.25, 0.0, 0.8)
 WRIST_FOV_DEG = 60.0
-
-
 
 
 def extra_camera(name: str, image_size: int, tip_pose=None):
@@ -114,7 +113,6 @@ def extra_camera(name: str, image_size: int, tip_pose=None):
     raise ValueError(f"camera: expected one of front, {', '.join(EXTRA_CAMERAS)}, got {name!r}")
 
 
-
 def input_camera(name: str, image_size: int, tip_pose=None):
     """(viewmat, K) of any input camera; a moving one at the gripper's ``tip_pose`` (a callable is called only then)."""
     if name == FRONT:
@@ -123,8 +121,26 @@ def input_camera(name: str, image_size: int, tip_pose=None):
         tip_pose = tip_pose()
     return extra_camera(name, image_size, tip_pose)
 
+
 __all__ = [
-    "ARC_DEGREES", "EXTRA_CAMERAS", "FRONT", "FRONT_EYE", "INPUT_CAMERAS", "LEFT_SHOULDER_EYE", "MOVING_CAMERAS",
-    "RIGHT_SHOULDER_EYE", "RIG_FOV_DEG", "RIG_TARGET", "SHOULDER_TARGET", "WRIST", "WRIST_FOV_DEG", "camera_order",
-    "extra_camera", "front_camera", "input_camera", "intrinsics_from_fov", "look_at", "supervision_cameras",
+    "ARC_DEGREES",
+    "EXTRA_CAMERAS",
+    "FRONT",
+    "FRONT_EYE",
+    "INPUT_CAMERAS",
+    "LEFT_SHOULDER_EYE",
+    "MOVING_CAMERAS",
+    "RIGHT_SHOULDER_EYE",
+    "RIG_FOV_DEG",
+    "RIG_TARGET",
+    "SHOULDER_TARGET",
+    "WRIST",
+    "WRIST_FOV_DEG",
+    "camera_order",
+    "extra_camera",
+    "front_camera",
+    "input_camera",
+    "intrinsics_from_fov",
+    "look_at",
+    "supervision_cameras",
 ]

@@ -49,7 +49,9 @@ def git_revision(cwd: str | Path | None = None) -> str:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
         if sha.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10
+        )
         return sha.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -94,7 +96,6 @@ def latest_run(exp: Experiment) -> Path | None:
     return runs[-1] if runs else None
 
 
-
 def write_trained(run: Path, status: str, step: int) -> None:
     """Record that ``run``'s training ran its course (``status``: finished, or its time budget) at ``step``."""
     atomic_write_text(Path(run) / TRAINED, json.dumps({"status": status, "step": int(step)}) + "\n")
@@ -108,7 +109,22 @@ def read_trained(run: Path) -> dict | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
+
 __all__ = [
-    "CHECKPOINTS", "checkpoints_dir", "CONFIG", "config_path", "create_run_dir", "create_run_dir_at", "EVAL", "eval_root", "git_revision", "latest_run", "METRICS",
-    "metrics_path", "open_run_dir", "read_trained", "TRAINED", "write_trained",
+    "CHECKPOINTS",
+    "checkpoints_dir",
+    "CONFIG",
+    "config_path",
+    "create_run_dir",
+    "create_run_dir_at",
+    "EVAL",
+    "eval_root",
+    "git_revision",
+    "latest_run",
+    "METRICS",
+    "metrics_path",
+    "open_run_dir",
+    "read_trained",
+    "TRAINED",
+    "write_trained",
 ]

@@ -43,8 +43,19 @@ class _Rasterize(torch.autograd.Function):
         plan = ctx.lease.plan
         plan.backward(g_rgb, g_feat, g_depth, g_alpha)
         d_bg = (plan.T.unsqueeze(-1) * g_rgb).sum((1, 2)) if ctx.needs_input_grad[6] else None  # bg None: False
-        return (plan.d_means.clone(), plan.d_quats.clone(), plan.d_scales.clone(), plan.d_opac.clone(),
-                plan.d_sh.clone(), plan.d_feat[:, : ctx.F].clone(), d_bg, None, None, None, None)
+        return (
+            plan.d_means.clone(),
+            plan.d_quats.clone(),
+            plan.d_scales.clone(),
+            plan.d_opac.clone(),
+            plan.d_sh.clone(),
+            plan.d_feat[:, : ctx.F].clone(),
+            d_bg,
+            None,
+            None,
+            None,
+            None,
+        )
 
 
 def _empty_render(B, C, N, H, W, F, bg, params):
@@ -54,8 +65,12 @@ def _empty_render(B, C, N, H, W, F, bg, params):
     if bg is None:
         bg = torch.zeros(B * C, 3, dtype=dtype, device=dev)
     rgb = bg.reshape(B * C, 1, 1, 3).expand(B * C, H, W, 3) + zero
-    return (rgb, torch.zeros(B * C, H, W, F, dtype=dtype, device=dev) + zero,
-            torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev), torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev))
+    return (
+        rgb,
+        torch.zeros(B * C, H, W, F, dtype=dtype, device=dev) + zero,
+        torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev),
+        torch.zeros(B * C, H, W, 1, dtype=dtype, device=dev),
+    )
 
 
 def rasterize(
@@ -131,8 +146,9 @@ def rasterize(
     _check(scales, "scales", (3,))
     _check(opacities, "opacities", ())
     if (colors is None) == (sh is None):
-        raise ValueError("colors/sh: expected exactly one of colors [N,3] or sh [N,K,3], got "
-                         + ("both" if colors is not None else "neither"))
+        raise ValueError(
+            "colors/sh: expected exactly one of colors [N,3] or sh [N,K,3], got " + ("both" if colors is not None else "neither")
+        )
     if colors is not None:
         _check(colors, "colors", (3,))
         deg = -1
@@ -145,12 +161,10 @@ def rasterize(
         num_sh_coeffs = sh.shape[-2]
         if sh_degree is None:
             if num_sh_coeffs not in SH_COEFF_COUNTS:
-                raise ValueError(f"sh: expected K in {SH_COEFF_COUNTS} coefficients to infer sh_degree, "
-                                 f"got K={num_sh_coeffs}")
+                raise ValueError(f"sh: expected K in {SH_COEFF_COUNTS} coefficients to infer sh_degree, got K={num_sh_coeffs}")
             sh_degree = sh_degree_of(num_sh_coeffs)
         if not (0 <= sh_degree <= SH_DEGREE_MAX) or sh_coeff_count(sh_degree) > num_sh_coeffs:
-            raise ValueError(f"sh_degree: expected 0..{SH_DEGREE_MAX} with (sh_degree+1)^2 <= K={num_sh_coeffs}, "
-                             f"got {sh_degree}")
+            raise ValueError(f"sh_degree: expected 0..{SH_DEGREE_MAX} with (sh_degree+1)^2 <= K={num_sh_coeffs}, got {sh_degree}")
         deg = sh_degree
         shc = sh
     F = 0
@@ -192,13 +206,21 @@ def rasterize(
     bg = None if background is None else background.to(dev, dtype).reshape(V, 3)
     geo = kr.make_geometry(V, N, C, int(width), int(height), near, far)
     H, W = int(height), int(width)
-    params = (flat(means, (3,)), flat(quats, (4,)), flat(scales, (3,)), flat(opacities, ()),
-              flat(shc, tuple(shc.shape[-2:])), feats, bg)
+    params = (
+        flat(means, (3,)),
+        flat(quats, (4,)),
+        flat(scales, (3,)),
+        flat(opacities, ()),
+        flat(shc, tuple(shc.shape[-2:])),
+        feats,
+        bg,
+    )
     if V == 0 or N == 0:
         rgb, feat, depth, alpha = _empty_render(B, C, N, H, W, F, bg, params)
     else:
-        rgb, feat, depth, alpha = _Rasterize.apply(*params, viewmats.detach().to(dev, dtype).reshape(V, 4, 4),
-                                                   Ks.detach().to(dev, dtype).reshape(V, 3, 3), geo, deg)
+        rgb, feat, depth, alpha = _Rasterize.apply(
+            *params, viewmats.detach().to(dev, dtype).reshape(V, 4, 4), Ks.detach().to(dev, dtype).reshape(V, 3, 3), geo, deg
+        )
     shape = ([B, C] if batched else [C]) + [H, W]
     return RenderResult(
         rgb.reshape(shape + [3]),

@@ -55,8 +55,12 @@ def train(exp: Experiment, run: Path, *, again: bool = False, on_start=None) -> 
     step = resume_step(run, log=lambda m: None)
     done = read_trained(run)
     if step >= exp.train.steps or (done is not None and done["step"] == step and not again):
-        return {"status": done["status"] if done is not None and step < exp.train.steps else "finished", "step": step,
-                "run_dir": str(run), "trained_before": True}
+        return {
+            "status": done["status"] if done is not None and step < exp.train.steps else "finished",
+            "step": step,
+            "run_dir": str(run),
+            "trained_before": True,
+        }
     from mgwarp.training.trainer import Trainer
 
     trainer = Trainer(exp, run, resume=step > 0)

@@ -50,14 +50,18 @@ def _ray_sphere(o, d, c, r):
     return np.where((disc >= 0) & (t > 0), t, np.inf)
 
 
-def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, boxes=(), spheres=(), table: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def ray_cast(
+    viewmat: np.ndarray, K: np.ndarray, size: int, boxes=(), spheres=(), table: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Ray-cast axis-aligned ``boxes`` (centre, half extents, colour) and ``spheres`` (centre, radius, colour) standing on
     the table: (rgb float [H, W, 3] in [0, 1], forward depth float32 [H, W], 0 where nothing is hit)."""
     c2w = invert_rigid(viewmat)
     j: np.ndarray
     i: np.ndarray
     j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
-    dirs_cam = np.stack([(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1)
+    dirs_cam = np.stack(
+        [(i + PIXEL_CENTER - K[0, 2]) / K[0, 0], (j + PIXEL_CENTER - K[1, 2]) / K[1, 1], np.ones_like(i, float)], -1
+    )
     d = dirs_cam @ c2w[:3, :3].T  # not normalised: t along d is then the forward depth itself
     o = np.broadcast_to(c2w[:3, 3], d.shape)
     best = np.full(d.shape[:2], np.inf)
@@ -95,5 +99,8 @@ def render_view(image_size: int = 128) -> SyntheticView:
 
 
 __all__ = [
-    "ray_cast", "render_view", "SyntheticView", "TABLE_Z",
+    "ray_cast",
+    "render_view",
+    "SyntheticView",
+    "TABLE_Z",
 ]

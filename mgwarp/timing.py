@@ -72,5 +72,6 @@ class TimeBudget:
 
 __all__ = [
     "TimeBudget",
-    "NO_TIMER", "StageTimer",
+    "NO_TIMER",
+    "StageTimer",
 ]

@@ -99,5 +99,12 @@ def save_png(path: str | Path, img: np.ndarray) -> Path:
 
 
 __all__ = [
-    "caption", "depth_to_rgb", "GAP", "save_png", "tile", "to_uint8", "upscale", "voxel_projections",
+    "caption",
+    "depth_to_rgb",
+    "GAP",
+    "save_png",
+    "tile",
+    "to_uint8",
+    "upscale",
+    "voxel_projections",
 ]

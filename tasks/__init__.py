@@ -37,7 +37,18 @@ def _load() -> None:
     from .sweep_to_dustpan import SweepToDustpan
     from .turn_tap import TurnTap
 
-    for cls in (OpenDrawer, SlideBlock, PushButtons, StackBlocks, CloseJar, TurnTap, MeatOffGrill, PutInDrawer, SweepToDustpan, DragStick):
+    for cls in (
+        OpenDrawer,
+        SlideBlock,
+        PushButtons,
+        StackBlocks,
+        CloseJar,
+        TurnTap,
+        MeatOffGrill,
+        PutInDrawer,
+        SweepToDustpan,
+        DragStick,
+    ):
         register(cls)
 
 

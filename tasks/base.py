@@ -144,8 +144,13 @@ class TaskEnv:
         # Robot joint velocities as finite differences over one physics frame (what the keyframe heuristic thresholds).
         qd = (q - self.last.joint_positions) / FRAME_DT if self.last is not None else np.zeros_like(q)
         f = Frame(
-            body_q=s.body_q().copy(), tip_pose=r.tip_pose(s), gripper_open=float(self.open), finger_positions=r.finger_positions(s),
-            joint_positions=q, joint_velocities=qd, ignore_collisions=float(self.ignore),
+            body_q=s.body_q().copy(),
+            tip_pose=r.tip_pose(s),
+            gripper_open=float(self.open),
+            finger_positions=r.finger_positions(s),
+            joint_positions=q,
+            joint_velocities=qd,
+            ignore_collisions=float(self.ignore),
         )
         self.last = f
         if not keep:
@@ -218,7 +223,11 @@ class TaskEnv:
             last = len(self.frames) - 1
             k = last
             # Never past a gripper change: its frame is the only one recorded with the new state.
-            while k > 1 and np.all(np.abs(self.frames[k - 1].joint_velocities) < 0.1) and self.frames[k - 1].gripper_open == self.frames[k].gripper_open:
+            while (
+                k > 1
+                and np.all(np.abs(self.frames[k - 1].joint_velocities) < 0.1)
+                and self.frames[k - 1].gripper_open == self.frames[k].gripper_open
+            ):
                 k -= 1
             del self.frames[k + 1 :]
         return StepResult(True, "", len(self.frames))

@@ -45,10 +45,14 @@ def check_device(device: str, name: str = "device") -> str:
     device = str(device)
     if device.startswith("cuda"):
         if not wp.is_cuda_available():
-            raise ValueError(f"{name}: batched worlds asked for {device!r}, but Warp sees no CUDA device here; "
-                             f"use {name} cpu (mujoco_warp on the CPU) or CPU processes (no batched worlds)")
+            raise ValueError(
+                f"{name}: batched worlds asked for {device!r}, but Warp sees no CUDA device here; "
+                f"use {name} cpu (mujoco_warp on the CPU) or CPU processes (no batched worlds)"
+            )
         if device != "cuda" and device not in [str(d) for d in wp.get_cuda_devices()]:
-            raise ValueError(f"{name}: expected one of cuda, {', '.join(str(d) for d in wp.get_cuda_devices())} or cpu, got {device!r}")
+            raise ValueError(
+                f"{name}: expected one of cuda, {', '.join(str(d) for d in wp.get_cuda_devices())} or cpu, got {device!r}"
+            )
         return device
     if device == "cpu":
         return device
@@ -85,8 +89,13 @@ def structure_signature(builder) -> str:
     put("joint_child", b.joint_child)
     put("joint_dof_dim", np.asarray(b.joint_dof_dim, np.int64).reshape(-1))
     put("joint_articulation", b.joint_articulation)
-    put("limited", [np.isfinite(lo) and np.isfinite(hi) and lo > -1e5 and hi < 1e5
-                    for lo, hi in zip(b.joint_limit_lower, b.joint_limit_upper)])
+    put(
+        "limited",
+        [
+            np.isfinite(lo) and np.isfinite(hi) and lo > -1e5 and hi < 1e5
+            for lo, hi in zip(b.joint_limit_lower, b.joint_limit_upper)
+        ],
+    )
     put("target_mode", [int(m) for m in b.joint_target_mode])
     put("driven", [float(k) != 0.0 for k in b.joint_target_ke])
     put("filters", sorted((int(x), int(y)) for x, y in b.shape_collision_filter_pairs))
@@ -205,8 +214,10 @@ class _Group:
             v._bind_local(device)
             v._attach_world(self, w)
             if v.target.shape[0] != v._coord.stop - v._coord.start:
-                raise RuntimeError(f"world {w}: its own model has {v.target.shape[0]} joint coordinates, the batch slice "
-                                   f"{v._coord.stop - v._coord.start}; the worlds' layout does not match add_world's")
+                raise RuntimeError(
+                    f"world {w}: its own model has {v.target.shape[0]} joint coordinates, the batch slice "
+                    f"{v._coord.stop - v._coord.start}; the worlds' layout does not match add_world's"
+                )
         q = np.concatenate([v.model.joint_q.numpy() for v in views])
         m.joint_q.assign(q)
         self.state.joint_q.assign(np.concatenate([v.state.joint_q.numpy() for v in views]))
@@ -231,16 +242,25 @@ class _Group:
 
     def refresh(self) -> None:
         s = self.state
-        self.host = {"joint_q": s.joint_q.numpy().copy(), "joint_qd": s.joint_qd.numpy().copy(),
-                     "body_q": s.body_q.numpy().copy(), "body_qd": s.body_qd.numpy().copy()}
+        self.host = {
+            "joint_q": s.joint_q.numpy().copy(),
+            "joint_qd": s.joint_qd.numpy().copy(),
+            "body_q": s.body_q.numpy().copy(),
+            "body_qd": s.body_qd.numpy().copy(),
+        }
 
     def _substeps(self) -> None:
         h = FRAME_DT / SUBSTEPS
         overflow = self.solver.mjw_data.overflow
         self._overflow.zero_()
         for i in range(SUBSTEPS):  # an even count: the frame ends in the buffer it started from (a graph can replay it)
-            wp.launch(_ramp, dim=self._target.shape[0], inputs=[self._prev_target, self._target, (i + 1) / SUBSTEPS],
-                      outputs=[self.control.joint_target_q], device=self.model.device)
+            wp.launch(
+                _ramp,
+                dim=self._target.shape[0],
+                inputs=[self._prev_target, self._target, (i + 1) / SUBSTEPS],
+                outputs=[self.control.joint_target_q],
+                device=self.model.device,
+            )
             self.state.clear_forces()
             self.solver.step(self.state, self._next, self.control, None, h)
             self.state, self._next = self._next, self.state
@@ -270,8 +290,11 @@ class _Group:
             except Exception as e:  # noqa: BLE001 - e.g. a driver without conditional graph nodes: launch plainly instead
                 self.state, self._next = buffers
                 self.graph = False
-                print(f"BatchSim: graph capture failed on {self.model.device} ({type(e).__name__}: {e}); launching the "
-                      "substeps' kernels one by one instead", file=sys.stderr)
+                print(
+                    f"BatchSim: graph capture failed on {self.model.device} ({type(e).__name__}: {e}); launching the "
+                    "substeps' kernels one by one instead",
+                    file=sys.stderr,
+                )
                 self._substeps()
                 return
             if self.state is not buffers[0]:
@@ -286,8 +309,10 @@ class _Group:
         flags = self._overflow.numpy() & self._capacity_bits
         if flags.any():
             w = int(np.flatnonzero(flags)[0])
-            raise RuntimeError(f"mujoco_warp buffer overflow (OverflowType flags {int(flags[w]):#x}) in world {w} of a "
-                               f"{len(self.views)}-world model: raise BatchSim's nconmax (now {self.nconmax}) or njmax (now {self.njmax})")
+            raise RuntimeError(
+                f"mujoco_warp buffer overflow (OverflowType flags {int(flags[w]):#x}) in world {w} of a "
+                f"{len(self.views)}-world model: raise BatchSim's nconmax (now {self.nconmax}) or njmax (now {self.njmax})"
+            )
         self.refresh()
 
 
@@ -299,8 +324,17 @@ class BatchSim:
     exception an episode raised once all have ended.
     """
 
-    def __init__(self, device: str = "cuda", nconmax: int = NCONMAX, njmax: int = NJMAX, graph: bool = True,
-                 cone: str = "elliptic", impratio: float = 10.0, iterations: int = 50, ls_iterations: int = 20):
+    def __init__(
+        self,
+        device: str = "cuda",
+        nconmax: int = NCONMAX,
+        njmax: int = NJMAX,
+        graph: bool = True,
+        cone: str = "elliptic",
+        impratio: float = 10.0,
+        iterations: int = 50,
+        ls_iterations: int = 20,
+    ):
         self.device = check_device(device)
         # graph: capture each model's frame (SUBSTEPS solver steps, hundreds of kernel launches each) once and replay it:
         # a CUDA graph on CUDA, Warp's recorded launches on the CPU (17x faster there than launching from Python, with
@@ -310,8 +344,14 @@ class BatchSim:
             if not isinstance(val, (int, np.integer)) or val < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {val!r}")
         # The CPU Sim's solver settings, so the batched physics is the same model up to the engine.
-        self.solver_options = dict(nconmax=int(nconmax), njmax=int(njmax), cone=cone, impratio=impratio,
-                                   iterations=iterations, ls_iterations=ls_iterations)
+        self.solver_options = dict(
+            nconmax=int(nconmax),
+            njmax=int(njmax),
+            cone=cone,
+            impratio=impratio,
+            iterations=iterations,
+            ls_iterations=ls_iterations,
+        )
         # One lock, two conditions: episodes wake the coordinator only when the last of them arrives, and the coordinator
         # wakes them once per frame (one shared condition would wake every waiting episode at every arrival).
         self._lock = threading.Lock()
@@ -386,7 +426,9 @@ class BatchSim:
         self._built = False
         self._error = None
         self.groups = []
-        threads = [threading.Thread(target=self._worker, args=(i, fn), name=f"episode-{i}", daemon=True) for i, fn in enumerate(fns)]
+        threads = [
+            threading.Thread(target=self._worker, args=(i, fn), name=f"episode-{i}", daemon=True) for i, fn in enumerate(fns)
+        ]
         for t in threads:
             t.start()
         try:

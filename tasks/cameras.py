@@ -16,6 +16,7 @@ from mgwarp.rig import front_camera, input_camera, supervision_cameras
 
 from mgwarp.geometry import matrix_to_quat
 
+
 class Renderer:
     """Renders any set of (viewmat, K) cameras of one model; all cameras share one image size."""
 
@@ -55,7 +56,10 @@ class Renderer:
     def _bufs(self, count: int):
         if count not in self._buffers:
             s = self.sensor
-            self._buffers[count] = (s.allocate_image_color(count, self.size, self.size), s.allocate_image_depth_forward(count, self.size, self.size))
+            self._buffers[count] = (
+                s.allocate_image_color(count, self.size, self.size),
+                s.allocate_image_depth_forward(count, self.size, self.size),
+            )
         return self._buffers[count]
 
     def render(self, state, viewmats: np.ndarray, Ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +81,12 @@ class Renderer:
         self.model.bvh_refit_shapes(state)
         world = wp.zeros(C, dtype=wp.int32, device=self.model.device)
         self.sensor.update(
-            state, transforms, self._rays_for(Ks[0]), color_image=color, forward_depth_image=depth, world_indices=world,
+            state,
+            transforms,
+            self._rays_for(Ks[0]),
+            color_image=color,
+            forward_depth_image=depth,
+            world_indices=world,
             render_config=self.config,
         )
         rgba = color.numpy().view(np.uint8).reshape(C, self.size, self.size, 4)

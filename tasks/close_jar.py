@@ -83,15 +83,30 @@ class CloseJar(Task):
         for i, c in enumerate((color, other)):
             name = f"jar_{i}"
             parts = [(f"{name}_{p[0][4:]}",) + p[1:] for p in _jar_parts(palette.color(c))]
-            add_compound(scene, name, (xy[i][0], xy[i][1], TABLE_TOP + JAR_H / 2), yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)),
-                         parts, JAR_MASS, mu=0.8)
+            add_compound(
+                scene,
+                name,
+                (xy[i][0], xy[i][1], TABLE_TOP + JAR_H / 2),
+                yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)),
+                parts,
+                JAR_MASS,
+                mu=0.8,
+            )
             names.append(name)
         lid_z = TABLE_TOP + REST_Z
-        add_compound(scene, "obj_lid", (xy[2][0], xy[2][1], lid_z), yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)), [
-            ("lid_plate", (0, 0, -LID_PLATE[2]), LID_PLATE, LID_COLOR),
-            ("lid_plug", (0, 0, -2 * LID_PLATE[2] - LID_PLUG[2]), LID_PLUG, LID_COLOR),
-            ("lid_knob", (0, 0, LID_KNOB[2]), LID_KNOB, LID_COLOR),
-        ], LID_MASS, mu=0.8)
+        add_compound(
+            scene,
+            "obj_lid",
+            (xy[2][0], xy[2][1], lid_z),
+            yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)),
+            [
+                ("lid_plate", (0, 0, -LID_PLATE[2]), LID_PLATE, LID_COLOR),
+                ("lid_plug", (0, 0, -2 * LID_PLATE[2] - LID_PLUG[2]), LID_PLUG, LID_COLOR),
+                ("lid_knob", (0, 0, LID_KNOB[2]), LID_KNOB, LID_COLOR),
+            ],
+            LID_MASS,
+            mu=0.8,
+        )
         env.handles.update(target="jar_0", distractor="jar_1", color=color, other=other, turn=0.0, last_yaw=None)
 
     # ------------------------------------------------------------------------------------------- seated / turned
@@ -103,8 +118,10 @@ class CloseJar(Task):
         rim = j[2] + JAR_H / 2
         seated = rim + 2 * LID_PLATE[2]
         return bool(
-            np.linalg.norm(lid[:2] - j[:2]) < SEAT_XY and seated - SEAT_Z < lid[2] < seated + 2 * LID_PLUG[2] - 0.004
-            and tilt(lid[3:]) < ENGAGED_TILT and tilt(j[3:]) < SEAT_TILT
+            np.linalg.norm(lid[:2] - j[:2]) < SEAT_XY
+            and seated - SEAT_Z < lid[2] < seated + 2 * LID_PLUG[2] - 0.004
+            and tilt(lid[3:]) < ENGAGED_TILT
+            and tilt(j[3:]) < SEAT_TILT
         )
 
     def _seated(self, env, jar: str) -> bool:

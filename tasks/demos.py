@@ -24,8 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mgwarp.data.episode import CameraStream, Episode, write_episode
-from mgwarp.data.store import (SPLITS, episode_path, missing_episodes, refuse_corrupt, split_settings, verify_split,
-                               write_index)
+from mgwarp.data.store import SPLITS, episode_path, missing_episodes, refuse_corrupt, split_settings, verify_split, write_index
 from mgwarp.io import check_writable
 from mgwarp.rig import EXTRA_CAMERAS, FRONT, MOVING_CAMERAS, camera_order
 
@@ -62,8 +61,18 @@ class Timing:
         self.failures += other.failures
 
 
-def record_episode(task_name: str, variation: int, seed: int, split: str, image_size: int = 128, views: int = 20,
-                   cameras=(FRONT,), sample_every: int = 10, timing: Timing | None = None, bounds=SCENE_BOUNDS):
+def record_episode(
+    task_name: str,
+    variation: int,
+    seed: int,
+    split: str,
+    image_size: int = 128,
+    views: int = 20,
+    cameras=(FRONT,),
+    sample_every: int = 10,
+    timing: Timing | None = None,
+    bounds=SCENE_BOUNDS,
+):
     """Run the expert once (its targets within ``bounds``, the experiment's data.bounds); returns (Episode, None) or
     (None, failure reason)."""
     timing = timing if timing is not None else Timing()
@@ -101,10 +110,12 @@ def run_expert_episode(task_name: str, variation: int, seed: int, sim_factory=No
 
 def _trajectory(frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame gripper open [T], joint velocities [T, J], tip pose [T, 7] and ignore_collisions [T] (float32)."""
-    return (np.array([f.gripper_open for f in frames], np.float32),
-            np.stack([f.joint_velocities for f in frames]).astype(np.float32),
-            np.stack([f.tip_pose for f in frames]).astype(np.float32),
-            np.array([f.ignore_collisions for f in frames], np.float32))
+    return (
+        np.array([f.gripper_open for f in frames], np.float32),
+        np.stack([f.joint_velocities for f in frames]).astype(np.float32),
+        np.stack([f.tip_pose for f in frames]).astype(np.float32),
+        np.array([f.ignore_collisions for f in frames], np.float32),
+    )
 
 
 def _keyframe_actions(open_, vel, pose, ign) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +130,9 @@ def keyframe_actions(frames) -> tuple[np.ndarray, np.ndarray]:
     return _keyframe_actions(*_trajectory(frames))
 
 
-def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, cameras, sample_every: int, timing: Timing) -> Episode:
+def episode_from_env(
+    env: TaskEnv, split: str, image_size: int, views: int, cameras, sample_every: int, timing: Timing
+) -> Episode:
     """Keyframes, actions and the rendered images of a finished expert run (rendered from the recorded body poses)."""
     task_name, variation, seed = env.task.name, env.variation, env.seed
     frames = env.frames
@@ -140,8 +153,12 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
         for cam, (r, d, K, V) in capture(renderer, st, cameras, image_size, f.tip_pose).items():
             rgb[cam][t], dep[cam][t], Ks[cam] = r, d, K
             vms[cam].append(V)
-    streams = {c: CameraStream(rgb=rgb[c], depth=dep[c], K=Ks[c], viewmat=np.stack(vms[c]) if c in MOVING_CAMERAS else np.asarray(vms[c][0]))
-               for c in cameras}
+    streams = {
+        c: CameraStream(
+            rgb=rgb[c], depth=dep[c], K=Ks[c], viewmat=np.stack(vms[c]) if c in MOVING_CAMERAS else np.asarray(vms[c][0])
+        )
+        for c in cameras
+    }
     view_frames = np.unique(np.concatenate([np.arange(0, T, sample_every), kf])).astype(np.int64)
     vr: np.ndarray | None = None
     vd: np.ndarray | None = None
@@ -153,12 +170,28 @@ def episode_from_env(env: TaskEnv, split: str, image_size: int, views: int, came
             vr[i], vd[i] = renderer.render(st, sv, sK)
     timing.rendering += time.perf_counter() - t1
     ep = Episode(
-        task=task_name, variation=int(variation), instruction=env.instruction, seed=int(seed), split=split, success=True, dt=FRAME_DT,
-        gripper_pose=pose, gripper_open=open_, finger_positions=np.stack([f.finger_positions for f in frames]).astype(np.float32),
-        joint_positions=np.stack([f.joint_positions for f in frames]).astype(np.float32), joint_velocities=vel, ignore_collisions=ign,
-        keyframes=kf, actions=actions.astype(np.float32), cameras=streams, body_q=np.stack([f.body_q for f in frames]).astype(np.float32),
-        view_frames=view_frames if views > 0 else np.zeros(0, np.int64), view_rgb=vr, view_depth=vd,
-        view_K=sK.astype(np.float32) if views > 0 else None, view_viewmat=sv.astype(np.float32) if views > 0 else None,
+        task=task_name,
+        variation=int(variation),
+        instruction=env.instruction,
+        seed=int(seed),
+        split=split,
+        success=True,
+        dt=FRAME_DT,
+        gripper_pose=pose,
+        gripper_open=open_,
+        finger_positions=np.stack([f.finger_positions for f in frames]).astype(np.float32),
+        joint_positions=np.stack([f.joint_positions for f in frames]).astype(np.float32),
+        joint_velocities=vel,
+        ignore_collisions=ign,
+        keyframes=kf,
+        actions=actions.astype(np.float32),
+        cameras=streams,
+        body_q=np.stack([f.body_q for f in frames]).astype(np.float32),
+        view_frames=view_frames if views > 0 else np.zeros(0, np.int64),
+        view_rgb=vr,
+        view_depth=vd,
+        view_K=sK.astype(np.float32) if views > 0 else None,
+        view_viewmat=sv.astype(np.float32) if views > 0 else None,
     )
     return ep
 
@@ -177,12 +210,16 @@ def check_scene_draw(root: Path, split: str, what: str = "replayed", where: str 
     settings = split_settings(root, split)
     stored = None if settings is None else settings["scene_draw"]
     if stored is not None and stored != SCENE_DRAW:
-        raise ValueError(f"{where}: the demos under {Path(root) / split} were made with scene draw {stored} (this version "
-                         f"draws scenes with {SCENE_DRAW}), so their (variation, seed) no longer rebuild their scenes and they "
-                         f"cannot be {what}; make them again under another directory (mg generate-demos --out DIR)")
+        raise ValueError(
+            f"{where}: the demos under {Path(root) / split} were made with scene draw {stored} (this version "
+            f"draws scenes with {SCENE_DRAW}), so their (variation, seed) no longer rebuild their scenes and they "
+            f"cannot be {what}; make them again under another directory (mg generate-demos --out DIR)"
+        )
 
 
-def plan_episode(task_name: str, base_seed: int, index: int, attempt: int, split: str = "train", group: int = 1) -> tuple[int, int]:
+def plan_episode(
+    task_name: str, base_seed: int, index: int, attempt: int, split: str = "train", group: int = 1
+) -> tuple[int, int]:
     """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only.
 
     ``group`` G > 1: episode ``index`` is member j = index % G of scene group index // G. The group's seed (and so its
@@ -201,8 +238,18 @@ def generate_one(job: dict) -> dict:
     failures = []
     for attempt in range(MAX_ATTEMPTS):
         variation, seed = plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
-        ep, why = record_episode(job["task"], variation, seed, job["split"], job["image_size"], job["views"], tuple(job["cameras"]),
-                                 job["sample_every"], timing, job["bounds"])
+        ep, why = record_episode(
+            job["task"],
+            variation,
+            seed,
+            job["split"],
+            job["image_size"],
+            job["views"],
+            tuple(job["cameras"]),
+            job["sample_every"],
+            timing,
+            job["bounds"],
+        )
         if ep is None:
             failures.append(_failure(job, variation, seed, why))
             continue
@@ -218,20 +265,34 @@ def _write_report(job: dict, ep: Episode, variation: int, seed: int, failures: l
     t = time.perf_counter()
     write_episode(Path(job["path"]), ep)
     timing.writing += time.perf_counter() - t
-    return {"ok": True, "path": str(job["path"]), "variation": variation, "seed": seed, "failures": failures, "frames": ep.num_frames,
-            "keyframes": int(len(ep.keyframes)), "instruction": ep.instruction,
-            "timing": [timing.physics, timing.rendering, timing.writing]}
+    return {
+        "ok": True,
+        "path": str(job["path"]),
+        "variation": variation,
+        "seed": seed,
+        "failures": failures,
+        "frames": ep.num_frames,
+        "keyframes": int(len(ep.keyframes)),
+        "instruction": ep.instruction,
+        "timing": [timing.physics, timing.rendering, timing.writing],
+    }
 
 
 def _failed_report(job: dict, failures: list, timing: Timing) -> dict:
-    return {"ok": False, "path": str(job["path"]), "failures": failures, "timing": [timing.physics, timing.rendering, timing.writing]}
+    return {
+        "ok": False,
+        "path": str(job["path"]),
+        "failures": failures,
+        "timing": [timing.physics, timing.rendering, timing.writing],
+    }
 
 
 MAX_WRITES_QUEUED = 2  # rendered episodes waiting for the writer thread (each holds its images: tens of MB)
 
 
-def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None,
-                     graph: bool = True) -> list[dict]:
+def generate_batched(
+    jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None, graph: bool = True
+) -> list[dict]:
     """Build ``jobs`` (generate_one's) with their physics batched: waves of up to ``worlds`` episodes run as the worlds of
     :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered one by one, each
     written by a writer thread while the next renders.
@@ -265,10 +326,14 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
 
         while queue:
             wave = [queue.popleft() for _ in range(min(worlds, len(queue)))]
-            plans = [plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
-                     for job, attempt, _, _ in wave]
-            fns = [lambda make_sim, t=job["task"], v=v, s=s, b=job["bounds"]: run_expert_episode(t, v, s, make_sim, b)
-                   for (job, _, _, _), (v, s) in zip(wave, plans)]
+            plans = [
+                plan_episode(job["task"], job["base_seed"], job["index"], attempt, job["split"], job["group"])
+                for job, attempt, _, _ in wave
+            ]
+            fns = [
+                lambda make_sim, t=job["task"], v=v, s=s, b=job["bounds"]: run_expert_episode(t, v, s, make_sim, b)
+                for (job, _, _, _), (v, s) in zip(wave, plans)
+            ]
             t0 = time.perf_counter()
             results = batch.run(fns)
             share = (time.perf_counter() - t0) / len(wave)
@@ -282,7 +347,9 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
                     else:
                         pending.append(writer.submit(_failed_report, job, failures, timing))
                 else:
-                    ep = episode_from_env(env, job["split"], job["image_size"], job["views"], tuple(job["cameras"]), job["sample_every"], timing)
+                    ep = episode_from_env(
+                        env, job["split"], job["image_size"], job["views"], tuple(job["cameras"]), job["sample_every"], timing
+                    )
                     pending.append(writer.submit(_write_report, job, ep, v, s, failures, timing))
                 finish(MAX_WRITES_QUEUED)
             del results  # the episodes' models and recordings
@@ -293,9 +360,22 @@ def generate_batched(jobs: list[dict], worlds: int, device: str = "cuda", progre
 
 
 def generate(
-    tasks: list[str], episodes: int, split: str, root: Path, base_seed: int, workers: int, image_size: int, views: int,
-    cameras: list[str], sample_every: int, progress=None, batch_worlds: int = 0, batch_device: str = "cuda", log=print,
-    bounds=SCENE_BOUNDS, scene_group: int = 1,
+    tasks: list[str],
+    episodes: int,
+    split: str,
+    root: Path,
+    base_seed: int,
+    workers: int,
+    image_size: int,
+    views: int,
+    cameras: list[str],
+    sample_every: int,
+    progress=None,
+    batch_worlds: int = 0,
+    batch_device: str = "cuda",
+    log=print,
+    bounds=SCENE_BOUNDS,
+    scene_group: int = 1,
 ) -> list[dict]:
     """Build the missing episodes 0..episodes-1 of each task under ``root/split`` (complete files are kept; an incomplete or
     corrupt one is rebuilt, with one ``log`` line naming it and why), then rewrite the split's index. The one implementation behind ``mg generate-demos`` and the stages that produce missing demos.
@@ -319,8 +399,10 @@ def generate(
         check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
     jobs = []
     if split != "train" and scene_group != 1:
-        raise ValueError(f"data.instructions_per_scene: scene groups are for the train split (test episodes each draw their "
-                         f"own scene), got {scene_group} for {split}")
+        raise ValueError(
+            f"data.instructions_per_scene: scene groups are for the train split (test episodes each draw their "
+            f"own scene), got {scene_group} for {split}"
+        )
     for t in tasks:
         check_scene_group(t, scene_group)  # unknown names and too large groups fail before any work
     check_writable(Path(root) / split, "--out")
@@ -331,18 +413,34 @@ def generate(
         for k in range(episodes):
             p = episode_path(root, split, t, k)
             if not p.is_file() or p in bad:
-                jobs.append({"task": t, "index": k, "base_seed": base_seed, "split": split, "path": str(p), "image_size": image_size,
-                             "views": views, "cameras": list(cameras), "sample_every": sample_every, "bounds": list(bounds),
-                             "group": scene_group})
+                jobs.append(
+                    {
+                        "task": t,
+                        "index": k,
+                        "base_seed": base_seed,
+                        "split": split,
+                        "path": str(p),
+                        "image_size": image_size,
+                        "views": views,
+                        "cameras": list(cameras),
+                        "sample_every": sample_every,
+                        "bounds": list(bounds),
+                        "group": scene_group,
+                    }
+                )
     settings = split_settings(root, split)
     if settings is not None and any(episode_path(root, split, t, 0).is_file() for t in tasks):
         if settings["base_seed"] is not None and settings["base_seed"] != base_seed:
-            raise ValueError(f"--seed: {root / split} was built with base seed {settings['base_seed']}, got {base_seed}; use "
-                             "another --out for another seed")
+            raise ValueError(
+                f"--seed: {root / split} was built with base seed {settings['base_seed']}, got {base_seed}; use "
+                "another --out for another seed"
+            )
         check_scene_draw(root, split, "extended", "--out (or data.root)")
         if settings["instructions_per_scene"] != scene_group:
-            raise ValueError(f"data.instructions_per_scene: {root / split} was built with {settings['instructions_per_scene']}, "
-                             f"got {scene_group}; use another --out (or data.root) for another grouping")
+            raise ValueError(
+                f"data.instructions_per_scene: {root / split} was built with {settings['instructions_per_scene']}, "
+                f"got {scene_group}; use another --out (or data.root) for another grouping"
+            )
     reports = []
     if batch_worlds and jobs:
         reports = generate_batched(jobs, batch_worlds, batch_device, progress)
@@ -359,13 +457,21 @@ def generate(
                 reports.append(r)
                 if progress:
                     progress(len(reports), len(jobs))
-    write_index(root, split, base_seed, fresh=[r["path"] for r in reports if r["ok"]], log=log, scene_group=scene_group,
-                scene_draw=SCENE_DRAW)
+    write_index(
+        root,
+        split,
+        base_seed,
+        fresh=[r["path"] for r in reports if r["ok"]],
+        log=log,
+        scene_group=scene_group,
+        scene_draw=SCENE_DRAW,
+    )
     return reports
 
 
-def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int | None = None, log=print,
-                 refuse: str | None = None) -> None:
+def ensure_demos(
+    exp, split: str, tasks: list[str] | None = None, episodes: int | None = None, log=print, refuse: str | None = None
+) -> None:
     """Produce the experiment's missing demos of ``split`` with the same code as ``mg generate-demos --config EXP``
     (base seed ``data.seed`` for train, ``eval.seed`` for test; the train split's count includes the validation demos), rebuilding incomplete or corrupt ones (one line each).
 
@@ -401,15 +507,33 @@ def ensure_demos(exp, split: str, tasks: list[str] | None = None, episodes: int 
         try:
             check_device(device, "device")
         except ValueError as e:
-            raise ValueError(f"data.batch_worlds={d.batch_worlds} builds the missing demos as batched worlds on the "
-                             f"experiment's device (or set data.batch_worlds=0: CPU processes); {e}") from None
+            raise ValueError(
+                f"data.batch_worlds={d.batch_worlds} builds the missing demos as batched worlds on the "
+                f"experiment's device (or set data.batch_worlds=0: CPU processes); {e}"
+            ) from None
     how = f" --batch-worlds {d.batch_worlds} --batch-device {device}" if d.batch_worlds else ""
-    log(f"{todo} {split} demo(s) missing or to rebuild under {root / split}: generating them (as `mg generate-demos --split {split}{how}` would)")
+    log(
+        f"{todo} {split} demo(s) missing or to rebuild under {root / split}: generating them (as `mg generate-demos --split {split}{how}` would)"
+    )
     cams = camera_order(d.input_cameras)
     seed = d.seed if split == "train" else exp.eval.seed
-    reports = generate(tasks, n, split, root, seed, d.workers, d.image_size, d.supervision_views, cams, d.sample_every,
-                       batch_worlds=d.batch_worlds, batch_device=device, log=log, bounds=d.bounds,
-                       scene_group=d.instructions_per_scene if split == "train" else 1)
+    reports = generate(
+        tasks,
+        n,
+        split,
+        root,
+        seed,
+        d.workers,
+        d.image_size,
+        d.supervision_views,
+        cams,
+        d.sample_every,
+        batch_worlds=d.batch_worlds,
+        batch_device=device,
+        log=log,
+        bounds=d.bounds,
+        scene_group=d.instructions_per_scene if split == "train" else 1,
+    )
     failed = [r["path"] for r in reports if not r["ok"]]
     if failed:
         raise RuntimeError(f"demo generation failed after retries for: {', '.join(failed)}")

@@ -72,17 +72,37 @@ class DragStick(Task):
         tyaw = rng.uniform(-0.3, 0.3)
         for slot, k in enumerate(order):
             x, y = xy[slot]
-            scene.add_static_box(f"target_{colors[k]}", (x, y, TABLE_TOP + 0.0008), yaw_quat(tyaw), (TARGET_HALF, TARGET_HALF, 0.0008),
-                                 palette.color(colors[k]), collides=False)
+            scene.add_static_box(
+                f"target_{colors[k]}",
+                (x, y, TABLE_TOP + 0.0008),
+                yaw_quat(tyaw),
+                (TARGET_HALF, TARGET_HALF, 0.0008),
+                palette.color(colors[k]),
+                collides=False,
+            )
             targets[colors[k]] = np.array([x, y])
         cube = (rng.uniform(0.32, 0.42), rng.uniform(-0.15, 0.15))
-        scene.add_free_box("obj_cube", (cube[0], cube[1], TABLE_TOP + CUBE_HALF), yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)),
-                           (CUBE_HALF,) * 3, CUBE_COLOR, mass=0.05, mu=0.5)
+        scene.add_free_box(
+            "obj_cube",
+            (cube[0], cube[1], TABLE_TOP + CUBE_HALF),
+            yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)),
+            (CUBE_HALF,) * 3,
+            CUBE_COLOR,
+            mass=0.05,
+            mu=0.5,
+        )
         side = rng.choice([-1.0, 1.0])
         stick = (rng.uniform(0.12, 0.28), side * rng.uniform(0.33, 0.38))
         syaw = rng.uniform(-0.3, 0.3)
-        add_compound(scene, "obj_stick", (stick[0], stick[1], TABLE_TOP + STICK_HALF[2]), yaw_quat(syaw),
-                     [("stick_shaft", (0, 0, 0), STICK_HALF, STICK_COLOR), ("stick_hook", HOOK_POS, HOOK_HALF, STICK_COLOR)], 0.04, mu=0.8)
+        add_compound(
+            scene,
+            "obj_stick",
+            (stick[0], stick[1], TABLE_TOP + STICK_HALF[2]),
+            yaw_quat(syaw),
+            [("stick_shaft", (0, 0, 0), STICK_HALF, STICK_COLOR), ("stick_hook", HOOK_POS, HOOK_HALF, STICK_COLOR)],
+            0.04,
+            mu=0.8,
+        )
         env.handles.update(targets=targets, target=color, target_yaw=tyaw)
 
     def expert(self, env):
@@ -144,4 +164,7 @@ class DragStick(Task):
 
     def debug(self, env):
         p = env.body_pose("obj_cube")[:3]
-        return {"cube_to_target": np.round(p[:2] - env.handles["targets"][env.handles["target"]], 3).tolist(), "z": round(p[2] - TABLE_TOP, 3)}
+        return {
+            "cube_to_target": np.round(p[:2] - env.handles["targets"][env.handles["target"]], 3).tolist(),
+            "z": round(p[2] - TABLE_TOP, 3),
+        }

@@ -60,10 +60,24 @@ def add_cabinet(scene, centre_xy, yaw: float, color=palette.CABINET, drawer_colo
         hx = idp + HANDLE_OUT
         scene.add_box(d, f"drawer_{name}_handle", (hx, 0, 0), None, HANDLE_HALF, (0.2, 0.2, 0.22))
         for sz in (1, -1):
-            scene.add_box(d, f"drawer_{name}_standoff{sz}", (idp + HANDLE_OUT / 2, 0, sz * 0.024), None, (HANDLE_OUT / 2 - 0.003, 0.005, 0.005), (0.2, 0.2, 0.22))
+            scene.add_box(
+                d,
+                f"drawer_{name}_standoff{sz}",
+                (idp + HANDLE_OUT / 2, 0, sz * 0.024),
+                None,
+                (HANDLE_OUT / 2 - 0.003, 0.005, 0.005),
+                (0.2, 0.2, 0.22),
+            )
         j = b.add_joint_prismatic(
-            carcass, d, parent_xform=wp.transform(wp.vec3(*local), wp.quat_identity()), axis=(1.0, 0.0, 0.0),
-            limit_lower=0.0, limit_upper=DRAWER_TRAVEL, damping=3.0, armature=0.01, label=f"drawer_{name}",
+            carcass,
+            d,
+            parent_xform=wp.transform(wp.vec3(*local), wp.quat_identity()),
+            axis=(1.0, 0.0, 0.0),
+            limit_lower=0.0,
+            limit_upper=DRAWER_TRAVEL,
+            damping=3.0,
+            armature=0.01,
+            label=f"drawer_{name}",
         )
         scene.joints[f"drawer_{name}"] = j
         drawers.append(d)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def place_apart(rng: np.random.Generator, count: int, x_range, y_range, min_dist: float, tries: int = 2000,
-                restarts: int = 20) -> np.ndarray:
+def place_apart(
+    rng: np.random.Generator, count: int, x_range, y_range, min_dist: float, tries: int = 2000, restarts: int = 20
+) -> np.ndarray:
     """``count`` xy positions in the box, pairwise at least ``min_dist`` apart (rejection sampling).
 
     Greedy placement can paint itself into a corner in a tight box (drag_stick's four targets: one of seeds 100-139 left no

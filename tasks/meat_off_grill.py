@@ -28,11 +28,15 @@ CHICKEN_COLOR = (0.78, 0.52, 0.24)
 BONE_COLOR = (0.93, 0.9, 0.82)
 STEAK_COLOR = (0.55, 0.16, 0.12)
 PARTS = {
-    "chicken": [("chicken_meat", (0, 0, 0), (0.027, 0.02, 0.016), CHICKEN_COLOR),
-                ("chicken_bone", (0.045, 0, -0.004), (0.018, 0.007, 0.007), BONE_COLOR),
-                ("chicken_knuckle", (0.066, 0, -0.004), (0.006, 0.011, 0.009), BONE_COLOR)],
-    "steak": [("steak_meat", (0, 0, 0), (0.045, 0.027, 0.01), STEAK_COLOR),
-              ("steak_fat", (0, 0.0285, 0), (0.04, 0.0015, 0.008), (0.95, 0.88, 0.8))],
+    "chicken": [
+        ("chicken_meat", (0, 0, 0), (0.027, 0.02, 0.016), CHICKEN_COLOR),
+        ("chicken_bone", (0.045, 0, -0.004), (0.018, 0.007, 0.007), BONE_COLOR),
+        ("chicken_knuckle", (0.066, 0, -0.004), (0.006, 0.011, 0.009), BONE_COLOR),
+    ],
+    "steak": [
+        ("steak_meat", (0, 0, 0), (0.045, 0.027, 0.01), STEAK_COLOR),
+        ("steak_fat", (0, 0.0285, 0), (0.04, 0.0015, 0.008), (0.95, 0.88, 0.8)),
+    ],
 }
 HALF_Z = {"chicken": 0.016, "steak": 0.01}
 MASS = {"chicken": 0.06, "steak": 0.08}
@@ -55,11 +59,22 @@ class MeatOffGrill(Task):
         q = yaw_quat(yaw)
         o, R, w = yawed_frame((c[0], c[1], TABLE_TOP), yaw)
         scene.add_static_box("grill_body", w((0, 0, GRILL_HALF[2])), q, GRILL_HALF, GRILL_COLOR)
-        scene.add_static_box("grill_grate", w((0, 0, 2 * GRILL_HALF[2] + GRATE_HALF)), q, (GRILL_HALF[0] - 0.005, GRILL_HALF[1] - 0.005, GRATE_HALF),
-                             (0.2, 0.2, 0.21))
+        scene.add_static_box(
+            "grill_grate",
+            w((0, 0, 2 * GRILL_HALF[2] + GRATE_HALF)),
+            q,
+            (GRILL_HALF[0] - 0.005, GRILL_HALF[1] - 0.005, GRATE_HALF),
+            (0.2, 0.2, 0.21),
+        )
         for k in range(-5, 6):  # grate bars (visual)
-            scene.add_static_box(f"grill_bar{k + 5}", w((k * 0.017, 0, GRILL_TOP - TABLE_TOP + 0.0005)), q, (0.003, GRILL_HALF[1] - 0.01, 0.0005),
-                                 BAR_COLOR, collides=False)
+            scene.add_static_box(
+                f"grill_bar{k + 5}",
+                w((k * 0.017, 0, GRILL_TOP - TABLE_TOP + 0.0005)),
+                q,
+                (0.003, GRILL_HALF[1] - 0.01, 0.0005),
+                BAR_COLOR,
+                collides=False,
+            )
         # The two items side by side along the grill's y axis, in random order, with a little jitter.
         order = rng.permutation(2)
         for slot, k in enumerate(order):

@@ -54,7 +54,9 @@ class Action:
         return Action(a[:3].copy(), quat_normalize(a[3:7]), bool(a[7] > 0.5), bool(a[8] > 0.5))
 
     def to_array(self) -> np.ndarray:
-        return np.concatenate([self.position, self.quaternion, [float(self.open), float(self.ignore_collisions)]]).astype(np.float32)
+        return np.concatenate([self.position, self.quaternion, [float(self.open), float(self.ignore_collisions)]]).astype(
+            np.float32
+        )
 
     @property
     def pose(self) -> np.ndarray:

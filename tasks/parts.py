@@ -57,7 +57,9 @@ def add_compound(scene, name: str, pos, quat, parts, mass: float, mu: float = 0.
     if not parts:
         raise ValueError(f"add_compound {name}: expected at least one part")
     quat = np.array([0, 0, 0, 1.0]) if quat is None else np.asarray(quat, np.float64)
-    body = scene.builder.add_body(xform=wp.transform(wp.vec3(*[float(v) for v in pos]), wp.quat(*[float(v) for v in quat])), label=name)
+    body = scene.builder.add_body(
+        xform=wp.transform(wp.vec3(*[float(v) for v in pos]), wp.quat(*[float(v) for v in quat])), label=name
+    )
     volume = sum(float(np.prod(2 * np.asarray(h, np.float64))) for _, _, h, _ in parts)
     for label, p, h, c in parts:
         scene.add_box(body, label, p, None, h, c, density=mass / volume, mu=mu)

@@ -62,12 +62,28 @@ class PushButtons(Task):
             scene.add_static_box(f"button_base_{name}", (x, y, base_z), None, BASE_HALF, (0.3, 0.3, 0.32))
             # The cap floats TRAVEL above the base on its joint (a visual-only stem joins them), so a press is free travel.
             cap_z = TABLE_TOP + 2 * BASE_HALF[2] + TRAVEL + 0.002 + CAP_HALF[2]
-            scene.add_static_box(f"button_stem_{name}", (x, y, TABLE_TOP + 2 * BASE_HALF[2] + 0.01), None, (0.012, 0.012, 0.01), (0.5, 0.5, 0.52), collides=False)
+            scene.add_static_box(
+                f"button_stem_{name}",
+                (x, y, TABLE_TOP + 2 * BASE_HALF[2] + 0.01),
+                None,
+                (0.012, 0.012, 0.01),
+                (0.5, 0.5, 0.52),
+                collides=False,
+            )
             cap = scene.add_link(f"button_{name}", (x, y, cap_z))
             scene.add_box(cap, f"button_cap_{name}", (0, 0, 0), None, CAP_HALF, palette.color(name), density=400.0)
             j = b.add_joint_prismatic(
-                -1, cap, parent_xform=wp.transform(wp.vec3(x, y, cap_z), wp.quat_identity()), axis=(0.0, 0.0, 1.0),
-                limit_lower=-TRAVEL, limit_upper=0.0, stiffness=400.0, rest_q=0.0, damping=4.0, armature=0.01, label=f"button_{name}",
+                -1,
+                cap,
+                parent_xform=wp.transform(wp.vec3(x, y, cap_z), wp.quat_identity()),
+                axis=(0.0, 0.0, 1.0),
+                limit_lower=-TRAVEL,
+                limit_upper=0.0,
+                stiffness=400.0,
+                rest_q=0.0,
+                damping=4.0,
+                armature=0.01,
+                label=f"button_{name}",
             )
             b.add_articulation([j], label=f"button_{name}")
             scene.joints[f"button_{name}"] = j

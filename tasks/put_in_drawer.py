@@ -95,5 +95,7 @@ class PutInDrawer(Task):
         return bool(inside and on_floor and still and env.open and body not in held_bodies(env.sim, env.robot))
 
     def debug(self, env):
-        return {"item_in_drawer": np.round(self._drawer_local(env, env.body_pose("obj_item")), 3).tolist(),
-                "opened": round(env.joint_position(f"drawer_{DRAWER_NAMES[env.handles['drawer']]}"), 3)}
+        return {
+            "item_in_drawer": np.round(self._drawer_local(env, env.body_pose("obj_item")), 3).tolist(),
+            "opened": round(env.joint_position(f"drawer_{DRAWER_NAMES[env.handles['drawer']]}"), 3),
+        }

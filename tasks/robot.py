@@ -84,18 +84,39 @@ class FloatingGripper(Robot):
         ang = [C(axis=a, target_ke=1500.0, target_kd=30.0, armature=0.05) for a in ((0, 0, 1), (1, 0, 0), (0, 1, 0))]
         q0 = self.pose_to_joints(home_pose)
         self._mount_joint = b.add_joint_d6(
-            -1, self.palm, linear_axes=lin, angular_axes=ang,
+            -1,
+            self.palm,
+            linear_axes=lin,
+            angular_axes=ang,
             parent_xform=wp.transform(wp.vec3(0.0, 0.0, 0.0), wp.quat_identity()),
-            child_xform=wp.transform(wp.vec3(0.0, 0.0, 0.0), wp.quat(*quat_conj(Q_DOWN))), label="gripper_mount",
+            child_xform=wp.transform(wp.vec3(0.0, 0.0, 0.0), wp.quat(*quat_conj(Q_DOWN))),
+            label="gripper_mount",
         )
         joints = [self._mount_joint]
         self.body_ids = [self.palm]
         for side, sign in (("left", 1.0), ("right", -1.0)):
             f = scene.add_link(f"gripper_finger_{side}", pos, quat, gravcomp=True)
-            scene.add_box(f, f"finger_{side}", (0, sign * FINGER_HALF[1], FINGER_Z), None, FINGER_HALF, palette.FINGER, density=2000.0, mu=1.2)
+            scene.add_box(
+                f,
+                f"finger_{side}",
+                (0, sign * FINGER_HALF[1], FINGER_Z),
+                None,
+                FINGER_HALF,
+                palette.FINGER,
+                density=2000.0,
+                mu=1.2,
+            )
             j = b.add_joint_prismatic(
-                self.palm, f, axis=(0.0, sign, 0.0), limit_lower=0.0, limit_upper=FINGER_TRAVEL, target_ke=8000.0, target_kd=180.0,
-                armature=1.0, effort_limit=60.0, label=f"finger_{side}",
+                self.palm,
+                f,
+                axis=(0.0, sign, 0.0),
+                limit_lower=0.0,
+                limit_upper=FINGER_TRAVEL,
+                target_ke=8000.0,
+                target_kd=180.0,
+                armature=1.0,
+                effort_limit=60.0,
+                label=f"finger_{side}",
             )
             self._finger_joints.append(j)
             joints.append(j)

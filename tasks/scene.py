@@ -68,7 +68,11 @@ class Scene:
         import newton
 
         return newton.ModelBuilder.ShapeConfig(
-            density=density, mu=mu, mu_torsional=0.01, mu_rolling=0.0001, has_shape_collision=collides,
+            density=density,
+            mu=mu,
+            mu_torsional=0.01,
+            mu_rolling=0.0001,
+            has_shape_collision=collides,
             has_particle_collision=False,
         )
 
@@ -79,8 +83,14 @@ class Scene:
         if np.any(half <= 0):
             raise ValueError(f"add_box {name}: expected positive half extents, got {half.tolist()}")
         sid = self.builder.add_shape_box(
-            body, xform=wp.transform(wp.vec3(*pos), wp.quat(*quat)), hx=float(half[0]), hy=float(half[1]), hz=float(half[2]),
-            cfg=self._cfg(density, mu, collides), color=tuple(float(c) for c in color), label=name,
+            body,
+            xform=wp.transform(wp.vec3(*pos), wp.quat(*quat)),
+            hx=float(half[0]),
+            hy=float(half[1]),
+            hz=float(half[2]),
+            cfg=self._cfg(density, mu, collides),
+            color=tuple(float(c) for c in color),
+            label=name,
             custom_attributes=_STIFF if stiff else None,
         )
         self.boxes.append(BoxShape(body, pos, quat, half, collides, name))
@@ -138,7 +148,12 @@ class Sim:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
         self.solver = SolverMuJoCo(
-            self.model, use_mujoco_cpu=True, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20,
+            self.model,
+            use_mujoco_cpu=True,
+            cone="elliptic",
+            impratio=10.0,
+            iterations=50,
+            ls_iterations=20,
         )
         self._q_start = self.model.joint_q_start.numpy()
         self._qd_start = self.model.joint_qd_start.numpy()

@@ -19,7 +19,9 @@ def summary(ep) -> str:
         f"supervision views: {0 if ep.view_rgb is None else ep.view_rgb.shape[1]} at {len(ep.view_frames)} frames",
     ]
     for k, a in zip(ep.keyframes, ep.actions):
-        lines.append(f"  kf {int(k):4d}: xyz {np.round(a[:3].astype(float), 3).tolist()}  quat {np.round(a[3:7].astype(float), 3).tolist()}  open {int(a[7])}  ignore_collisions {int(a[8])}")
+        lines.append(
+            f"  kf {int(k):4d}: xyz {np.round(a[:3].astype(float), 3).tolist()}  quat {np.round(a[3:7].astype(float), 3).tolist()}  open {int(a[7])}  ignore_collisions {int(a[8])}"
+        )
     return "\n".join(lines)
 
 

@@ -43,10 +43,24 @@ class SlideBlock(Task):
         for side, k in enumerate(order):
             p = c + R @ (TARGET_DIST * dirs[side])
             name = TARGET_COLORS[k]
-            scene.add_static_box(f"target_{name}", (p[0], p[1], TABLE_TOP + 0.0008), yaw_quat(yaw), (TARGET_HALF, TARGET_HALF, 0.0008),
-                                 palette.color(name), collides=False)
+            scene.add_static_box(
+                f"target_{name}",
+                (p[0], p[1], TABLE_TOP + 0.0008),
+                yaw_quat(yaw),
+                (TARGET_HALF, TARGET_HALF, 0.0008),
+                palette.color(name),
+                collides=False,
+            )
             targets[name] = p
-        scene.add_free_box("obj_block", (c[0], c[1], TABLE_TOP + BLOCK_HALF_Z), yaw_quat(yaw), (BLOCK_HALF, BLOCK_HALF, BLOCK_HALF_Z), palette.color("red"), mass=0.1, mu=0.5)
+        scene.add_free_box(
+            "obj_block",
+            (c[0], c[1], TABLE_TOP + BLOCK_HALF_Z),
+            yaw_quat(yaw),
+            (BLOCK_HALF, BLOCK_HALF, BLOCK_HALF_Z),
+            palette.color("red"),
+            mass=0.1,
+            mu=0.5,
+        )
         env.handles.update(targets=targets, yaw=yaw, target=TARGET_COLORS[variation])
 
     def expert(self, env):

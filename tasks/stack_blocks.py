@@ -44,7 +44,15 @@ class StackBlocks(Task):
             c = color if i < PER_COLOR else distract
             name = f"obj_block{i}"
             yaw = rng.uniform(-math.pi / 4, math.pi / 4)
-            scene.add_free_box(name, (xy[1 + i][0], xy[1 + i][1], TABLE_TOP + BLOCK_HALF), yaw_quat(yaw), (BLOCK_HALF,) * 3, palette.color(c), mass=0.05, mu=0.9)
+            scene.add_free_box(
+                name,
+                (xy[1 + i][0], xy[1 + i][1], TABLE_TOP + BLOCK_HALF),
+                yaw_quat(yaw),
+                (BLOCK_HALF,) * 3,
+                palette.color(c),
+                mass=0.05,
+                mu=0.9,
+            )
             if i < PER_COLOR:
                 targets.append(name)
         env.handles.update(base=np.array([base[0], base[1], TABLE_TOP + 2 * BASE_HALF[2]]), targets=targets, count=n)

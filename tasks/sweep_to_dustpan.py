@@ -48,8 +48,14 @@ class SweepToDustpan(Task):
 
     def build(self, env, scene, variation, rng):
         c = np.array([rng.uniform(0.2, 0.3), rng.uniform(-0.05, 0.05)])
-        for i, p in enumerate(place_apart(rng, NUM_DIRT, (c[0] - CLUSTER[0], c[0] + CLUSTER[0]), (c[1] - CLUSTER[1], c[1] + CLUSTER[1]), 3.2 * DIRT_HALF)):
-            self._add_dirt(scene, f"obj_dirt{i}", (p[0], p[1], TABLE_TOP + DIRT_HALF), yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4)))
+        for i, p in enumerate(
+            place_apart(
+                rng, NUM_DIRT, (c[0] - CLUSTER[0], c[0] + CLUSTER[0]), (c[1] - CLUSTER[1], c[1] + CLUSTER[1]), 3.2 * DIRT_HALF
+            )
+        ):
+            self._add_dirt(
+                scene, f"obj_dirt{i}", (p[0], p[1], TABLE_TOP + DIRT_HALF), yaw_quat(rng.uniform(-math.pi / 4, math.pi / 4))
+            )
         # Dustpans on both sides of the dirt (which size on which side is random), mouths facing the dirt.
         order = rng.permutation(2)
         pans = {}
@@ -64,18 +70,38 @@ class SweepToDustpan(Task):
         bp = np.array([c[0] - 0.16, c[1] + rng.uniform(-0.03, 0.03)])
         byaw = math.pi / 2 + rng.uniform(-0.3, 0.3)  # head thickness (local x) roughly along world y
         top = TABLE_TOP + 2 * HEAD_HALF[2] + 2 * HANDLE_HALF[2]
-        add_compound(scene, "obj_broom", (bp[0], bp[1], top), yaw_quat(byaw), [
-            ("broom_handle", (0, 0, -HANDLE_HALF[2]), HANDLE_HALF, HANDLE_COLOR),
-            ("broom_head", (0, 0, -2 * HANDLE_HALF[2] - HEAD_HALF[2]), HEAD_HALF, HEAD_COLOR),
-        ], 0.12, mu=0.5)
+        add_compound(
+            scene,
+            "obj_broom",
+            (bp[0], bp[1], top),
+            yaw_quat(byaw),
+            [
+                ("broom_handle", (0, 0, -HANDLE_HALF[2]), HANDLE_HALF, HANDLE_COLOR),
+                ("broom_head", (0, 0, -2 * HANDLE_HALF[2] - HEAD_HALF[2]), HEAD_HALF, HEAD_COLOR),
+            ],
+            0.12,
+            mu=0.5,
+        )
         env.handles.update(size=SIZES[variation], pans=pans, cluster=c)
 
     def _add_dirt(self, scene, name, pos, quat):
         """A dirt particle with MuJoCo's default (softer) contact: tiny stiff boxes hit at speed bounce away."""
         import warp as wp
 
-        body = scene.builder.add_body(xform=wp.transform(wp.vec3(*[float(v) for v in pos]), wp.quat(*[float(v) for v in quat])), label=name)
-        scene.add_box(body, name, (0, 0, 0), None, (DIRT_HALF,) * 3, DIRT_COLOR, density=DIRT_MASS / (2 * DIRT_HALF) ** 3, mu=0.5, stiff=False)
+        body = scene.builder.add_body(
+            xform=wp.transform(wp.vec3(*[float(v) for v in pos]), wp.quat(*[float(v) for v in quat])), label=name
+        )
+        scene.add_box(
+            body,
+            name,
+            (0, 0, 0),
+            None,
+            (DIRT_HALF,) * 3,
+            DIRT_COLOR,
+            density=DIRT_MASS / (2 * DIRT_HALF) ** 3,
+            mu=0.5,
+            stiff=False,
+        )
         scene.bodies[name] = body
 
     def _add_pan(self, scene, size, centre, yaw):
@@ -87,7 +113,9 @@ class SweepToDustpan(Task):
         scene.add_static_box(f"pan_{size}_floor", w(0, 0, 0.0008), q, (d, hw, 0.0008), col, collides=False)
         scene.add_static_box(f"pan_{size}_back", w(d + t / 2, 0, PAN_WALL_H / 2), q, (t / 2, hw + t, PAN_WALL_H / 2), col)
         for s in (1, -1):
-            scene.add_static_box(f"pan_{size}_side{'lr'[s < 0]}", w(0, s * (hw + t / 2), PAN_WALL_H / 2), q, (d, t / 2, PAN_WALL_H / 2), col)
+            scene.add_static_box(
+                f"pan_{size}_side{'lr'[s < 0]}", w(0, s * (hw + t / 2), PAN_WALL_H / 2), q, (d, t / 2, PAN_WALL_H / 2), col
+            )
         if size == "tall":  # an upright handle at the back
             scene.add_static_box("pan_tall_post", w(d + t + 0.008, 0, 0.1), q, (0.008, 0.02, 0.1), (0.2, 0.2, 0.22))
         else:  # a short handle lying on the table behind it
@@ -96,7 +124,9 @@ class SweepToDustpan(Task):
     def _in_pan(self, env, p) -> bool:
         centre, yaw = env.handles["pans"][env.handles["size"]]
         local = rot2(yaw).T @ (np.asarray(p[:2]) - centre)
-        return bool(abs(local[0]) < PAN_IN[0] and abs(local[1]) < PAN_IN[1] and p[2] < TABLE_TOP + 3 * DIRT_HALF + 0.004)  # on the floor (or a particle)
+        return bool(
+            abs(local[0]) < PAN_IN[0] and abs(local[1]) < PAN_IN[1] and p[2] < TABLE_TOP + 3 * DIRT_HALF + 0.004
+        )  # on the floor (or a particle)
 
     def expert(self, env):
         b = env.body_pose("obj_broom")

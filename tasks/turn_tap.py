@@ -61,12 +61,27 @@ class TurnTap(Task):
             p = w((0, sy * SPREAD, bar_z))
             link = scene.add_link(f"tap_{side}", p, q)
             scene.add_box(link, f"tap_{side}_bar", (0, 0, 0), None, BAR_HALF, METAL, density=800.0)
-            scene.add_box(link, f"tap_{side}_cap", (0, 0, BAR_HALF[2] + 0.003), None, (0.01, 0.006, 0.003), HANDLE_COLORS[side],
-                          density=800.0, collides=False)
+            scene.add_box(
+                link,
+                f"tap_{side}_cap",
+                (0, 0, BAR_HALF[2] + 0.003),
+                None,
+                (0.01, 0.006, 0.003),
+                HANDLE_COLORS[side],
+                density=800.0,
+                collides=False,
+            )
             # Positive joint angle = the opening direction: counter-clockwise (left) or clockwise (right) seen from above.
             j = b.add_joint_revolute(
-                -1, link, parent_xform=wp.transform(wp.vec3(*p), wp.quat(*q)), axis=(0.0, 0.0, sy), limit_lower=0.0,
-                limit_upper=TURN_RANGE, damping=0.05, armature=0.002, label=f"tap_{side}",
+                -1,
+                link,
+                parent_xform=wp.transform(wp.vec3(*p), wp.quat(*q)),
+                axis=(0.0, 0.0, sy),
+                limit_lower=0.0,
+                limit_upper=TURN_RANGE,
+                damping=0.05,
+                armature=0.002,
+                label=f"tap_{side}",
             )
             b.add_articulation([j], label=f"tap_{side}")
             scene.joints[f"tap_{side}"] = j

@@ -6,9 +6,23 @@ fast file can be marked ``@pytest.mark.slow`` itself."""
 import pytest
 
 SLOW_FILES = {
-    "test_ablate.py", "test_ddp.py", "test_demos.py", "test_eval.py", "test_eval_batch.py", "test_eval_seeds.py",
-    "test_gpu_lease.py", "test_integrity.py", "test_learn.py", "test_multicam.py", "test_pretrained.py",
-    "test_render_cli.py", "test_replay.py", "test_tasks.py", "test_tasks_ii.py", "test_train.py", "test_view.py",
+    "test_ablate.py",
+    "test_ddp.py",
+    "test_demos.py",
+    "test_eval.py",
+    "test_eval_batch.py",
+    "test_eval_seeds.py",
+    "test_gpu_lease.py",
+    "test_integrity.py",
+    "test_learn.py",
+    "test_multicam.py",
+    "test_pretrained.py",
+    "test_render_cli.py",
+    "test_replay.py",
+    "test_tasks.py",
+    "test_tasks_ii.py",
+    "test_train.py",
+    "test_view.py",
 }
 
 

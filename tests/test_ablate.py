@@ -12,9 +12,17 @@ from mgwarp import ablate as ab
 from tiny import TINY_MODEL
 
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
-    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
-    "eval.episodes=1", "eval.max_steps=2", "loss.sem=0.0",
+    "data.image_size=16",
+    "data.supervision_views=2",
+    "data.train_episodes=1",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=2",
+    "train.checkpoint_every=1",
+    "tasks=[open_drawer]",
+    "eval.episodes=1",
+    "eval.max_steps=2",
+    "loss.sem=0.0",
 ]
 
 
@@ -22,7 +30,11 @@ def test_variant_overrides_and_bad_options():
     from mgwarp.config import load_experiment
 
     exp = load_experiment("quick")
-    assert ab.variant_overrides(exp, ("geo",), ["geo", "dyna"], 3) == [f"loss.geo={exp.loss.geo}", "loss.dyna=0.0", "train.seed=3"]
+    assert ab.variant_overrides(exp, ("geo",), ["geo", "dyna"], 3) == [
+        f"loss.geo={exp.loss.geo}",
+        "loss.dyna=0.0",
+        "train.seed=3",
+    ]
     with pytest.raises(ValueError, match="--losses"):
         ab.parse_losses("geo,color")
     with pytest.raises(ValueError, match="--seeds"):
@@ -75,7 +87,10 @@ def test_sweep_interrupted_then_resumed(tmp_path, monkeypatch):
 
     r = CliRunner().invoke(app, ["ablate", *ov, "--config", "quick", "--losses", "geo", "--seeds", "0"])
     assert r.exit_code == 0, r.output + (r.stderr or "")
-    assert first.stat().st_mtime_ns == stamp and (root / "none-s0" / "checkpoints" / "last.safetensors").stat().st_mtime_ns == ckpt_none
+    assert (
+        first.stat().st_mtime_ns == stamp
+        and (root / "none-s0" / "checkpoints" / "last.safetensors").stat().st_mtime_ns == ckpt_none
+    )
     geo = json.loads(ab.summary_path(root / "geo-s0").read_text())
     assert geo["checkpoint_step"] == 2
     md = (root / "table2.md").read_text()
@@ -146,8 +161,10 @@ def test_ray_backend_on_a_local_cluster(tmp_path):
         got, want = (json.loads(ab.summary_path(d).read_text()) for d in (run, ref))
         assert got["checkpoint_step"] == 2
         assert all(got[k] == want[k] for k in ("tasks", "categories", "average"))
-        episodes = [[{k: e[k] for k in e if k != "seconds"} for e in map(json.loads, p.read_text().splitlines())]
-                    for p in (run / "eval" / "last" / "episodes.jsonl", ref / "eval" / "last" / "episodes.jsonl")]
+        episodes = [
+            [{k: e[k] for k in e if k != "seconds"} for e in map(json.loads, p.read_text().splitlines())]
+            for p in (run / "eval" / "last" / "episodes.jsonl", ref / "eval" / "last" / "episodes.jsonl")
+        ]
         assert episodes[0] and episodes[0] == episodes[1]  # same actions, success and failure reasons
 
 

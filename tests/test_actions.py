@@ -7,7 +7,15 @@ import pytest
 import torch
 
 from mgwarp.tasks.furniture import facing_quat
-from mgwarp.geometry import down_quat, euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat, quat_from_axis_angle, quat_mul, quat_to_matrix
+from mgwarp.geometry import (
+    down_quat,
+    euler_xyz_to_matrix,
+    matrix_to_euler_xyz,
+    matrix_to_quat,
+    quat_from_axis_angle,
+    quat_mul,
+    quat_to_matrix,
+)
 from mgwarp.models.actions import decode_action, discrete_euler_to_quat, encode_action, quat_to_discrete_euler
 
 BOUNDS = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
@@ -28,7 +36,11 @@ def noisy(q, rng, scale=1e-4):
 # (exactly at the y = 90 degree gimbal lock) at the cabinet yaws the tasks use.
 CENTRE_POSES = {
     "identity": np.array([0.0, 0.0, 0.0, 1.0]),
-    **{f"{ax}{deg}": quat_from_axis_angle(np.eye(3)[i], math.radians(deg)) for i, ax in enumerate("xyz") for deg in (90, 180, -90)},
+    **{
+        f"{ax}{deg}": quat_from_axis_angle(np.eye(3)[i], math.radians(deg))
+        for i, ax in enumerate("xyz")
+        for deg in (90, 180, -90)
+    },
     **{f"down{yaw}": down_quat(math.radians(yaw)) for yaw in (0, 45, 90, -90, 180, -135)},
     **{f"drawer{yaw}": facing_quat(math.radians(yaw)) for yaw in (0, 15, -20, 90, 180)},
 }

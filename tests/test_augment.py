@@ -38,7 +38,9 @@ def test_transform_ranges_and_bounds():
         shifts.append(shift)
     assert len(set(np.round(yaws))) > 10 and np.std(shifts) > 0.03  # actually random
     # an action that no draw can keep inside (tiny bounds, action at a corner) is left unaugmented
-    T = sample_transform(np.random.default_rng(1), [0, 0, 0], [0, 0, 0, 1e-3, 1e-3, 1e-3], AugmentConfig(translation=0.5, tries=3))
+    T = sample_transform(
+        np.random.default_rng(1), [0, 0, 0], [0, 0, 0, 1e-3, 1e-3, 1e-3], AugmentConfig(translation=0.5, tries=3)
+    )
     assert np.array_equal(T, np.eye(4))
 
 
@@ -67,8 +69,12 @@ def test_render_of_augmented_gaussians_from_augmented_cameras_equals_unaugmented
     from mgwarp.splatting import rasterize
 
     view = render_view(32)
-    lifted = lift_points(torch.from_numpy(view.depth)[None], torch.from_numpy(view.K).float()[None],
-                         torch.from_numpy(invert_rigid(view.viewmat)).float()[None], rgb=torch.from_numpy(view.rgb)[None])
+    lifted = lift_points(
+        torch.from_numpy(view.depth)[None],
+        torch.from_numpy(view.K).float()[None],
+        torch.from_numpy(invert_rigid(view.viewmat)).float()[None],
+        rgb=torch.from_numpy(view.rgb)[None],
+    )
     keep = lifted.valid[0]
     means = lifted.points[0][keep]
     colors = lifted.colors[0][keep]
@@ -83,10 +89,28 @@ def test_render_of_augmented_gaussians_from_augmented_cameras_equals_unaugmented
     assert float(ref.alpha.mean()) > 0.3  # the scene fills the views
     T = sample_transform(np.random.default_rng(7), [0.2, 0.0, 1.0], BOUNDS, AugmentConfig())
     assert not np.allclose(T, np.eye(4))
-    aug = rasterize(transform_points(means, T), transform_quats_wxyz(quats, T), scales, opac, colors=colors,
-                    viewmats=transform_viewmat(vms_t, T), Ks=Ks_t, width=32, height=32)
+    aug = rasterize(
+        transform_points(means, T),
+        transform_quats_wxyz(quats, T),
+        scales,
+        opac,
+        colors=colors,
+        viewmats=transform_viewmat(vms_t, T),
+        Ks=Ks_t,
+        width=32,
+        height=32,
+    )
     assert torch.allclose(aug.rgb, ref.rgb, atol=2e-3) and torch.allclose(aug.depth, ref.depth, atol=2e-3)
     # the official behaviour (cameras left where they were) renders a different picture: the test can fail
-    stale = rasterize(transform_points(means, T), transform_quats_wxyz(quats, T), scales, opac, colors=colors,
-                      viewmats=vms_t, Ks=Ks_t, width=32, height=32)
+    stale = rasterize(
+        transform_points(means, T),
+        transform_quats_wxyz(quats, T),
+        scales,
+        opac,
+        colors=colors,
+        viewmats=vms_t,
+        Ks=Ks_t,
+        width=32,
+        height=32,
+    )
     assert (stale.rgb - ref.rgb).abs().mean() > 0.02

@@ -29,8 +29,11 @@ def _episode(index):
 
 
 def _trace(env):
-    return (np.stack([f.body_q for f in env.frames]), np.stack([f.joint_positions for f in env.frames]),
-            np.array([f.gripper_open for f in env.frames]))
+    return (
+        np.stack([f.body_q for f in env.frames]),
+        np.stack([f.joint_positions for f in env.frames]),
+        np.array([f.gripper_open for f in env.frames]),
+    )
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,17 @@ def test_help_lists_every_verb():
         assert verb in r.output
 
 
-@pytest.mark.parametrize("verb,option", [("train", "--resume"), ("eval", "--max-steps"), ("ablate", "--losses"), ("generate-demos", "--episodes"), ("inspect", "--out"), ("render", "--episode")])
+@pytest.mark.parametrize(
+    "verb,option",
+    [
+        ("train", "--resume"),
+        ("eval", "--max-steps"),
+        ("ablate", "--losses"),
+        ("generate-demos", "--episodes"),
+        ("inspect", "--out"),
+        ("render", "--episode"),
+    ],
+)
 def test_verb_help_shows_real_options(verb, option):
     r = runner.invoke(app, [verb, "--help"])
     assert r.exit_code == 0 and option in r.output
@@ -43,16 +53,33 @@ def test_missing_experiment_file_exits_2():
 
 
 def test_debug_shows_traceback():
-    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "--debug", "train", "quick", "optim.lrr=1"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "mgwarp.cli", "--debug", "train", "quick", "optim.lrr=1"], capture_output=True, text=True
+    )
     assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
 
 
 def test_quickstart_runs_the_pipeline_and_resumes(tmp_path):
     """generate -> train -> eval at toy size; a second call reuses the demos and the finished run."""
-    ov = [f"data.root={tmp_path / 'data'}", f"run_root={tmp_path / 'runs'}", "tasks=[open_drawer]", "data.train_episodes=1",
-          "data.image_size=16", "data.supervision_views=2", "model.voxel_size=10", "model.encoder_channels=[4,4]",
-          "model.feature_dim=8", "model.num_latents=8", "model.latent_dim=16", "model.regressor_width=16", "model.regressor_blocks=1",
-          "train.steps=2", "eval.episodes=1", "eval.max_steps=2", "loss.sem=0"]
+    ov = [
+        f"data.root={tmp_path / 'data'}",
+        f"run_root={tmp_path / 'runs'}",
+        "tasks=[open_drawer]",
+        "data.train_episodes=1",
+        "data.image_size=16",
+        "data.supervision_views=2",
+        "model.voxel_size=10",
+        "model.encoder_channels=[4,4]",
+        "model.feature_dim=8",
+        "model.num_latents=8",
+        "model.latent_dim=16",
+        "model.regressor_width=16",
+        "model.regressor_blocks=1",
+        "train.steps=2",
+        "eval.episodes=1",
+        "eval.max_steps=2",
+        "loss.sem=0",
+    ]
     r = runner.invoke(app, ["quickstart", "--no-pretrained", *ov])  # the shipped policy's step: tests/test_pretrained.py
     assert r.exit_code == 0, r.output + (r.stderr or "")
     runs = list((tmp_path / "runs" / "quick").glob("2*"))

@@ -15,8 +15,11 @@ from mgwarp.evaluation.compare import compare, difference
 def _write(d, outcomes: dict[str, list[bool]], seed0: int = 100, summary: bool = True):
     """An eval directory: episode i of a task has seed seed0 + i (the same seed0: the same episodes)."""
     d.mkdir(parents=True)
-    recs = [{"task": t, "index": i, "variation": 0, "seed": seed0 + i, "success": s} for t, ss in outcomes.items()
-            for i, s in enumerate(ss)]
+    recs = [
+        {"task": t, "index": i, "variation": 0, "seed": seed0 + i, "success": s}
+        for t, ss in outcomes.items()
+        for i, s in enumerate(ss)
+    ]
     (d / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     if summary:
         s = tables.summarize(recs)
@@ -36,8 +39,9 @@ def test_difference_picks_fisher_for_small_expected_counts():
 def test_compare_rows_paired_and_pooled(tmp_path):
     a = _write(tmp_path / "a" / "eval" / "last", {"turn_tap": [True] * 23 + [False] * 7, "open_drawer": [True] * 5 + [False] * 5})
     (tmp_path / "a" / "config.yaml").write_text("name: a\n")
-    b = _write(tmp_path / "b", {"turn_tap": [True] * 10 + [False] * 20, "open_drawer": [False] * 5 + [True] * 5,
-                                "slide_block": [True]})
+    b = _write(
+        tmp_path / "b", {"turn_tap": [True] * 10 + [False] * 20, "open_drawer": [False] * 5 + [True] * 5, "slide_block": [True]}
+    )
     res = compare(tmp_path / "a", b)  # a run directory (its eval/last) and an evaluation directory
     assert res["a"]["dir"] == str(a) and res["only_b"] == ["slide_block"] and res["only_a"] == []
     rows = {r["task"]: r for r in res["tasks"]}
@@ -51,7 +55,12 @@ def test_compare_rows_paired_and_pooled(tmp_path):
     assert drawer["diff"] == 0.0 and drawer["p"] == pytest.approx(1.0) and not drawer["significant"]
     assert drawer["paired"]["a_only"] == 5 and drawer["paired"]["b_only"] == 5 and drawer["paired"]["p"] == 1.0
     pooled = res["pooled"]
-    assert (pooled["a"]["successes"], pooled["a"]["episodes"], pooled["b"]["successes"], pooled["b"]["episodes"]) == (28, 40, 15, 40)
+    assert (pooled["a"]["successes"], pooled["a"]["episodes"], pooled["b"]["successes"], pooled["b"]["episodes"]) == (
+        28,
+        40,
+        15,
+        40,
+    )
     assert pooled["p"] == pytest.approx(stats.two_proportion_test(28, 40, 15, 40)[1]) and pooled["significant"]
     assert pooled["paired"]["pairs"] == 40  # slide_block (B only) is left out
 

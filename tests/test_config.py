@@ -32,7 +32,13 @@ def test_manigaussian_yaml_spells_every_key_with_paper_values():
     assert exp.data.bounds == [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6] and exp.model.voxel_size == 100
     assert exp.data.image_size**2 == 16384 and exp.data.supervision_views == 20 and exp.data.input_cameras == ["front"]
     assert (exp.loss.geo, exp.loss.sem, exp.loss.dyna) == (0.01, 0.0001, 0.001)
-    assert (exp.optim.name, exp.optim.lr, exp.optim.weight_decay, exp.optim.schedule, exp.optim.warmup_steps) == ("lamb", 5e-4, 1e-6, "cosine", 3000)
+    assert (exp.optim.name, exp.optim.lr, exp.optim.weight_decay, exp.optim.schedule, exp.optim.warmup_steps) == (
+        "lamb",
+        5e-4,
+        1e-6,
+        "cosine",
+        3000,
+    )
     assert (exp.train.batch_size, exp.train.steps, exp.train.dyna_warmup) == (2, 100000, 3000)
     assert (exp.data.train_episodes, exp.eval.episodes, exp.eval.max_steps) == (20, 25, 25)
     assert (exp.model.sh_degree, exp.model.semantic_channels) == (1, 3)
@@ -54,7 +60,9 @@ def test_cpu_learn_config_loads_by_name_and_keeps_a_held_out_demo():
 
 
 def test_overrides_parse_with_yaml():
-    exp = load_experiment("quick", ["optim.lr=1e-4", "tasks=[open_drawer,slide_block]", "train.augment.enabled=false", "eval.video=true"])
+    exp = load_experiment(
+        "quick", ["optim.lr=1e-4", "tasks=[open_drawer,slide_block]", "train.augment.enabled=false", "eval.video=true"]
+    )
     assert exp.optim.lr == 1e-4 and exp.tasks == ["open_drawer", "slide_block"]
     assert exp.train.augment.enabled is False and exp.eval.video is True
     assert load_experiment(None, ["tasks=open_drawer"]).tasks == ["open_drawer"]
@@ -108,7 +116,9 @@ def test_run_dir_records_config_and_never_overwrites(tmp_path):
     b = create_run_dir(exp, ["mg", "train", "quick"])
     assert a != b and a.parent == b.parent == tmp_path / "quick"
     saved = absolute_paths(exp)  # data.root and run_root are stored absolute: the run works from any directory
-    assert saved.data.root == str(Path.cwd() / exp.data.root) and yaml.safe_load((a / "config.yaml").read_text()) == dataclasses.asdict(saved)
+    assert saved.data.root == str(Path.cwd() / exp.data.root) and yaml.safe_load(
+        (a / "config.yaml").read_text()
+    ) == dataclasses.asdict(saved)
     assert (a / "command.txt").read_text().strip() == "mg train quick"
     assert (a / "git.txt").read_text().strip()
     assert open_run_dir(a) == a
@@ -122,25 +132,83 @@ def test_run_dir_records_config_and_never_overwrites(tmp_path):
 # An out-of-range (or, for strings and booleans, invalid) value for every leaf key of the schema; a new key without a check
 # fails test_every_key_out_of_range_exits_2_before_any_work until it gets one here.
 BAD_VALUES = {
-    "name": "a/b", "run_root": "' '", "device": "gpu", "tasks": "[]",
-    "data.root": "''", "data.train_episodes": "-1", "data.image_size": "0",
-    "data.input_cameras": "[front,top]", "data.supervision_views": "-1", "data.bounds": "[0,0,0,1,1]", "data.sample_every": "0",
-    "data.instructions_per_scene": "0", "data.task_weights": "[1,-1]", "data.seed": "-1", "data.workers": "0", "data.batch_worlds": "-1", "data.val_episodes": "-1",
-    "model.voxel_size": "0", "model.encoder_channels": "[8,0]", "model.feature_dim": "0", "model.language_encoder": "bert",
-    "model.language_tokens": "0", "model.language_features": "/nonexistent/features.safetensors", "model.semantic_teacher": "dino", "model.patch_size": "0", "model.num_latents": "0",
-    "model.latent_dim": "0", "model.self_attention_layers": "-1", "model.attention_heads": "0", "model.dropout": "1.0",
-    "model.rotation_resolution": "7", "model.translation_offset": "sometimes", "model.language_tiling": "often", "model.language_film": "maybe", "model.sh_degree": "4", "model.semantic_channels": "0", "model.regressor_width": "0",
-    "model.regressor_blocks": "0", "model.max_scale": "0",
-    "loss.geo": "-0.1", "loss.sem": ".nan", "loss.dyna": "-1",
-    "optim.name": "sgd", "optim.lr": "0", "optim.weight_decay": "-1", "optim.betas": "[0.9,1.0]", "optim.eps": "0",
-    "optim.schedule": "step", "optim.warmup_steps": "-1",
-    "train.seed": "-1", "train.steps": "0", "train.max_minutes": "-1", "train.batch_size": "0", "train.dyna_warmup": "-1", "train.checkpoint_every": "0",
-    "train.keep_checkpoints": "0", "train.log_every": "0", "train.preview_every": "0", "train.val_every": "-2", "train.workers": "-1", "train.threads": "0",
-    "train.precision": "fp8", "train.compile": "3",
-    "train.augment.enabled": "maybe", "train.augment.translation": "1.5", "train.augment.yaw": "-1", "train.augment.yaw_step": "0",
+    "name": "a/b",
+    "run_root": "' '",
+    "device": "gpu",
+    "tasks": "[]",
+    "data.root": "''",
+    "data.train_episodes": "-1",
+    "data.image_size": "0",
+    "data.input_cameras": "[front,top]",
+    "data.supervision_views": "-1",
+    "data.bounds": "[0,0,0,1,1]",
+    "data.sample_every": "0",
+    "data.instructions_per_scene": "0",
+    "data.task_weights": "[1,-1]",
+    "data.seed": "-1",
+    "data.workers": "0",
+    "data.batch_worlds": "-1",
+    "data.val_episodes": "-1",
+    "model.voxel_size": "0",
+    "model.encoder_channels": "[8,0]",
+    "model.feature_dim": "0",
+    "model.language_encoder": "bert",
+    "model.language_tokens": "0",
+    "model.language_features": "/nonexistent/features.safetensors",
+    "model.semantic_teacher": "dino",
+    "model.patch_size": "0",
+    "model.num_latents": "0",
+    "model.latent_dim": "0",
+    "model.self_attention_layers": "-1",
+    "model.attention_heads": "0",
+    "model.dropout": "1.0",
+    "model.rotation_resolution": "7",
+    "model.translation_offset": "sometimes",
+    "model.language_tiling": "often",
+    "model.language_film": "maybe",
+    "model.sh_degree": "4",
+    "model.semantic_channels": "0",
+    "model.regressor_width": "0",
+    "model.regressor_blocks": "0",
+    "model.max_scale": "0",
+    "loss.geo": "-0.1",
+    "loss.sem": ".nan",
+    "loss.dyna": "-1",
+    "optim.name": "sgd",
+    "optim.lr": "0",
+    "optim.weight_decay": "-1",
+    "optim.betas": "[0.9,1.0]",
+    "optim.eps": "0",
+    "optim.schedule": "step",
+    "optim.warmup_steps": "-1",
+    "train.seed": "-1",
+    "train.steps": "0",
+    "train.max_minutes": "-1",
+    "train.batch_size": "0",
+    "train.dyna_warmup": "-1",
+    "train.checkpoint_every": "0",
+    "train.keep_checkpoints": "0",
+    "train.log_every": "0",
+    "train.preview_every": "0",
+    "train.val_every": "-2",
+    "train.workers": "-1",
+    "train.threads": "0",
+    "train.precision": "fp8",
+    "train.compile": "3",
+    "train.augment.enabled": "maybe",
+    "train.augment.translation": "1.5",
+    "train.augment.yaw": "-1",
+    "train.augment.yaw_step": "0",
     "train.augment.tries": "0",
-    "eval.episodes": "0", "eval.max_steps": "1", "eval.seed": "-1", "eval.workers": "0", "eval.video": "2", "eval.batch_worlds": "-1",
-    "render.near": "0", "render.far": ".inf", "render.background": "[0,0,2]",
+    "eval.episodes": "0",
+    "eval.max_steps": "1",
+    "eval.seed": "-1",
+    "eval.workers": "0",
+    "eval.video": "2",
+    "eval.batch_worlds": "-1",
+    "render.near": "0",
+    "render.far": ".inf",
+    "render.background": "[0,0,2]",
 }
 
 
@@ -174,7 +242,9 @@ def test_range_errors_name_value_range_and_line(tmp_path):
         load_experiment(p)
     with pytest.raises(ConfigError, match=r"model.dropout: expected a number in \[0, 1\), got 1.5 at command line"):
         load_experiment(None, ["model.dropout=1.5"])
-    with pytest.raises(ConfigError, match=r"data.task_weights: expected \[\] or one positive weight per task \(2: open_drawer, turn_tap\)"):
+    with pytest.raises(
+        ConfigError, match=r"data.task_weights: expected \[\] or one positive weight per task \(2: open_drawer, turn_tap\)"
+    ):
         load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,2,3]"])
     with pytest.raises(ConfigError, match="data.task_weights"):
         load_experiment(None, ["tasks=[open_drawer,turn_tap]", "data.task_weights=[1,0]"])
@@ -184,15 +254,18 @@ def test_range_errors_name_value_range_and_line(tmp_path):
         load_experiment(None, ["model.patch_size=4"])
 
 
-@pytest.mark.parametrize("text, match", [
-    ("", r"e.yaml: the experiment file is empty"),
-    ("# only a comment\n", r"e.yaml: the experiment file is empty"),
-    ("- a\n- b\n", r"e.yaml:1: expected a mapping of keys at the top level, got a list"),
-    ("3\n", r"e.yaml:1: expected a mapping of keys at the top level, got a single value"),
-    ("train:\n  steps: !!python/object/apply:os.system [echo hi]\n", r"e.yaml:2:\d+: refused YAML .*python/object/apply"),
-    ("!!python/object/apply:os.system [echo hi]\n", r"e.yaml:1:\d+: refused YAML"),
-    ("train:\n  steps: 3\n bad: [\n", r"e.yaml:3:\d+: invalid YAML"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("", r"e.yaml: the experiment file is empty"),
+        ("# only a comment\n", r"e.yaml: the experiment file is empty"),
+        ("- a\n- b\n", r"e.yaml:1: expected a mapping of keys at the top level, got a list"),
+        ("3\n", r"e.yaml:1: expected a mapping of keys at the top level, got a single value"),
+        ("train:\n  steps: !!python/object/apply:os.system [echo hi]\n", r"e.yaml:2:\d+: refused YAML .*python/object/apply"),
+        ("!!python/object/apply:os.system [echo hi]\n", r"e.yaml:1:\d+: refused YAML"),
+        ("train:\n  steps: 3\n bad: [\n", r"e.yaml:3:\d+: invalid YAML"),
+    ],
+)
 def test_bad_yaml_is_one_line_with_file_and_line(tmp_path, text, match):
     from typer.testing import CliRunner
 

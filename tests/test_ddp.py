@@ -35,15 +35,37 @@ from mgwarp.data.dataset import DemoDataset, StepSampler, collate
 
 TASKS = ["open_drawer", "slide_block"]
 TINY = [
-    "model.voxel_size=10", "model.patch_size=5", "model.encoder_channels=[4,4]", "model.feature_dim=8", "model.num_latents=8",
-    "model.latent_dim=16", "model.self_attention_layers=1", "model.attention_heads=1", "model.regressor_width=16",
-    "model.regressor_blocks=1", "data.image_size=16", "data.supervision_views=3", "data.train_episodes=1", "data.val_episodes=0",
+    "model.voxel_size=10",
+    "model.patch_size=5",
+    "model.encoder_channels=[4,4]",
+    "model.feature_dim=8",
+    "model.num_latents=8",
+    "model.latent_dim=16",
+    "model.self_attention_layers=1",
+    "model.attention_heads=1",
+    "model.regressor_width=16",
+    "model.regressor_blocks=1",
+    "data.image_size=16",
+    "data.supervision_views=3",
+    "data.train_episodes=1",
+    "data.val_episodes=0",
     "train.workers=0",
     "tasks=[open_drawer,slide_block]",
 ]
-COMMON = ["train.steps=6", "train.log_every=1", "train.checkpoint_every=3", "train.preview_every=3", "train.dyna_warmup=2",
-          "loss.geo=0.5", "loss.sem=0.1", "loss.dyna=0.5", "model.dropout=0.0", "optim.warmup_steps=2", "train.keep_checkpoints=5",
-          "train.augment.enabled=true"]
+COMMON = [
+    "train.steps=6",
+    "train.log_every=1",
+    "train.checkpoint_every=3",
+    "train.preview_every=3",
+    "train.dyna_warmup=2",
+    "loss.geo=0.5",
+    "loss.sem=0.1",
+    "loss.dyna=0.5",
+    "model.dropout=0.0",
+    "optim.warmup_steps=2",
+    "train.keep_checkpoints=5",
+    "train.augment.enabled=true",
+]
 # Per-rank BatchNorm statistics (torch's SyncBatchNorm is CUDA-only) are the one difference from the one-process run (step 0
 # starts from identical weights, so its gap is BatchNorm alone). Measured on these fixture scenes: total loss within 0.2 %,
 # render terms within 0.3 %, while the two ranks' own render terms differ by tens of percent (different samples and views;
@@ -145,7 +167,11 @@ def test_gpus_option_errors_exit_2(tmp_path):
 
 # ------------------------------------------------------------------------------------------------------ 2 processes
 def _torchrun(args: list[str], timeout: int = 300) -> subprocess.CompletedProcess:
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS="1",
+        PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]),
+    )
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", *args]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-8000:]
@@ -249,18 +275,38 @@ def test_mg_train_gpus_2_launches_torchrun(tmp_path):
     """`mg train --gpus 2` on CPU: torchrun, gloo, one run directory made by rank 0, then --resume under 2 processes."""
     write_demos(tmp_path / "demos")
     runs = tmp_path / "runs"
-    ov = TINY + [f"data.root={tmp_path / 'demos'}", f"run_root={runs}", "train.steps=2", "train.log_every=1", "train.checkpoint_every=2",
-                 "train.preview_every=100", "loss.sem=0", "train.batch_size=1", "device=cpu"]
+    ov = TINY + [
+        f"data.root={tmp_path / 'demos'}",
+        f"run_root={runs}",
+        "train.steps=2",
+        "train.log_every=1",
+        "train.checkpoint_every=2",
+        "train.preview_every=100",
+        "loss.sem=0",
+        "train.batch_size=1",
+        "device=cpu",
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "train", "quick", *ov, "--gpus", "2"], env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "mgwarp.cli", "train", "quick", *ov, "--gpus", "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
     made = list((runs / "quick").iterdir())
     assert len(made) == 1, made  # rank 1 used rank 0's directory
     run = made[0]
     assert "2 processes (DDP, gloo)" in r.stderr and "finished 2 steps" in r.stdout
     assert [x["step"] for x in _rows(run)] == ["1", "2"] and (run / "checkpoints" / "step_0000002.safetensors").is_file()
-    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "train", "quick", "train.steps=3", "--resume", str(run), "--gpus", "2"],
-                       env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "mgwarp.cli", "train", "quick", "train.steps=3", "--resume", str(run), "--gpus", "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
     assert [x["step"] for x in _rows(run)] == ["1", "2", "3"] and len(list((runs / "quick").iterdir())) == 1
 
@@ -294,7 +340,10 @@ def _worker(demos: Path, tmp: Path) -> None:
         assert tr.run(hook)["status"] == "finished"
         (tmp / f"{name}_rank{rank}_terms.json").write_text(json.dumps(terms))
         distributed.barrier(info)
-        out[name] = {"find_unused": tr.find_unused, "terms": [json.loads((tmp / f"{name}_rank{r}_terms.json").read_text()) for r in range(2)]}
+        out[name] = {
+            "find_unused": tr.find_unused,
+            "terms": [json.loads((tmp / f"{name}_rank{r}_terms.json").read_text()) for r in range(2)],
+        }
 
     made = str(create_run_dir_at(tmp / "A", exp, ["test"])) if info.is_main else None
     job("A", Path(distributed.broadcast_str(made, info, dev)), False)

@@ -113,8 +113,10 @@ def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
 
     monkeypatch.setattr(D, "run_expert_episode", no_physics)
     box = [-0.2, -0.4, 0.7, 0.6, 0.4, 1.5]
-    exp = load_experiment("quick", [f"data.root={tmp_path}", "tasks=[slide_block]", "data.train_episodes=1", "data.val_episodes=0",
-                                    f"data.bounds={box}"])
+    exp = load_experiment(
+        "quick",
+        [f"data.root={tmp_path}", "tasks=[slide_block]", "data.train_episodes=1", "data.val_episodes=0", f"data.bounds={box}"],
+    )
     with pytest.raises(RuntimeError, match="failed after retries"):
         D.ensure_demos(exp, "train", log=lambda *_: None)
     assert seen and set(seen) == {tuple(box)}

@@ -16,14 +16,30 @@ def make_episode(T=6, H=8, V=2, rng=None):
     depth = rng.uniform(0.3, 2.0, (T, H, H)).astype(np.float32)
     depth[0, 0, 0] = 0.0
     return Episode(
-        task="open_drawer", variation=1, instruction="open the middle drawer", seed=7, split="train", success=True, dt=0.1,
-        gripper_pose=_unit_quats(rng.normal(size=(T, 7))).astype(np.float32), gripper_open=np.ones(T, np.float32),
-        finger_positions=rng.uniform(0, 0.04, (T, 2)).astype(np.float32), joint_positions=rng.normal(size=(T, 8)).astype(np.float32),
-        joint_velocities=rng.normal(size=(T, 8)).astype(np.float32), ignore_collisions=np.zeros(T, np.float32),
-        keyframes=np.array([2, T - 1]), actions=_unit_quats(rng.normal(size=(2, 9))).astype(np.float32),
-        cameras={"front": CameraStream(rgb=rng.integers(0, 255, (T, H, H, 3), dtype=np.uint8), depth=depth, K=np.eye(3), viewmat=np.eye(4))},
-        view_frames=np.array([0, 2, T - 1]), view_rgb=rng.integers(0, 255, (3, V, H, H, 3), dtype=np.uint8),
-        view_depth=rng.uniform(0.3, 2.0, (3, V, H, H)).astype(np.float32), view_K=np.repeat(np.eye(3)[None], V, 0),
+        task="open_drawer",
+        variation=1,
+        instruction="open the middle drawer",
+        seed=7,
+        split="train",
+        success=True,
+        dt=0.1,
+        gripper_pose=_unit_quats(rng.normal(size=(T, 7))).astype(np.float32),
+        gripper_open=np.ones(T, np.float32),
+        finger_positions=rng.uniform(0, 0.04, (T, 2)).astype(np.float32),
+        joint_positions=rng.normal(size=(T, 8)).astype(np.float32),
+        joint_velocities=rng.normal(size=(T, 8)).astype(np.float32),
+        ignore_collisions=np.zeros(T, np.float32),
+        keyframes=np.array([2, T - 1]),
+        actions=_unit_quats(rng.normal(size=(2, 9))).astype(np.float32),
+        cameras={
+            "front": CameraStream(
+                rgb=rng.integers(0, 255, (T, H, H, 3), dtype=np.uint8), depth=depth, K=np.eye(3), viewmat=np.eye(4)
+            )
+        },
+        view_frames=np.array([0, 2, T - 1]),
+        view_rgb=rng.integers(0, 255, (3, V, H, H, 3), dtype=np.uint8),
+        view_depth=rng.uniform(0.3, 2.0, (3, V, H, H)).astype(np.float32),
+        view_K=np.repeat(np.eye(3)[None], V, 0),
         view_viewmat=np.repeat(np.eye(4)[None], V, 0),
     )
 

@@ -24,9 +24,18 @@ from tiny import TINY_MODEL
 TASK = "slide_block"  # short experts (test_batch.py uses them too)
 MAX_STEPS = 5
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "data.batch_worlds=2",
-    "train.workers=0", "train.batch_size=2", "train.steps=1", "train.checkpoint_every=1", f"tasks=[{TASK}]",
-    "eval.episodes=2", f"eval.max_steps={MAX_STEPS}", "device=cpu",
+    "data.image_size=16",
+    "data.supervision_views=2",
+    "data.train_episodes=1",
+    "data.batch_worlds=2",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=1",
+    "train.checkpoint_every=1",
+    f"tasks=[{TASK}]",
+    "eval.episodes=2",
+    f"eval.max_steps={MAX_STEPS}",
+    "device=cpu",
 ]
 
 

@@ -40,7 +40,10 @@ def test_option_errors_are_one_line_before_any_work(tmp_path):
         (["--seeds", "3,3"], "--seeds: expected distinct base seeds, got [3, 3]"),
         (["--seeds", "3,-4"], "--seeds: expected an integer from 0 to 2147483647 for each seed, got -4"),
         (["--seed", "1", "--seeds", "2,3"], "--seed/--seeds: expected one of them, got --seed 1 and --seeds 2,3"),
-        (["--split", "train", "--seed", "3"], "--seed: base seeds choose test episodes; expected --split test, got --split train"),
+        (
+            ["--split", "train", "--seed", "3"],
+            "--seed: base seeds choose test episodes; expected --split test, got --split train",
+        ),
         (["--split", "bogus"], "--split: expected one of test, train, val, got 'bogus'"),
         (["--episodes", "0"], "--episodes: expected an integer >= 1, got 0"),
         (["--max-steps", "0"], "--max-steps: expected an integer >= 1, got 0"),

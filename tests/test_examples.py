@@ -19,8 +19,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def run_example(name: str, *args: str, timeout: float = 900) -> str:
     """Run examples/<name>.py with ``args``; its stdout (the test fails on a non-zero exit, showing stderr's tail)."""
-    p = subprocess.run([sys.executable, str(ROOT / "examples" / f"{name}.py"), *args], cwd=ROOT, capture_output=True, text=True,
-                       timeout=timeout)
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / f"{name}.py"), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
     assert p.returncode == 0, f"{name}.py exited {p.returncode}\nstdout:\n{p.stdout[-3000:]}\nstderr:\n{p.stderr[-3000:]}"
     return p.stdout
 
@@ -70,4 +71,6 @@ def test_train_ten_steps_logs_finite_losses(tmp_path):
     assert all(math.isfinite(loss) and loss > 0 for _, loss in rows.values()), rows
     assert line_value(out, "status") == "finished after 10 steps"
     run = Path(line_value(out, "run directory"))
-    assert run.is_relative_to(tmp_path) and (run / "metrics.csv").is_file() and (run / "checkpoints" / "last.safetensors").is_file()
+    assert (
+        run.is_relative_to(tmp_path) and (run / "metrics.csv").is_file() and (run / "checkpoints" / "last.safetensors").is_file()
+    )

@@ -25,9 +25,20 @@ from tiny import TINY_MODEL
 ROOT = Path(__file__).resolve().parents[1]
 WORDS = ["open", "drawer", "slide", "block", "0", "1", "2", "3", "the", "top"]
 TINY = [m for m in TINY_MODEL if not m.startswith("data.val_episodes")] + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=2", "data.val_episodes=1", "tasks=[open_drawer]",
-    "train.workers=0", "train.batch_size=2", "train.steps=8", "train.checkpoint_every=4", "train.val_every=4",
-    "train.log_every=1", "loss.geo=0.0", "loss.sem=0.0", "loss.dyna=0.0",
+    "data.image_size=16",
+    "data.supervision_views=2",
+    "data.train_episodes=2",
+    "data.val_episodes=1",
+    "tasks=[open_drawer]",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=8",
+    "train.checkpoint_every=4",
+    "train.val_every=4",
+    "train.log_every=1",
+    "loss.geo=0.0",
+    "loss.sem=0.0",
+    "loss.dyna=0.0",
 ]
 
 
@@ -41,8 +52,14 @@ def encoder(tmp_path_factory) -> str:
     d = tmp_path_factory.mktemp("lm")
     (d / "vocab.txt").write_text("\n".join(["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", *WORDS]) + "\n")
     transformers.BertTokenizer(str(d / "vocab.txt")).save_pretrained(d)
-    cfg = transformers.BertConfig(vocab_size=5 + len(WORDS), hidden_size=16, num_hidden_layers=1, num_attention_heads=2,
-                                  intermediate_size=32, max_position_embeddings=80)
+    cfg = transformers.BertConfig(
+        vocab_size=5 + len(WORDS),
+        hidden_size=16,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=32,
+        max_position_embeddings=80,
+    )
     torch.manual_seed(0)
     transformers.BertModel(cfg).save_pretrained(d)
     return f"hf:{d}"
@@ -128,8 +145,14 @@ def test_training_with_features_and_torch_kernels_imports_no_warp_newton_or_tran
     assert "Gaussian splatting" in got["render"] and "needs Warp" in got["render"], got
     assert lease.checkpoint_step(tmp_path / "run" / "checkpoints" / "last.safetensors") == 1
     # and a Gaussian loss under the torch kernels is one clear line before any step
-    r = subprocess.run([sys.executable, "-c", code.replace("'train.steps=1'", "'train.steps=1', 'loss.geo=0.01'")], cwd=tmp_path,
-                       env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", code.replace("'train.steps=1'", "'train.steps=1', 'loss.geo=0.01'")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode != 0 and "the Gaussian losses render with Warp's splatting kernels" in r.stderr
 
 
@@ -144,8 +167,10 @@ def test_torch_kernels_give_the_warp_losses(encoder, demos, tmp_path, monkeypatc
 
     if not lifting.USE_WARP:
         pytest.skip("the kernels run on torch in this process (MGWARP_KERNELS=torch)")
-    exp = load_experiment("quick", TINY + [f"data.root={demos}", f"run_root={tmp_path}", f"model.language_encoder={encoder}",
-                                           "train.augment.enabled=true"])
+    exp = load_experiment(
+        "quick",
+        TINY + [f"data.root={demos}", f"run_root={tmp_path}", f"model.language_encoder={encoder}", "train.augment.enabled=true"],
+    )
 
     def steps(torch_path: bool, n: int = 3):
         with monkeypatch.context() as m:
@@ -188,18 +213,36 @@ def test_two_leases_dry_run_resume_and_land(encoder, demos, tmp_path, monkeypatc
 
     def device_call(k: int, steps: int) -> Path:
         out, home = tmp_path / f"out{k}", tmp_path / f"machine{k}"  # a fresh machine per lease
-        env = dict(os.environ, HOME=str(home), OUT=str(out), LEASE_STAGE=str(stage), LEASE_STEPS=str(steps), MGWARP_KERNELS="torch",
-                   PYTHON=sys.executable, OMP_NUM_THREADS="1")
-        r = subprocess.run(["bash", "bench/gpu_lease.sh", "train", "5"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        env = dict(
+            os.environ,
+            HOME=str(home),
+            OUT=str(out),
+            LEASE_STAGE=str(stage),
+            LEASE_STEPS=str(steps),
+            MGWARP_KERNELS="torch",
+            PYTHON=sys.executable,
+            OMP_NUM_THREADS="1",
+        )
+        r = subprocess.run(
+            ["bash", "bench/gpu_lease.sh", "train", "5"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+        )
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
         last = r.stdout.strip().splitlines()[-1]
         assert last.startswith("lease summary:") and "imported: no warp/newton/mujoco/transformers" in last, r.stdout[-2000:]
-        assert {p.name for p in out.iterdir()} <= {"last.safetensors", "best.safetensors", "metrics.csv", "summary.json", "train.log"}
+        assert {p.name for p in out.iterdir()} <= {
+            "last.safetensors",
+            "best.safetensors",
+            "metrics.csv",
+            "summary.json",
+            "train.log",
+        }
         return out
 
     out1 = device_call(1, 3)
     s1 = json.loads((out1 / "summary.json").read_text())
-    assert (s1["start_step"], s1["end_step"], s1["last_step"], s1["kernels"]) == (0, 3, 3, "torch") and s1["stopped"] == "LEASE_STEPS=3"
+    assert (s1["start_step"], s1["end_step"], s1["last_step"], s1["kernels"]) == (0, 3, 3, "torch") and s1[
+        "stopped"
+    ] == "LEASE_STEPS=3"
     assert lease.main(["land", str(out1)]) == 0
     assert lease.checkpoint_step(run / "checkpoints" / "last.safetensors") == 3
     out2 = device_call(2, 2)
@@ -219,10 +262,22 @@ def test_two_leases_dry_run_resume_and_land(encoder, demos, tmp_path, monkeypatc
 
     # a call ended by SIGTERM (what a limit may send): the trainer finishes its step, the checkpoint reaches $OUT
     out3 = tmp_path / "out3"
-    env = dict(os.environ, HOME=str(tmp_path / "machine3"), OUT=str(out3), LEASE_STAGE=str(stage), MGWARP_KERNELS="torch",
-               LEASE_OVERRIDES="train.steps=1000000", OMP_NUM_THREADS="1")
-    p = subprocess.Popen([sys.executable, str(ROOT / "bench" / "gpu_lease.py"), "train", "5"], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    env = dict(
+        os.environ,
+        HOME=str(tmp_path / "machine3"),
+        OUT=str(out3),
+        LEASE_STAGE=str(stage),
+        MGWARP_KERNELS="torch",
+        LEASE_OVERRIDES="train.steps=1000000",
+        OMP_NUM_THREADS="1",
+    )
+    p = subprocess.Popen(
+        [sys.executable, str(ROOT / "bench" / "gpu_lease.py"), "train", "5"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     for line in p.stdout:
         if line.startswith("lease: run "):
             break

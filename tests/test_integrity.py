@@ -24,8 +24,16 @@ from mgwarp.data.store import check_demos, episode_problems, verify_split, write
 from tiny import TINY_MODEL
 
 TASKS = ["open_drawer", "slide_block"]
-TINY = TINY_MODEL + ["data.image_size=16", "data.supervision_views=3", "data.train_episodes=2", "train.workers=0",
-                     "train.batch_size=2", "tasks=[open_drawer,slide_block]", "train.steps=2", "train.checkpoint_every=1"]
+TINY = TINY_MODEL + [
+    "data.image_size=16",
+    "data.supervision_views=3",
+    "data.train_episodes=2",
+    "train.workers=0",
+    "train.batch_size=2",
+    "tasks=[open_drawer,slide_block]",
+    "train.steps=2",
+    "train.checkpoint_every=1",
+]
 
 
 @pytest.fixture
@@ -51,8 +59,12 @@ def _set(path: Path, name: str, index, value) -> None:
 
 def test_damaged_files_are_named_with_the_field(demos):
     d = demos / "train"
-    ep = [d / "open_drawer/episode_0000.h5", d / "open_drawer/episode_0001.h5", d / "slide_block/episode_0000.h5",
-          d / "slide_block/episode_0001.h5"]
+    ep = [
+        d / "open_drawer/episode_0000.h5",
+        d / "open_drawer/episode_0001.h5",
+        d / "slide_block/episode_0000.h5",
+        d / "slide_block/episode_0001.h5",
+    ]
     assert all(check_episode_file(p) is None for p in ep) and verify_split(demos, "train", TASKS, 2) == {}
     size = ep[0].stat().st_size
     ep[0].write_bytes(ep[0].read_bytes()[: size // 2])  # truncated
@@ -71,13 +83,16 @@ def test_damaged_files_are_named_with_the_field(demos):
     assert "empty file" in check_episode_file(ep[2]) and "not a readable HDF5" in check_episode_file(ep[3])
 
 
-@pytest.mark.parametrize("field, index, value, match", [
-    ("keyframes/action", (1, 5), 1.9e38, r"episode.actions\[1, 3:7\]: expected a unit quaternion"),
-    ("state/gripper_pose", (3, 0), np.nan, r"episode.gripper_pose\[3, 0\]: expected a finite number, got nan"),
-    ("state/gripper_pose", (2, 1), 250.0, r"episode.gripper_pose\[2, 1\]: expected a position within"),
-    ("state/joint_velocities", (0, 0), np.inf, r"episode.joint_velocities\[0, 0\]: expected a finite number"),
-    ("views/K", (0, 0, 0), np.nan, r"episode.view_K\[0, 0, 0\]"),
-])
+@pytest.mark.parametrize(
+    "field, index, value, match",
+    [
+        ("keyframes/action", (1, 5), 1.9e38, r"episode.actions\[1, 3:7\]: expected a unit quaternion"),
+        ("state/gripper_pose", (3, 0), np.nan, r"episode.gripper_pose\[3, 0\]: expected a finite number, got nan"),
+        ("state/gripper_pose", (2, 1), 250.0, r"episode.gripper_pose\[2, 1\]: expected a position within"),
+        ("state/joint_velocities", (0, 0), np.inf, r"episode.joint_velocities\[0, 0\]: expected a finite number"),
+        ("views/K", (0, 0, 0), np.nan, r"episode.view_K\[0, 0, 0\]"),
+    ],
+)
 def test_bad_values_are_refused_on_read(demos, field, index, value, match):
     p = demos / "train/slide_block/episode_0001.h5"
     _set(p, field, index, value)
@@ -183,7 +198,7 @@ def test_damaged_checkpoints_are_one_line_errors(tmp_path):
         "empty.safetensors": (b"", "empty file"),
         "truncated.safetensors": (blob[: len(blob) - 10], "truncated"),
         "header.safetensors": (blob[:20], "truncated or not a safetensors"),
-        "text.safetensors": (b"{\"not\": \"a checkpoint\"} and some more text", "truncated or not a safetensors"),
+        "text.safetensors": (b'{"not": "a checkpoint"} and some more text', "truncated or not a safetensors"),
     }
     flipped = bytearray(blob)
     flipped[-3] ^= 0x01  # a bit of the last tensor's data
@@ -279,7 +294,9 @@ def _kill_parent_and_wait(proc: subprocess.Popen, want: int) -> list[int]:
     deadline = time.time() + 120
     workers = []
     while time.time() < deadline:
-        workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")]
+        workers = [
+            c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")
+        ]
         if len(workers) >= want:
             break
         time.sleep(0.2)
@@ -311,8 +328,20 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path, kind):
 def test_generate_demos_workers_die_with_a_killed_parent(tmp_path):
     cfg = tmp_path / "exp.yaml"
     cfg.write_text("tasks: [slide_block]\ndata:\n  image_size: 16\n  supervision_views: 1\n")
-    cmd = [sys.executable, "-m", "mgwarp.cli", "generate-demos", "--config", str(cfg), "--episodes", "4", "--workers", "2",
-           "--out", str(tmp_path / "data")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mgwarp.cli",
+        "generate-demos",
+        "--config",
+        str(cfg),
+        "--episodes",
+        "4",
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path / "data"),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     survivors = _kill_parent_and_wait(proc, 2)
     for w in survivors:
@@ -325,9 +354,26 @@ def test_cuda_driver_notice_only_in_mg_info(tmp_path):
     import warp as wp
 
     env = {**os.environ, "COLUMNS": "200"}
-    r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "generate-demos", "--tasks", "slide_block", "--split", "val",
-                        "--out", str(tmp_path)], capture_output=True, text=True, env=env)
-    assert r.returncode == 2 and r.stderr.strip().splitlines() == ["mg generate-demos: error: --split: expected train or test, got 'val'"]
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mgwarp.cli",
+            "generate-demos",
+            "--tasks",
+            "slide_block",
+            "--split",
+            "val",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "mg generate-demos: error: --split: expected train or test, got 'val'"
+    ]
     r = subprocess.run([sys.executable, "-m", "mgwarp.cli", "info"], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "Warp CUDA warning" not in r.stderr
     assert ("not available: Warp could not find or load the NVIDIA CUDA driver" in r.stdout) != wp.is_cuda_available()

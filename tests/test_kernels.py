@@ -150,7 +150,14 @@ def test_voxelize_matches_references(device, D):
     pts, cols = _cloud(rng, B, N)
     counts = torch.tensor([N, 321, 0])
     valid = torch.tensor(rng.uniform(size=(B, N)) > 0.1)
-    out = voxelize(torch.tensor(pts, device=device), torch.tensor(cols, device=device), BOUNDS, D, counts=counts.to(device), valid=valid.to(device))
+    out = voxelize(
+        torch.tensor(pts, device=device),
+        torch.tensor(cols, device=device),
+        BOUNDS,
+        D,
+        counts=counts.to(device),
+        valid=valid.to(device),
+    )
     assert out.shape == (B, NUM_CHANNELS, D, D, D) and out.dtype == torch.float32
     keep = valid.numpy() & (np.arange(N)[None] < counts.numpy()[:, None])
     # The kernel compares float32 points with float32 bounds: give the float64 references the same bound values.
@@ -214,7 +221,12 @@ def test_lift_then_voxelize_synthetic_view():
     from mgwarp.synthetic import render_view
 
     v = render_view(32)
-    res = lift_points(torch.from_numpy(v.depth)[None], torch.tensor(v.K).float()[None], torch.tensor(camera.invert_rigid(v.viewmat)).float()[None], rgb=torch.from_numpy(v.rgb)[None])
+    res = lift_points(
+        torch.from_numpy(v.depth)[None],
+        torch.tensor(v.K).float()[None],
+        torch.tensor(camera.invert_rigid(v.viewmat)).float()[None],
+        rgb=torch.from_numpy(v.rgb)[None],
+    )
     g = voxelize(res.points, res.colors, BOUNDS, 20, valid=res.valid)
     assert 0 < float(g[0, 9].sum()) <= int(res.valid.sum())
     # Occupied voxels' mean xyz lies inside their own voxel.

@@ -9,12 +9,26 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # source folder -> installed package (pyproject's package-dir)
-PACKAGES = {"mgwarp": "mgwarp", "kernels": "mgwarp.kernels", "tasks": "mgwarp.tasks", "cli": "mgwarp.cli", "configs": "mgwarp.configs"}
+PACKAGES = {
+    "mgwarp": "mgwarp",
+    "kernels": "mgwarp.kernels",
+    "tasks": "mgwarp.tasks",
+    "cli": "mgwarp.cli",
+    "configs": "mgwarp.configs",
+}
 
 # Lowest first: a module may import its own layer and the layers below, never one above.
 LAYERS = [
-    ["mgwarp.io", "mgwarp.geometry", "mgwarp.rig", "mgwarp.device", "mgwarp.timing", "mgwarp.procs", "mgwarp.config",
-     "mgwarp.configs"],
+    [
+        "mgwarp.io",
+        "mgwarp.geometry",
+        "mgwarp.rig",
+        "mgwarp.device",
+        "mgwarp.timing",
+        "mgwarp.procs",
+        "mgwarp.config",
+        "mgwarp.configs",
+    ],
     ["mgwarp.kernels", "mgwarp.viz", "mgwarp.synthetic"],
     ["mgwarp.data.episode", "mgwarp.data.store", "mgwarp.data.fixture"],
     ["mgwarp.tasks"],
@@ -89,8 +103,11 @@ def test_siblings_do_not_import_each_other():
     for path, module, is_pkg in sources():
         for a, b in SIBLINGS + [(b, a) for a, b in SIBLINGS]:
             if module.startswith(a + "."):
-                bad += [f"{path.relative_to(ROOT)}:{line}: {module} imports {t}" for line, t, _ in imports(path, module, is_pkg)
-                        if t == b or t.startswith(b + ".")]
+                bad += [
+                    f"{path.relative_to(ROOT)}:{line}: {module} imports {t}"
+                    for line, t, _ in imports(path, module, is_pkg)
+                    if t == b or t.startswith(b + ".")
+                ]
     assert not bad, "\n".join(bad)
 
 
@@ -167,7 +184,9 @@ def test_no_import_cycle():
     cycles = _cycles(graph)
     lines = []
     for comp in cycles:
-        lines.append(" <-> ".join(comp) + ": " + "; ".join(f"{a} imports {b}" for a in comp for b in sorted(graph[a]) if b in comp))
+        lines.append(
+            " <-> ".join(comp) + ": " + "; ".join(f"{a} imports {b}" for a in comp for b in sorted(graph[a]) if b in comp)
+        )
     assert not cycles, "\n".join(lines)
 
 
@@ -194,8 +213,12 @@ def test_camera_names_only_in_the_rig():
         tree = ast.parse(path.read_text())
         docs = _docstrings(tree)
         for node in ast.walk(tree):
-            if (isinstance(node, ast.Constant) and node.value in CAMERA_NAMES and id(node) not in docs
-                    and (module, node.value) not in NOT_CAMERAS):
+            if (
+                isinstance(node, ast.Constant)
+                and node.value in CAMERA_NAMES
+                and id(node) not in docs
+                and (module, node.value) not in NOT_CAMERAS
+            ):
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: the camera name {node.value!r} (use mgwarp.rig's constants)")
     assert not bad, "\n".join(bad)
 
@@ -216,5 +239,7 @@ def test_run_directory_names_only_in_runs_and_checkpoint():
         docs = _docstrings(tree)
         for node in ast.walk(tree):
             if isinstance(node, ast.Constant) and node.value in RUN_PATHS and id(node) not in docs:
-                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: the run path {node.value!r} (use mgwarp.runs / mgwarp.checkpoint)")
+                bad.append(
+                    f"{path.relative_to(ROOT)}:{node.lineno}: the run path {node.value!r} (use mgwarp.runs / mgwarp.checkpoint)"
+                )
     assert not bad, "\n".join(bad)

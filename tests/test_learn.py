@@ -35,16 +35,44 @@ BASE_SEED = 1  # its episodes 0 and 1 are variations 0 and 2 (different drawers,
 # (other float rounding, the same at the landed 2f76ce6), left acc_rot_x at 0.75 in eval mode; 1,000 pass there, with margin
 # for other machines. 32 px front camera, no supervision views.
 LEARN = [
-    f"tasks=[{TASK}]", "device=cpu", f"data.seed={BASE_SEED}", "data.image_size=32", "data.supervision_views=0", f"data.train_episodes={DEMOS}",
-    "data.val_episodes=0", "data.sample_every=1000",  # one walk per demo from frame 0: the keyframe samples eval meets
-    "data.bounds=[-0.05,-0.25,0.6,0.55,0.35,1.2]", "model.voxel_size=20", "model.patch_size=5", "model.encoder_channels=[8,8]", "model.feature_dim=16", "model.num_latents=32",
-    "model.latent_dim=64", "model.self_attention_layers=1", "model.attention_heads=2", "model.dropout=0.0",
-    "model.regressor_width=16", "model.regressor_blocks=1", "model.translation_offset=true",
+    f"tasks=[{TASK}]",
+    "device=cpu",
+    f"data.seed={BASE_SEED}",
+    "data.image_size=32",
+    "data.supervision_views=0",
+    f"data.train_episodes={DEMOS}",
+    "data.val_episodes=0",
+    "data.sample_every=1000",  # one walk per demo from frame 0: the keyframe samples eval meets
+    "data.bounds=[-0.05,-0.25,0.6,0.55,0.35,1.2]",
+    "model.voxel_size=20",
+    "model.patch_size=5",
+    "model.encoder_channels=[8,8]",
+    "model.feature_dim=16",
+    "model.num_latents=32",
+    "model.latent_dim=64",
+    "model.self_attention_layers=1",
+    "model.attention_heads=2",
+    "model.dropout=0.0",
+    "model.regressor_width=16",
+    "model.regressor_blocks=1",
+    "model.translation_offset=true",
     "model.language_film=true",  # with the official sigma-1 init the instruction's tokens alone left one demo's drawer unread
-    "loss.geo=0", "loss.sem=0", "loss.dyna=0", "train.augment.enabled=false",
-    "optim.lr=3e-3", "optim.schedule=constant", "optim.warmup_steps=1", "train.batch_size=4", "train.workers=0",
-    "train.steps=1000", "train.log_every=25", "train.checkpoint_every=1000", "train.preview_every=100000", "train.val_every=0",
-    "eval.max_steps=6", "eval.workers=1",
+    "loss.geo=0",
+    "loss.sem=0",
+    "loss.dyna=0",
+    "train.augment.enabled=false",
+    "optim.lr=3e-3",
+    "optim.schedule=constant",
+    "optim.warmup_steps=1",
+    "train.batch_size=4",
+    "train.workers=0",
+    "train.steps=1000",
+    "train.log_every=25",
+    "train.checkpoint_every=1000",
+    "train.preview_every=100000",
+    "train.val_every=0",
+    "eval.max_steps=6",
+    "eval.workers=1",
 ]
 
 
@@ -70,8 +98,12 @@ def test_symmetric_rotation_accuracy_accepts_the_flipped_grasp():
     D = 4
     trans = torch.zeros(4, D**3)
     trans[:, 0] = 1.0
-    labels = {"trans": torch.zeros(4, dtype=torch.long), "rot": label.expand(4, 3), "grip": torch.zeros(4, dtype=torch.long),
-              "collide": torch.zeros(4, dtype=torch.long)}
+    labels = {
+        "trans": torch.zeros(4, dtype=torch.long),
+        "rot": label.expand(4, 3),
+        "grip": torch.zeros(4, dtype=torch.long),
+        "collide": torch.zeros(4, dtype=torch.long),
+    }
     out = {"trans": trans, "rot": rot, "grip": torch.tensor([[1.0, 0.0]] * 4), "collide": torch.tensor([[1.0, 0.0]] * 4)}
     acc = action_accuracy(out, labels, [0, 0, 0, 1, 1, 1], reduce=False)
     assert acc["acc_rot_sym"].tolist() == [1, 1, 0, 0] and acc["acc_action_sym"].tolist() == [1, 1, 0, 0]
@@ -106,8 +138,13 @@ def test_decoded_expert_labels_succeed_when_replayed(demos, tmp_path):
         env.reset(ep.variation, ep.seed)
         for a in ep.actions:
             e = encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution)
-            dec = np.concatenate([voxel_center(e["trans_index"], exp.data.bounds, exp.model.voxel_size),
-                                  discrete_euler_to_quat(e["rot"], exp.model.rotation_resolution), [e["grip"], e["collide"]]])
+            dec = np.concatenate(
+                [
+                    voxel_center(e["trans_index"], exp.data.bounds, exp.model.voxel_size),
+                    discrete_euler_to_quat(e["rot"], exp.model.rotation_resolution),
+                    [e["grip"], e["collide"]],
+                ]
+            )
             assert env.step(dec).ok, p
         assert env.success(), f"{p}: the decoded expert labels do not open the drawer"
 
@@ -155,8 +192,12 @@ def test_action_accuracy_heads():
             rot[b, ax, g[ax]] = 1.0
     grip = torch.tensor([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
     collide = torch.tensor([[1.0, 0.0]] * 4)
-    labels = {"trans": torch.tensor([flat(3, 4, 5)] * 4), "rot": label_rot, "grip": torch.tensor([1, 1, 1, 1]),
-              "collide": torch.tensor([0, 0, 1, 0])}
+    labels = {
+        "trans": torch.tensor([flat(3, 4, 5)] * 4),
+        "rot": label_rot,
+        "grip": torch.tensor([1, 1, 1, 1]),
+        "collide": torch.tensor([0, 0, 1, 0]),
+    }
     acc = action_accuracy({"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, bounds, reduce=False)
     assert acc["acc_trans"].tolist() == [1, 0, 0, 0] and acc["acc_trans_1vox"].tolist() == [1, 1, 1, 0]
     assert acc["acc_trans_2cm"].tolist() == [1, 0, 0, 0]  # 10 cm voxels: only the exact voxel is within 2 cm
@@ -181,11 +222,30 @@ def fixture_demos(tmp_path_factory):
 def _tiny(fixture_demos, tmp_path, *extra):
     from tiny import TINY_MODEL
 
-    return load_experiment("quick", TINY_MODEL + [
-        "data.image_size=16", "data.supervision_views=2", "data.train_episodes=2", "data.val_episodes=1", "train.workers=0",
-        "tasks=[open_drawer,slide_block]", f"data.root={fixture_demos}", f"run_root={tmp_path / 'runs'}", "train.steps=6",
-        "train.val_every=2", "train.log_every=3", "train.checkpoint_every=3", "train.preview_every=1000", "train.dyna_warmup=0",
-        "loss.geo=1.0", "loss.sem=0.0", "loss.dyna=1.0", *extra])
+    return load_experiment(
+        "quick",
+        TINY_MODEL
+        + [
+            "data.image_size=16",
+            "data.supervision_views=2",
+            "data.train_episodes=2",
+            "data.val_episodes=1",
+            "train.workers=0",
+            "tasks=[open_drawer,slide_block]",
+            f"data.root={fixture_demos}",
+            f"run_root={tmp_path / 'runs'}",
+            "train.steps=6",
+            "train.val_every=2",
+            "train.log_every=3",
+            "train.checkpoint_every=3",
+            "train.preview_every=1000",
+            "train.dyna_warmup=0",
+            "loss.geo=1.0",
+            "loss.sem=0.0",
+            "loss.dyna=1.0",
+            *extra,
+        ],
+    )
 
 
 def test_validation_pass_rows_and_best_checkpoint(fixture_demos, tmp_path):

@@ -18,9 +18,17 @@ from tiny import TINY_MODEL
 
 CAMS = ["front", "left_shoulder", "wrist"]  # one fixed extra camera, one moving with the gripper
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
-    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
-    "eval.episodes=1", "eval.max_steps=2", "eval.workers=1",
+    "data.image_size=16",
+    "data.supervision_views=2",
+    "data.train_episodes=1",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=2",
+    "train.checkpoint_every=1",
+    "tasks=[open_drawer]",
+    "eval.episodes=1",
+    "eval.max_steps=2",
+    "eval.workers=1",
 ]
 
 
@@ -121,10 +129,24 @@ def test_a_stored_frame_gives_the_training_inputs(newton):
     i = len(ds) - 1  # a later frame: the wrist camera has moved
     s = ds.samples[i]
     t_in, _, _ = prepare_batch(collate([ds[(i, 0, 0)]]), multi, 0, frozen, "cpu", {"geo": 0.0, "sem": 0.0, "dyna": 0.0})
-    e_in = policy_inputs(episode_frames(ep, s.obs, CAMS), episode_proprio(ep, s.obs, s.step, exp.eval.max_steps)[None],
-                         frozen.language.encode([ep.instruction]), CAMS, exp.data.bounds, exp.model.voxel_size, "cpu")
-    front_only = policy_inputs(episode_frames(ep, s.obs, ["front"]), np.zeros((1, 4), np.float32), e_in["lang"], ["front"],
-                               exp.data.bounds, exp.model.voxel_size, "cpu")
+    e_in = policy_inputs(
+        episode_frames(ep, s.obs, CAMS),
+        episode_proprio(ep, s.obs, s.step, exp.eval.max_steps)[None],
+        frozen.language.encode([ep.instruction]),
+        CAMS,
+        exp.data.bounds,
+        exp.model.voxel_size,
+        "cpu",
+    )
+    front_only = policy_inputs(
+        episode_frames(ep, s.obs, ["front"]),
+        np.zeros((1, 4), np.float32),
+        e_in["lang"],
+        ["front"],
+        exp.data.bounds,
+        exp.model.voxel_size,
+        "cpu",
+    )
     for k in ("voxels", "points", "valid", "proprio", "lang"):
         assert torch.equal(e_in[k], t_in[k]), k
     assert int(_occupied(e_in["voxels"]).sum()) > int(_occupied(front_only["voxels"]).sum())
@@ -171,7 +193,11 @@ def test_train_and_eval_with_several_cameras(trained, monkeypatch):
 
     pol = Policy(trained, "last")
     with pytest.raises(ValueError, match=r"frames: expected the input cameras .* missing \['left_shoulder', 'wrist'\]"):
-        pol.act({"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}}, np.zeros(4, np.float32), "open the drawer")
+        pol.act(
+            {"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}},
+            np.zeros(4, np.float32),
+            "open the drawer",
+        )
 
 
 def test_missing_camera_is_a_clear_error(newton, tmp_path):

@@ -55,7 +55,9 @@ def test_a_damaged_copy_is_refused(tmp_path):
     assert set(POLICIES) == {NAME, "cpu_multi_gpu12k"} and QUICKSTART in POLICIES
     # the quickstart's subset: its card's tasks and episode count, the rest of its config as trained
     q = card(QUICKSTART)["quickstart"]
-    sub = load_experiment(install_run(QUICKSTART, tmp_path / "q", tmp_path / "data", quickstart_overrides(QUICKSTART)) / "config.yaml")
+    sub = load_experiment(
+        install_run(QUICKSTART, tmp_path / "q", tmp_path / "data", quickstart_overrides(QUICKSTART)) / "config.yaml"
+    )
     assert sub.tasks == q["tasks"] == ["turn_tap"] and sub.eval.episodes == q["episodes"] == 10
     assert load_experiment(HERE / QUICKSTART / "config.yaml").tasks == ["open_drawer", "meat_off_grill", "turn_tap"]
 

@@ -20,7 +20,12 @@ vec2, vec3, vec4 = wp.vec2d, wp.vec3d, wp.vec4d
 mat33, mat44 = wp.mat33d, wp.mat44d
 P = device.pieces(F)
 covariance, ewa_covariance, conic_radius, sh_colour, splat_alpha = (
-    P.covariance, P.ewa_covariance, P.conic_radius, P.sh_colour, P.splat_alpha)
+    P.covariance,
+    P.ewa_covariance,
+    P.conic_radius,
+    P.sh_colour,
+    P.splat_alpha,
+)
 pixel_of_thread, tile_key, tile_of_key = device.pixel_of_thread, device.tile_key, device.tile_of_key
 MOD = "test_raster_pieces"  # one module: one compile for every kernel below
 
@@ -37,16 +42,24 @@ def k_pixel(tiles_x: int, tiles_per_view: int, width: int, height: int, out: wp.
 
 
 @wp.kernel(module=MOD, enable_backward=False)
-def k_keys(tile: wp.array(dtype=wp.int64), depth: wp.array(dtype=wp.int64), key: wp.array(dtype=wp.int64),
-           back: wp.array(dtype=int)):
+def k_keys(
+    tile: wp.array(dtype=wp.int64), depth: wp.array(dtype=wp.int64), key: wp.array(dtype=wp.int64), back: wp.array(dtype=int)
+):
     n = wp.tid()
     key[n] = tile_key(tile[n], depth[n])
     back[n] = tile_of_key(key[n])
 
 
 @wp.kernel(module=MOD, enable_backward=False)
-def k_alpha(xy: wp.array(dtype=vec2), conic: wp.array(dtype=vec3), radius: wp.array(dtype=F), opac: wp.array(dtype=F),
-            px: wp.array(dtype=F), py: wp.array(dtype=F), out: wp.array3d(dtype=F)):
+def k_alpha(
+    xy: wp.array(dtype=vec2),
+    conic: wp.array(dtype=vec3),
+    radius: wp.array(dtype=F),
+    opac: wp.array(dtype=F),
+    px: wp.array(dtype=F),
+    py: wp.array(dtype=F),
+    out: wp.array3d(dtype=F),
+):
     p, n = wp.tid()
     alpha, G, dx, dy = splat_alpha(xy, conic, radius, opac, n, n, px[p], py[p])
     out[p, n, 0] = alpha
@@ -62,8 +75,18 @@ def k_cov(q: wp.array(dtype=vec4), s: wp.array(dtype=vec3), out: wp.array(dtype=
 
 
 @wp.kernel(module=MOD)
-def k_ewa(Sigma: wp.array(dtype=mat33), pc: wp.array(dtype=vec3), VM: wp.array(dtype=mat44), fx: F, fy: F, cx: F, cy: F,
-          width: int, height: int, out: wp.array(dtype=vec3)):
+def k_ewa(
+    Sigma: wp.array(dtype=mat33),
+    pc: wp.array(dtype=vec3),
+    VM: wp.array(dtype=mat44),
+    fx: F,
+    fy: F,
+    cx: F,
+    cy: F,
+    width: int,
+    height: int,
+    out: wp.array(dtype=vec3),
+):
     n = wp.tid()
     p = pc[n]
     out[n] = ewa_covariance(Sigma[n], p[0], p[1], p[2], VM[0], fx, fy, cx, cy, width, height)
@@ -150,8 +173,13 @@ def test_splat_alpha_matches_reference_with_its_cutoffs():
     jj, ii = torch.meshgrid(torch.arange(20.0, dtype=torch.float64), torch.arange(20.0, dtype=torch.float64), indexing="ij")
     px, py = ii.reshape(-1) + PIXEL_CENTER, jj.reshape(-1) + PIXEL_CENTER
     out = _wp(np.zeros((px.shape[0], N, 4)), F)
-    wp.launch(k_alpha, (px.shape[0], N), inputs=[_wp(xy, vec2), _wp(conic, vec3), _wp(radius, F), _wp(opac, F), _wp(px, F),
-                                                  _wp(py, F)], outputs=[out], device="cpu")
+    wp.launch(
+        k_alpha,
+        (px.shape[0], N),
+        inputs=[_wp(xy, vec2), _wp(conic, vec3), _wp(radius, F), _wp(opac, F), _wp(px, F), _wp(py, F)],
+        outputs=[out],
+        device="cpu",
+    )
     got = out.numpy()
     alpha, G = ref.splat_alpha_ref(px[:, None], py[:, None], xy[None], conic[None], radius[None], opac[None])
     np.testing.assert_array_equal(got[..., 0] == 0, alpha.numpy() == 0)

@@ -41,13 +41,29 @@ def render_both(means, quats, scales, opac, sh, feats, vm, K, bg=None, dtype=tor
     def to(t, dt, dev):
         return None if t is None else t.to(dev, dt)
 
-    ours = rasterize(*(to(t, dtype, device) for t in (means, quats, scales, opac)), sh=to(sh, dtype, device),
-                     features=to(feats, dtype, device), viewmats=to(vm, dtype, device), Ks=to(K, dtype, device),
-                     width=W, height=H, background=to(bg, dtype, device), **kw)
+    ours = rasterize(
+        *(to(t, dtype, device) for t in (means, quats, scales, opac)),
+        sh=to(sh, dtype, device),
+        features=to(feats, dtype, device),
+        viewmats=to(vm, dtype, device),
+        Ks=to(K, dtype, device),
+        width=W,
+        height=H,
+        background=to(bg, dtype, device),
+        **kw,
+    )
     f64 = torch.float64
-    ref = rasterize_ref(*(to(t, f64, "cpu") for t in (means, quats, scales, opac)), sh=to(sh, f64, "cpu"),
-                        features=to(feats, f64, "cpu"), viewmats=to(vm, f64, "cpu"), Ks=to(K, f64, "cpu"),
-                        width=W, height=H, background=to(bg, f64, "cpu"), **kw)
+    ref = rasterize_ref(
+        *(to(t, f64, "cpu") for t in (means, quats, scales, opac)),
+        sh=to(sh, f64, "cpu"),
+        features=to(feats, f64, "cpu"),
+        viewmats=to(vm, f64, "cpu"),
+        Ks=to(K, f64, "cpu"),
+        width=W,
+        height=H,
+        background=to(bg, f64, "cpu"),
+        **kw,
+    )
     return ours, ref
 
 
@@ -74,12 +90,22 @@ def test_forward_matches_dense_reference(device, mode):
         return render_both(m, q, s, o, sh_, f, v, k, bg=bg, device=device, **kw)
 
     if mode == "colors":
-        ours = rasterize(means.float().to(device), quats.float().to(device), scales.float().to(device),
-                         opac.float().to(device), colors=kw["colors"].float().to(device),
-                         features=feats.float().to(device), viewmats=vm.float().to(device), Ks=K.float().to(device),
-                         width=W, height=H, background=bg.float().to(device))
-        ref = rasterize_ref(means, quats, scales, opac, colors=kw["colors"], features=feats, viewmats=vm, Ks=K,
-                            width=W, height=H, background=bg)
+        ours = rasterize(
+            means.float().to(device),
+            quats.float().to(device),
+            scales.float().to(device),
+            opac.float().to(device),
+            colors=kw["colors"].float().to(device),
+            features=feats.float().to(device),
+            viewmats=vm.float().to(device),
+            Ks=K.float().to(device),
+            width=W,
+            height=H,
+            background=bg.float().to(device),
+        )
+        ref = rasterize_ref(
+            means, quats, scales, opac, colors=kw["colors"], features=feats, viewmats=vm, Ks=K, width=W, height=H, background=bg
+        )
     else:
         ours, ref = run(means, quats, scales, opac, sh, feats, vm, K, bg)
     assert ref[3].max() > 0.5 and (ref[3] == 0).any()  # the scene covers part of each view, not all of it
@@ -118,10 +144,17 @@ def test_gradients_match_dense_reference(device, dense):
     base = (means, quats, scales, opac, sh, feats, bg)
     ours_in = [t.float().to(device).requires_grad_(True) for t in base]
     ref_in = [t.clone().requires_grad_(True) for t in base]
-    o = rasterize(*ours_in[:4], sh=ours_in[4], features=ours_in[5], viewmats=vm.float().to(device),
-                  Ks=K.float().to(device), width=W, height=H, background=ours_in[6])
-    r = rasterize_ref(*ref_in[:4], sh=ref_in[4], features=ref_in[5], viewmats=vm, Ks=K, width=W, height=H,
-                      background=ref_in[6])
+    o = rasterize(
+        *ours_in[:4],
+        sh=ours_in[4],
+        features=ours_in[5],
+        viewmats=vm.float().to(device),
+        Ks=K.float().to(device),
+        width=W,
+        height=H,
+        background=ours_in[6],
+    )
+    r = rasterize_ref(*ref_in[:4], sh=ref_in[4], features=ref_in[5], viewmats=vm, Ks=K, width=W, height=H, background=ref_in[6])
     ups = _upstream(r)
     torch.autograd.backward(list(o), [u.float().to(device) for u in ups])
     torch.autograd.backward(list(r), ups)
@@ -142,10 +175,8 @@ def test_gradients_float64_match_dense_reference_to_rounding(dense):
     bg = torch.tensor([[0.3, 0.1, 0.7], [0.0, 0.8, 0.2]], dtype=torch.float64)
     base = (means, quats, scales, opac, sh, feats, bg)
     ours_in, ref_in = ([t.clone().requires_grad_(True) for t in base] for _ in range(2))
-    o = rasterize(*ours_in[:4], sh=ours_in[4], features=ours_in[5], viewmats=vm, Ks=K, width=W, height=H,
-                  background=ours_in[6])
-    r = rasterize_ref(*ref_in[:4], sh=ref_in[4], features=ref_in[5], viewmats=vm, Ks=K, width=W, height=H,
-                      background=ref_in[6])
+    o = rasterize(*ours_in[:4], sh=ours_in[4], features=ours_in[5], viewmats=vm, Ks=K, width=W, height=H, background=ours_in[6])
+    r = rasterize_ref(*ref_in[:4], sh=ref_in[4], features=ref_in[5], viewmats=vm, Ks=K, width=W, height=H, background=ref_in[6])
     if dense:
         assert (1 - r[3]).min() < 1e-3  # the early stop on T is exercised
     ups = _upstream(r)
@@ -226,20 +257,22 @@ def _degenerate(dtype):
         p = torch.tensor(p, dtype=dtype)
         return p @ cw[:3, :3].T + cw[:3, 3]
 
-    bad_means = torch.stack([
-        world([0.0, 0.0, -1.0]),  # behind the camera
-        world([0.0, 0.0, 0.0]),  # at the camera centre
-        world([0.1, 0.0, 0.05]),  # nearer than near
-        world([0.0, 0.0, 10.0]),  # beyond far
-        world([0.0, 0.0, 1.3]),  # zero scale
-        world([0.02, 0.0, 1.3]),  # huge scale
-        world([0.0, 0.03, 1.3]),  # zero opacity
-        world([1e6, 0.0, 1.3]),  # far off to the side
-        world([0.0, 0.0, 1.3]),  # zero quaternion
-        world([0.01, 0.01, 1.2]),  # huge quaternion, huge opacity, extreme colour/feature
-        torch.full((3,), 1e30, dtype=dtype),  # extreme position
-        world([0.0, 0.0, 0.1000001]),  # just beyond near: enormous projected size
-    ])
+    bad_means = torch.stack(
+        [
+            world([0.0, 0.0, -1.0]),  # behind the camera
+            world([0.0, 0.0, 0.0]),  # at the camera centre
+            world([0.1, 0.0, 0.05]),  # nearer than near
+            world([0.0, 0.0, 10.0]),  # beyond far
+            world([0.0, 0.0, 1.3]),  # zero scale
+            world([0.02, 0.0, 1.3]),  # huge scale
+            world([0.0, 0.03, 1.3]),  # zero opacity
+            world([1e6, 0.0, 1.3]),  # far off to the side
+            world([0.0, 0.0, 1.3]),  # zero quaternion
+            world([0.01, 0.01, 1.2]),  # huge quaternion, huge opacity, extreme colour/feature
+            torch.full((3,), 1e30, dtype=dtype),  # extreme position
+            world([0.0, 0.0, 0.1000001]),  # just beyond near: enormous projected size
+        ]
+    )
     nb = bad_means.shape[0]
     bad_q = torch.tensor([[1.0, 0.0, 0.0, 0.0]] * nb, dtype=dtype)
     bad_q[8] = 0.0
@@ -255,8 +288,16 @@ def _degenerate(dtype):
     bad_f = torch.zeros(nb, feats.shape[1], dtype=dtype)
     bad_f[9] = -1e4
     cat = lambda a, b: torch.cat([a, b])  # noqa: E731
-    return (cat(means, bad_means), cat(quats, bad_q), cat(scales, bad_s), cat(opac, bad_o), cat(sh, bad_sh),
-            cat(feats, bad_f), vm, K)
+    return (
+        cat(means, bad_means),
+        cat(quats, bad_q),
+        cat(scales, bad_s),
+        cat(opac, bad_o),
+        cat(sh, bad_sh),
+        cat(feats, bad_f),
+        vm,
+        K,
+    )
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -284,11 +325,24 @@ def test_culled_gaussians_change_nothing(device):
     extra = torch.cat([extra @ cw[:3, :3].T + cw[:3, 3], means[:2]])
     eo = torch.tensor([0.9, 0.9, 0.9, 0.0, 0.0], dtype=torch.float64)
     args = dict(viewmats=vm.to(device), Ks=K.to(device), width=W, height=H)
-    a = rasterize(means.to(device), quats.to(device), scales.to(device), opac.to(device), sh=sh.to(device),
-                  features=feats.to(device), **args)
-    b = rasterize(torch.cat([means, extra]).to(device), torch.cat([quats, quats[:5]]).to(device),
-                  torch.cat([scales, scales[:5]]).to(device), torch.cat([opac, eo]).to(device),
-                  sh=torch.cat([sh, sh[:5]]).to(device), features=torch.cat([feats, feats[:5]]).to(device), **args)
+    a = rasterize(
+        means.to(device),
+        quats.to(device),
+        scales.to(device),
+        opac.to(device),
+        sh=sh.to(device),
+        features=feats.to(device),
+        **args,
+    )
+    b = rasterize(
+        torch.cat([means, extra]).to(device),
+        torch.cat([quats, quats[:5]]).to(device),
+        torch.cat([scales, scales[:5]]).to(device),
+        torch.cat([opac, eo]).to(device),
+        sh=torch.cat([sh, sh[:5]]).to(device),
+        features=torch.cat([feats, feats[:5]]).to(device),
+        **args,
+    )
     for x, y in zip(a, b):
         assert torch.equal(x, y)
 
@@ -299,8 +353,16 @@ def test_empty_scene(device):
     bg = torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]], dtype=torch.float64, device=device)
     z = lambda *s: torch.zeros(*s, dtype=torch.float64, device=device, requires_grad=True)  # noqa: E731
     leaves = [z(0, 3), z(0, 4), z(0, 3), z(0), z(0, 3), z(0, 5)]
-    out = rasterize(*leaves[:4], colors=leaves[4], features=leaves[5], viewmats=vm.to(device), Ks=K.to(device),
-                    width=W, height=H, background=bg)
+    out = rasterize(
+        *leaves[:4],
+        colors=leaves[4],
+        features=leaves[5],
+        viewmats=vm.to(device),
+        Ks=K.to(device),
+        width=W,
+        height=H,
+        background=bg,
+    )
     assert out.features.shape == (2, H, W, 5)
     assert torch.equal(out.rgb, bg[:, None, None].expand(2, H, W, 3))
     assert (out.alpha == 0).all() and (out.depth == 0).all() and (out.features == 0).all()
@@ -317,15 +379,23 @@ def test_batched_scenes_match_separate_calls(device):
     vms[1, :, :3, 3] += torch.tensor([0.05, -0.02, 0.1], dtype=torch.float64)  # scene 1 has its own cameras
     Ks = torch.stack(Ks)
     stack = [torch.stack([s[k] for s in scenes]).float().to(device).requires_grad_(True) for k in range(6)]
-    out = rasterize(*stack[:4], sh=stack[4], features=stack[5], viewmats=vms.float().to(device),
-                    Ks=Ks.float().to(device), width=W, height=H)
+    out = rasterize(
+        *stack[:4], sh=stack[4], features=stack[5], viewmats=vms.float().to(device), Ks=Ks.float().to(device), width=W, height=H
+    )
     assert out.rgb.shape == (B, C, H, W, 3) and out.features.shape == (B, C, H, W, 3)
     ups = [torch.randn(t.shape, generator=torch.Generator().manual_seed(9)).to(device) for t in out]
     torch.autograd.backward(list(out), ups)
     for b in range(B):
         single = [scenes[b][k].float().to(device).requires_grad_(True) for k in range(6)]
-        o = rasterize(*single[:4], sh=single[4], features=single[5], viewmats=vms[b].float().to(device),
-                      Ks=Ks[b].float().to(device), width=W, height=H)
+        o = rasterize(
+            *single[:4],
+            sh=single[4],
+            features=single[5],
+            viewmats=vms[b].float().to(device),
+            Ks=Ks[b].float().to(device),
+            width=W,
+            height=H,
+        )
         torch.autograd.backward(list(o), [u[b] for u in ups])
         for x, y in zip(o, out):
             assert torch.allclose(x, y[b], atol=1e-6)
@@ -339,8 +409,17 @@ def test_wide_features_and_none():
     ours, ref = render_both(means, quats, scales, opac, sh, feats, vm, K)
     assert ours.features.shape == (1, H, W, 6)
     assert rel_err(ours.features, ref[1]) <= 1e-5
-    none = rasterize(means.float(), quats.float(), scales.float(), opac.float(), sh=sh.float(), viewmats=vm.float(),
-                     Ks=K.float(), width=W, height=H)
+    none = rasterize(
+        means.float(),
+        quats.float(),
+        scales.float(),
+        opac.float(),
+        sh=sh.float(),
+        viewmats=vm.float(),
+        Ks=K.float(),
+        width=W,
+        height=H,
+    )
     assert none.features.shape == (1, H, W, 0)
     assert torch.equal(none.rgb, ours.rgb) and torch.equal(none.alpha, ours.alpha)
 
@@ -369,8 +448,9 @@ def test_errors_name_the_argument():
 
 def _render_and_grads(inputs, vm, K, ups, device):
     leaves = [t.float().to(device).requires_grad_(True) for t in inputs]
-    out = rasterize(*leaves[:4], sh=leaves[4], features=leaves[5], viewmats=vm.float().to(device),
-                    Ks=K.float().to(device), width=W, height=H)
+    out = rasterize(
+        *leaves[:4], sh=leaves[4], features=leaves[5], viewmats=vm.float().to(device), Ks=K.float().to(device), width=W, height=H
+    )
     torch.autograd.backward(list(out), [u.to(device) for u in ups])
     return [o.detach() for o in out], [p.grad for p in leaves]
 

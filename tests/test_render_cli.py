@@ -19,8 +19,15 @@ from tiny import TINY_MODEL
 
 SIZE, VIEWS = 16, 3
 TINY = TINY_MODEL + [
-    f"data.image_size={SIZE}", f"data.supervision_views={VIEWS}", "data.train_episodes=1",
-    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]", "eval.max_steps=4",
+    f"data.image_size={SIZE}",
+    f"data.supervision_views={VIEWS}",
+    "data.train_episodes=1",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=2",
+    "train.checkpoint_every=1",
+    "tasks=[open_drawer]",
+    "eval.max_steps=4",
 ]
 
 

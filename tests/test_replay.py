@@ -1,6 +1,5 @@
 """mg replay: the decode path a perfect policy executes, divergence, and one fresh expert replayed end to end."""
 
-
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -17,7 +16,9 @@ def test_quantize_is_the_labels_decoded():
     rng = np.random.default_rng(0)
     for _ in range(10):
         q = rng.normal(size=4)
-        a = np.array([*rng.uniform(SPACE.bounds[:3], SPACE.bounds[3:]), *(q / np.linalg.norm(q)), rng.integers(2), rng.integers(2)])
+        a = np.array(
+            [*rng.uniform(SPACE.bounds[:3], SPACE.bounds[3:]), *(q / np.linalg.norm(q)), rng.integers(2), rng.integers(2)]
+        )
         d = quantize(a, SPACE)
         assert np.all(np.abs(d[:3] - a[:3]) <= 0.005 + 1e-6)
         assert d[7] == a[7] and d[8] == a[8]
@@ -48,8 +49,15 @@ def test_fresh_expert_replays_raw_and_decoded():
     assert s["episodes"] == 1 and s["raw_success"] == 100.0
 
 
-@pytest.mark.parametrize("args,needle", [(["--seeds", "5-2"], "--seeds"), (["--mode", "best"], "--mode"),
-                                         (["--split", "val"], "--split"), (["--workers", "0"], "--workers")])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--seeds", "5-2"], "--seeds"),
+        (["--mode", "best"], "--mode"),
+        (["--split", "val"], "--split"),
+        (["--workers", "0"], "--workers"),
+    ],
+)
 def test_cli_rejects_bad_input(args, needle, tmp_path):
     res = CliRunner().invoke(app, ["replay", "--config", "quick", "--out", str(tmp_path / "r.json"), *args])
     assert res.exit_code == 2 and needle in res.output and len(res.output.strip().splitlines()) == 1, res.output

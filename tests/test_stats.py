@@ -9,16 +9,19 @@ import pytest
 from mgwarp.evaluation import stats
 
 
-@pytest.mark.parametrize("k,n,lo,hi", [
-    (23, 30, 0.5907167384187784, 0.8820761185551049),  # the example: 76.7 % [59.1, 88.2]
-    (5, 10, 0.236593090512564, 0.7634069094874361),
-    (81, 263, 0.2552885198782742, 0.36620957698280004),  # Newcombe (1998), Table I: 0.2553-0.3662
-    (29, 30, 0.8332960900859083, 0.9940914096183875),
-    (0, 10, 0.0, 0.27753279986288926),
-    (10, 10, 0.7224672001371109, 1.0),
-    (0, 1, 0.0, 0.7934506856227626),
-    (1, 1, 0.20654931437723745, 1.0),
-])
+@pytest.mark.parametrize(
+    "k,n,lo,hi",
+    [
+        (23, 30, 0.5907167384187784, 0.8820761185551049),  # the example: 76.7 % [59.1, 88.2]
+        (5, 10, 0.236593090512564, 0.7634069094874361),
+        (81, 263, 0.2552885198782742, 0.36620957698280004),  # Newcombe (1998), Table I: 0.2553-0.3662
+        (29, 30, 0.8332960900859083, 0.9940914096183875),
+        (0, 10, 0.0, 0.27753279986288926),
+        (10, 10, 0.7224672001371109, 1.0),
+        (0, 1, 0.0, 0.7934506856227626),
+        (1, 1, 0.20654931437723745, 1.0),
+    ],
+)
 def test_wilson_matches_reference(k, n, lo, hi):
     got = stats.wilson(k, n)
     assert got == pytest.approx((lo, hi), abs=1e-12)
@@ -43,12 +46,15 @@ def test_wilson_ends_and_refusals():
         stats.wilson(True, 4)
 
 
-@pytest.mark.parametrize("k1,n1,k2,n2,z,p", [
-    (45, 100, 30, 100, 2.1908902300206647, 0.02845973691631055),
-    (7, 10, 2, 10, 2.2473328748774732, 0.02461876138081522),
-    (10, 30, 20, 30, -2.581988897471611, 0.009823274507519254),
-    (3, 4, 1, 4, 1.414213562373095, 0.1572992070502852),
-])
+@pytest.mark.parametrize(
+    "k1,n1,k2,n2,z,p",
+    [
+        (45, 100, 30, 100, 2.1908902300206647, 0.02845973691631055),
+        (7, 10, 2, 10, 2.2473328748774732, 0.02461876138081522),
+        (10, 30, 20, 30, -2.581988897471611, 0.009823274507519254),
+        (3, 4, 1, 4, 1.414213562373095, 0.1572992070502852),
+    ],
+)
 def test_two_proportion_test_matches_reference(k1, n1, k2, n2, z, p):
     got = stats.two_proportion_test(k1, n1, k2, n2)
     assert got == pytest.approx((z, p), rel=1e-12)
@@ -66,15 +72,18 @@ def test_two_proportion_test_without_variation_and_refusals():
         stats.two_proportion_test(3, 2, 0, 1)
 
 
-@pytest.mark.parametrize("k1,n1,k2,n2,p", [
-    (3, 4, 1, 4, 0.48571428571428565),  # Fisher's tea tasting
-    (1, 10, 11, 14, 0.0027594561852200836),
-    (45, 100, 30, 100, 0.040534006514982644),
-    (7, 10, 2, 10, 0.06977851869492736),
-    (0, 5, 5, 5, 0.007936507936507938),
-    (10, 30, 20, 30, 0.01938318826178997),
-    (23, 30, 23, 30, 1.0),
-])
+@pytest.mark.parametrize(
+    "k1,n1,k2,n2,p",
+    [
+        (3, 4, 1, 4, 0.48571428571428565),  # Fisher's tea tasting
+        (1, 10, 11, 14, 0.0027594561852200836),
+        (45, 100, 30, 100, 0.040534006514982644),
+        (7, 10, 2, 10, 0.06977851869492736),
+        (0, 5, 5, 5, 0.007936507936507938),
+        (10, 30, 20, 30, 0.01938318826178997),
+        (23, 30, 23, 30, 1.0),
+    ],
+)
 def test_fisher_exact_matches_reference(k1, n1, k2, n2, p):
     assert stats.fisher_exact(k1, n1, k2, n2) == pytest.approx(p, rel=1e-9)
     assert stats.fisher_exact(k2, n2, k1, n1) == pytest.approx(p, rel=1e-9)
@@ -96,9 +105,11 @@ def test_average_interval_pooled_and_stratified():
     assert un["method"] == "stratified" and (un["successes"], un["episodes"]) == (13, 30)
     assert un["rate"] == pytest.approx((1.0 + 0.15) / 2)  # the mean of the task rates, not 13/30
     # by hand: Agresti-Coull-adjusted variances of the two tasks, averaged over T = 2
-    z2 = stats.Z95 ** 2
+    z2 = stats.Z95**2
     v = sum(((k + z2 / 2) / (n + z2)) * (1 - (k + z2 / 2) / (n + z2)) / (n + z2) for k, n in [(10, 10), (3, 20)]) / 4
-    assert un["lo"] == pytest.approx(0.575 - stats.Z95 * math.sqrt(v)) and un["hi"] == pytest.approx(0.575 + stats.Z95 * math.sqrt(v))
+    assert un["lo"] == pytest.approx(0.575 - stats.Z95 * math.sqrt(v)) and un["hi"] == pytest.approx(
+        0.575 + stats.Z95 * math.sqrt(v)
+    )
     assert un["lo"] == pytest.approx(0.45297583800370933) and un["hi"] == pytest.approx(0.6970241619962906)
     one = stats.average_interval([(0, 4)])
     assert one["method"] == "pooled" and one["lo"] == 0.0 and one["hi"] == pytest.approx(stats.wilson(0, 4)[1])

@@ -12,8 +12,11 @@ def recs(task, succ, fail):
 def test_categories_are_the_supplementary_s():
     """The six groups as the supplementary lists them (Planning, Long, Tools, Motion, Screw, Occlusion), in the tables' order."""
     paper = {
-        "Planning": {"meat_off_grill", "push_buttons"}, "Long": {"put_in_drawer", "stack_blocks"},
-        "Tools": {"slide_block", "drag_stick", "sweep_to_dustpan"}, "Motion": {"turn_tap"}, "Screw": {"close_jar"},
+        "Planning": {"meat_off_grill", "push_buttons"},
+        "Long": {"put_in_drawer", "stack_blocks"},
+        "Tools": {"slide_block", "drag_stick", "sweep_to_dustpan"},
+        "Motion": {"turn_tap"},
+        "Screw": {"close_jar"},
         "Occlusion": {"open_drawer"},
     }
     assert list(tables.CATEGORIES) == list(paper)
@@ -59,8 +62,9 @@ def test_counts_and_wilson_intervals_in_every_row():
     r = recs("turn_tap", 23, 7) + recs("slide_block", 10, 20) + recs("drag_stick", 20, 10)
     s = tables.summarize(r)
     st = s["stats"]
-    assert st["tasks"]["turn_tap"] == pytest.approx({"successes": 23, "episodes": 30, "rate": 76.6667, "lo": 59.0717,
-                                                     "hi": 88.2076}, rel=1e-4)
+    assert st["tasks"]["turn_tap"] == pytest.approx(
+        {"successes": 23, "episodes": 30, "rate": 76.6667, "lo": 59.0717, "hi": 88.2076}, rel=1e-4
+    )
     tools = st["categories"]["Tools"]  # two tasks of 30: the pooled 30/60
     assert (tools["successes"], tools["episodes"], tools["method"]) == (30, 60, "pooled") and tools["rate"] == pytest.approx(50.0)
     assert st["average"]["successes"] == 53 and st["average"]["episodes"] == 90 and s["successes"] == 53

@@ -9,10 +9,18 @@ from mgwarp.geometry import down_quat
 from mgwarp.tasks.motion import Action, plan
 
 CASES = [
-    ("open_drawer", 0, 11), ("open_drawer", 1, 12), ("open_drawer", 2, 13),
-    ("slide_block", 0, 21), ("slide_block", 1, 22), ("slide_block", 2, 23), ("slide_block", 3, 24),
-    ("push_buttons", 0, 31), ("push_buttons", 4, 32), ("push_buttons", 8, 33),
-    ("stack_blocks", 3, 41), ("stack_blocks", 37, 42),
+    ("open_drawer", 0, 11),
+    ("open_drawer", 1, 12),
+    ("open_drawer", 2, 13),
+    ("slide_block", 0, 21),
+    ("slide_block", 1, 22),
+    ("slide_block", 2, 23),
+    ("slide_block", 3, 24),
+    ("push_buttons", 0, 31),
+    ("push_buttons", 4, 32),
+    ("push_buttons", 8, 33),
+    ("stack_blocks", 3, 41),
+    ("stack_blocks", 37, 42),
 ]
 
 
@@ -106,8 +114,11 @@ def test_a_grasp_is_one_keyframe_and_recording_does_not_change_the_physics():
         env.reset(3, 41)
         p = env.body_pose(env.handles["targets"][0])
         q = down_quat(_grasp_yaw(p[3:]))
-        steps = [Action(p[:3] + (0, 0, 0.1), q, True, False), Action(p[:3] + (0, 0, 0.004), q, False, True),
-                 Action(p[:3] + (0, 0, 0.1), q, False, True)]
+        steps = [
+            Action(p[:3] + (0, 0, 0.1), q, True, False),
+            Action(p[:3] + (0, 0, 0.004), q, False, True),
+            Action(p[:3] + (0, 0, 0.1), q, False, True),
+        ]
         n = []
         for a in steps:
             assert env.step(a).ok

@@ -19,12 +19,21 @@ INSTRUCTIONS = {
 }
 
 CASES = [
-    ("close_jar", 0, 1), ("close_jar", 7, 3), ("close_jar", 19, 4),
-    ("turn_tap", 0, 1), ("turn_tap", 1, 2),
-    ("meat_off_grill", 0, 1), ("meat_off_grill", 1, 2),
-    ("put_in_drawer", 0, 1), ("put_in_drawer", 1, 2), ("put_in_drawer", 2, 3),
-    ("sweep_to_dustpan", 0, 2), ("sweep_to_dustpan", 1, 5),
-    ("drag_stick", 0, 220), ("drag_stick", 9, 229), ("drag_stick", 19, 239),
+    ("close_jar", 0, 1),
+    ("close_jar", 7, 3),
+    ("close_jar", 19, 4),
+    ("turn_tap", 0, 1),
+    ("turn_tap", 1, 2),
+    ("meat_off_grill", 0, 1),
+    ("meat_off_grill", 1, 2),
+    ("put_in_drawer", 0, 1),
+    ("put_in_drawer", 1, 2),
+    ("put_in_drawer", 2, 3),
+    ("sweep_to_dustpan", 0, 2),
+    ("sweep_to_dustpan", 1, 5),
+    ("drag_stick", 0, 220),
+    ("drag_stick", 9, 229),
+    ("drag_stick", 19, 239),
 ]
 
 

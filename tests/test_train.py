@@ -21,8 +21,12 @@ from tiny import TINY_MODEL
 
 TASKS = ["open_drawer", "slide_block"]
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=3", "data.train_episodes=1", "train.workers=0",
-    "train.batch_size=2", "tasks=[open_drawer,slide_block]",
+    "data.image_size=16",
+    "data.supervision_views=3",
+    "data.train_episodes=1",
+    "train.workers=0",
+    "train.batch_size=2",
+    "tasks=[open_drawer,slide_block]",
 ]
 
 
@@ -75,14 +79,18 @@ def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, mo
 
     calls = []
 
-    def fake_generate(tasks, episodes, split, root, base_seed, *args, **kw):  # stands in for the Newton demo stage; writes nothing
+    def fake_generate(
+        tasks, episodes, split, root, base_seed, *args, **kw
+    ):  # stands in for the Newton demo stage; writes nothing
         calls.append({"tasks": tasks, "episodes": episodes, "split": split, "root": root, "seed": base_seed})
         return []
 
     monkeypatch.setattr(demos_lib, "generate", fake_generate)
     r = CliRunner().invoke(app, ["train", "quick", f"data.root={tmp_path}", f"run_root={tmp_path / 'runs'}"])
     assert len(calls) == 1 and calls[0]["split"] == "train" and calls[0]["tasks"] == ["open_drawer", "slide_block"]
-    assert calls[0]["episodes"] == 3 and str(calls[0]["root"]) == str(tmp_path) and calls[0]["seed"] == 0  # 2 training + 1 validation
+    assert (
+        calls[0]["episodes"] == 3 and str(calls[0]["root"]) == str(tmp_path) and calls[0]["seed"] == 0
+    )  # 2 training + 1 validation
     assert r.exit_code == 2 and "demos missing" in r.stderr and "generate-demos" in r.stderr
     assert not (tmp_path / "runs").exists()  # no run directory for a run that never started
 
@@ -112,8 +120,12 @@ def test_lamb_matches_torch_optimizer():
 
     def problem():
         g = torch.Generator().manual_seed(3)
-        ps = [torch.nn.Parameter(torch.randn(5, 4, generator=g)), torch.nn.Parameter(torch.zeros(4)),
-              torch.nn.Parameter(torch.randn(3, generator=g) * 40.0), torch.nn.Parameter(torch.randn(2, generator=g))]
+        ps = [
+            torch.nn.Parameter(torch.randn(5, 4, generator=g)),
+            torch.nn.Parameter(torch.zeros(4)),
+            torch.nn.Parameter(torch.randn(3, generator=g) * 40.0),
+            torch.nn.Parameter(torch.randn(2, generator=g)),
+        ]
         return ps
 
     def loss(ps, x):
@@ -183,9 +195,20 @@ def _rows(run):
 def test_short_overfit_drives_action_and_geometry_losses_down(demos, tmp_path):
     from mgwarp.training.trainer import Trainer
 
-    exp = exp_for(demos, tmp_path, "train.steps=100", "optim.lr=3e-3", "optim.schedule=constant", "train.augment.enabled=false",
-                  "loss.geo=1.0", "loss.sem=0.0", "loss.dyna=0.0", "train.log_every=1", "train.checkpoint_every=1000",
-                  "train.preview_every=1000")
+    exp = exp_for(
+        demos,
+        tmp_path,
+        "train.steps=100",
+        "optim.lr=3e-3",
+        "optim.schedule=constant",
+        "train.augment.enabled=false",
+        "loss.geo=1.0",
+        "loss.sem=0.0",
+        "loss.dyna=0.0",
+        "train.log_every=1",
+        "train.checkpoint_every=1000",
+        "train.preview_every=1000",
+    )
     run = create_run_dir(exp, ["test"])
     tr = Trainer(exp, run)
     assert tr.run()["status"] == "finished"
@@ -230,9 +253,18 @@ def test_compiled_training_matches_eager(tmp_path):
     from mgwarp.training.trainer import Trainer
 
     write_fixture_demos(tmp_path / "d", ["open_drawer"], episodes=1, image_size=16, views=2)
-    common = TINY_MODEL + ["data.image_size=16", "data.supervision_views=2", "data.train_episodes=1", "train.workers=0",
-                           "tasks=[open_drawer]", f"data.root={tmp_path / 'd'}", f"run_root={tmp_path / 'runs'}", "train.steps=3",
-                           "model.dropout=0.0", "train.preview_every=1000"]
+    common = TINY_MODEL + [
+        "data.image_size=16",
+        "data.supervision_views=2",
+        "data.train_episodes=1",
+        "train.workers=0",
+        "tasks=[open_drawer]",
+        f"data.root={tmp_path / 'd'}",
+        f"run_root={tmp_path / 'runs'}",
+        "train.steps=3",
+        "model.dropout=0.0",
+        "train.preview_every=1000",
+    ]
     from torch._inductor import config as inductor_config
 
     states = []
@@ -262,8 +294,18 @@ def test_preview_panels_are_captioned(demos, tmp_path):
     from mgwarp.training.trainer import Trainer
     from mgwarp.viz import caption
 
-    exp = exp_for(demos, tmp_path, "train.steps=2", "train.log_every=1", "train.checkpoint_every=1000", "train.preview_every=1",
-                  "loss.geo=0.5", "loss.sem=0", "loss.dyna=0.5", "train.dyna_warmup=0")
+    exp = exp_for(
+        demos,
+        tmp_path,
+        "train.steps=2",
+        "train.log_every=1",
+        "train.checkpoint_every=1000",
+        "train.preview_every=1",
+        "loss.geo=0.5",
+        "loss.sem=0",
+        "loss.dyna=0.5",
+        "train.dyna_warmup=0",
+    )
     tr = Trainer(exp, create_run_dir(exp, ["test"]))
     tr.run()
     pngs = sorted((tr.run_dir / "previews").glob("step_*.png"))
@@ -284,8 +326,18 @@ def test_interrupted_and_resumed_run_matches_uninterrupted(demos, tmp_path):
     """SIGINT after step 3 of 6: the run checkpoints and stops; --resume finishes it; weights, optimizer and logs equal a straight run."""
     from mgwarp.training.trainer import Trainer
 
-    common = ["train.steps=6", "train.log_every=1", "train.checkpoint_every=4", "train.preview_every=3", "train.dyna_warmup=2",
-              "loss.geo=0.5", "loss.sem=0.1", "loss.dyna=0.5", "model.dropout=0.1", "optim.warmup_steps=2"]
+    common = [
+        "train.steps=6",
+        "train.log_every=1",
+        "train.checkpoint_every=4",
+        "train.preview_every=3",
+        "train.dyna_warmup=2",
+        "loss.geo=0.5",
+        "loss.sem=0.1",
+        "loss.dyna=0.5",
+        "model.dropout=0.1",
+        "optim.warmup_steps=2",
+    ]
     exp = exp_for(demos, tmp_path, *common)
     straight_dir = create_run_dir(exp, ["test"])
     straight = Trainer(exp, straight_dir)
@@ -342,8 +394,17 @@ def test_time_budget_stops_checkpoints_and_ends_the_schedule(demos, tmp_path, mo
 
     monkeypatch.setattr(tr.Trainer, "train_step", timed_step)
     monkeypatch.setattr(_time, "perf_counter", lambda: clock[0])
-    exp = exp_for(demos, tmp_path, "train.steps=100", "train.max_minutes=1", "train.log_every=1", "optim.warmup_steps=0",
-                  "optim.schedule=cosine", "train.checkpoint_every=1000", "train.preview_every=1000")
+    exp = exp_for(
+        demos,
+        tmp_path,
+        "train.steps=100",
+        "train.max_minutes=1",
+        "train.log_every=1",
+        "optim.warmup_steps=0",
+        "optim.schedule=cosine",
+        "train.checkpoint_every=1000",
+        "train.preview_every=1000",
+    )
     run = create_run_dir(exp, ["test"])
     t = tr.Trainer(exp, run)
     summary = t.run()

@@ -66,8 +66,19 @@ def test_eval_record_replayed_to_its_outcome(demo, tmp_path):
     """An evaluation record (the keys mg eval writes) executes again from its reset; the page compares the outcomes."""
     path, ep = demo
     actions = [[round(float(x), 6) for x in a] for a in ep.actions[:2]]
-    rec = {"task": "open_drawer", "index": 0, "variation": 0, "seed": 7, "category": "", "instruction": ep.instruction,
-           "success": False, "reason": "max steps reached", "steps": 2, "actions": actions, "seconds": 1.0}
+    rec = {
+        "task": "open_drawer",
+        "index": 0,
+        "variation": 0,
+        "seed": 7,
+        "category": "",
+        "instruction": ep.instruction,
+        "success": False,
+        "reason": "max steps reached",
+        "steps": 2,
+        "actions": actions,
+        "seconds": 1.0,
+    }
     d = tmp_path / "run" / "eval" / "last"
     d.mkdir(parents=True)
     (d / "episodes.jsonl").write_text(json.dumps(rec) + "\n" + json.dumps({**rec, "success": True, "reason": "success"}) + "\n")
@@ -113,9 +124,21 @@ def test_gaussians_of_a_keyframe(demo, tmp_path):
 
     path, ep = demo
     write_fixture_demos(tmp_path / "data", ["open_drawer"], episodes=1, image_size=SIZE, views=VIEWS)
-    exp = load_experiment("quick", TINY_MODEL + [
-        f"data.image_size={SIZE}", f"data.supervision_views={VIEWS}", "data.train_episodes=1", "train.workers=0", "train.batch_size=2",
-        "train.steps=1", "tasks=[open_drawer]", f"data.root={tmp_path / 'data'}", f"run_root={tmp_path / 'runs'}"])
+    exp = load_experiment(
+        "quick",
+        TINY_MODEL
+        + [
+            f"data.image_size={SIZE}",
+            f"data.supervision_views={VIEWS}",
+            "data.train_episodes=1",
+            "train.workers=0",
+            "train.batch_size=2",
+            "train.steps=1",
+            "tasks=[open_drawer]",
+            f"data.root={tmp_path / 'data'}",
+            f"run_root={tmp_path / 'runs'}",
+        ],
+    )
     run = create_run_dir(exp, ["test"])
     assert Trainer(exp, run).run()["status"] == "finished"
     g = v.load_gaussians(run, path, keyframe=1)
@@ -271,8 +294,12 @@ def test_page_in_headless_chromium(demo):
         slider = driver.find_element(By.CSS_SELECTOR, "[role=slider]")
         slider.click()
         slider.send_keys(Keys.END)  # in the browser: the slider to the last frame
-        WebDriverWait(driver, 300).until(lambda d: page.frame == last and rows(d)[palm][1:] == want)  # browser -> server -> browser
-        assert int(slider.get_attribute("aria-valuenow")) == last and np.allclose(page.body_nodes["gripper_palm"].position, r.body_q[last, palm, :3])
+        WebDriverWait(driver, 300).until(
+            lambda d: page.frame == last and rows(d)[palm][1:] == want
+        )  # browser -> server -> browser
+        assert int(slider.get_attribute("aria-valuenow")) == last and np.allclose(
+            page.body_nodes["gripper_palm"].position, r.body_q[last, palm, :3]
+        )
         time.sleep(2.0)
         after = _canvas_png(driver)
         changed = np.abs(after - before).max(-1) > 30

@@ -112,7 +112,9 @@ class DemoDataset(torch.utils.data.Dataset):
                             )
                         size = f.camera_size(cam)
                         if tuple(size) != (image_size, image_size):
-                            raise ValueError(f"{path}: {cam} camera is {size[0]}x{size[1]}, expected data.image_size={image_size}")
+                            raise ValueError(
+                                f"{path}: {cam} camera is {size[0]}x{size[1]}, expected data.image_size={image_size}"
+                            )
                     kf, T, vf, V = f.keyframes(), f.num_frames, f.view_frames(), f.num_views
                     if V and f.view_size() != (image_size, image_size):
                         raise ValueError(f"{path}: supervision views are {f.view_size()}, expected data.image_size={image_size}")
@@ -169,8 +171,10 @@ class DemoDataset(torch.utils.data.Dataset):
             return self._item(item)
         except OSError as e:  # a damaged chunk in a file the start-up check passed (pixels are decompressed only here)
             path = self.files[self.samples[item[0]].episode]
-            raise EpisodeError(f"{path}: unreadable data ({' '.join(str(e).split())}); the file is corrupt: rebuild it "
-                               "(mg check-demos --deep finds every such file)") from None
+            raise EpisodeError(
+                f"{path}: unreadable data ({' '.join(str(e).split())}); the file is corrupt: rebuild it "
+                "(mg check-demos --deep finds every such file)"
+            ) from None
 
     def _item(self, item) -> dict:
         idx, vcur, vnext = item
@@ -188,9 +192,15 @@ class DemoDataset(torch.utils.data.Dataset):
             "proprio": proprioception(f.gripper_open(s.obs), f.finger_positions(s.obs), s.step, self.max_steps),
             "action": action,
             "instruction": self.instructions[s.episode],
-            "cur_rgb": cur[0], "cur_viewmat": cur[1], "cur_K": cur[2], "has_cur": cur[3],
+            "cur_rgb": cur[0],
+            "cur_viewmat": cur[1],
+            "cur_K": cur[2],
+            "has_cur": cur[3],
             "cur_key": np.array([s.episode, s.obs, cur[4]], np.int64),
-            "next_rgb": nxt[0], "next_viewmat": nxt[1], "next_K": nxt[2], "has_next": nxt[3],
+            "next_rgb": nxt[0],
+            "next_viewmat": nxt[1],
+            "next_K": nxt[2],
+            "has_next": nxt[3],
         }
 
 
@@ -202,8 +212,17 @@ class StepSampler(torch.utils.data.Sampler):
     item's task is drawn with these probabilities (normalised) instead of uniformly; empty: uniform, the same draws as ever.
     """
 
-    def __init__(self, dataset: DemoDataset, batch_size: int, seed: int, start: int, stop: int, rank: int = 0, world_size: int = 1,
-                 task_weights=()):
+    def __init__(
+        self,
+        dataset: DemoDataset,
+        batch_size: int,
+        seed: int,
+        start: int,
+        stop: int,
+        rank: int = 0,
+        world_size: int = 1,
+        task_weights=(),
+    ):
         if batch_size < 1:
             raise ValueError(f"train.batch_size: expected >= 1, got {batch_size}")
         if world_size < 1 or not 0 <= rank < world_size:
@@ -220,7 +239,11 @@ class StepSampler(torch.utils.data.Sampler):
         rng = np.random.default_rng([self.seed, step])
         out = []
         for _ in range(self.batch_size * self.world_size):
-            t = int(rng.integers(len(self.ds.task_samples))) if self.task_p is None else int(rng.choice(len(self.task_p), p=self.task_p))
+            t = (
+                int(rng.integers(len(self.ds.task_samples)))
+                if self.task_p is None
+                else int(rng.choice(len(self.task_p), p=self.task_p))
+            )
             ids = self.ds.task_samples[t]
             idx = int(ids[rng.integers(len(ids))])
             views = max(1, self.ds.views_of(idx))  # the episode's own count (none recorded: view 0, flagged absent)
@@ -257,14 +280,22 @@ def sampling_summary(ds: DemoDataset, batch_size: int, steps: int, world_size: i
     share = np.full(T, 1.0 / T) if p is None else p
     demos = {t: len({ds.samples[i].episode for i in ids}) for t, ids in zip(ds.tasks, ds.task_samples)}
     N = len(ds)
-    lines = ["training samples per task: " + ", ".join(f"{t} {len(ids)} ({demos[t]} demos)" for t, ids in zip(ds.tasks, ds.task_samples))
-             + f"; {N} in all"]
+    lines = [
+        "training samples per task: "
+        + ", ".join(f"{t} {len(ids)} ({demos[t]} demos)" for t, ids in zip(ds.tasks, ds.task_samples))
+        + f"; {N} in all"
+    ]
     per_epoch = ", ".join(f"{t} {N * s / len(ids):.2f}" for t, ids, s in zip(ds.tasks, ds.task_samples, share))
     per_run = ", ".join(f"{t} {steps * B * s / len(ids):.1f}" for t, ids, s in zip(ds.tasks, ds.task_samples, share))
-    how = f"each task 1/{T} of every batch" if p is None else "task shares of every batch " + ", ".join(
-        f"{t} {s:.2f}" for t, s in zip(ds.tasks, share))
-    lines.append(f"sampling: {how}; an epoch ({N} samples drawn) is {N / B:.1f} steps of batch {B}; "
-                 f"times each sample is seen per epoch: {per_epoch}; over {steps} steps: {per_run}")
+    how = (
+        f"each task 1/{T} of every batch"
+        if p is None
+        else "task shares of every batch " + ", ".join(f"{t} {s:.2f}" for t, s in zip(ds.tasks, share))
+    )
+    lines.append(
+        f"sampling: {how}; an epoch ({N} samples drawn) is {N / B:.1f} steps of batch {B}; "
+        f"times each sample is seen per epoch: {per_epoch}; over {steps} steps: {per_run}"
+    )
     return lines
 
 
@@ -280,13 +311,26 @@ def make_loader(dataset: DemoDataset, sampler: StepSampler, workers: int) -> tor
     if workers < 0:
         raise ValueError(f"train.workers: expected >= 0, got {workers}")
     return torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=workers, collate_fn=collate, persistent_workers=False,
+        dataset,
+        batch_sampler=sampler,
+        num_workers=workers,
+        collate_fn=collate,
+        persistent_workers=False,
         prefetch_factor=2 if workers > 0 else None,
         generator=torch.Generator(),  # its own seed source: creating the iterator must not advance the global RNG (resume)
     )
 
 
 __all__ = [
-    "build_samples", "collate", "DemoDataset", "FINGER_MAX", "make_loader", "proprioception", "SampleRef",
-    "sampling_summary", "StepSampler", "task_probabilities", "time_feature",
+    "build_samples",
+    "collate",
+    "DemoDataset",
+    "FINGER_MAX",
+    "make_loader",
+    "proprioception",
+    "SampleRef",
+    "sampling_summary",
+    "StepSampler",
+    "task_probabilities",
+    "time_feature",
 ]

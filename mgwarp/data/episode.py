@@ -132,7 +132,9 @@ def validate(ep: Episode, images: bool = True) -> None:
         if arr.shape != (T,) + tail:
             raise ValueError(f"episode.{name}: expected shape {(T,) + tail}, got {arr.shape}")
     if ep.joint_positions.shape[0] != T or ep.joint_velocities.shape != ep.joint_positions.shape:
-        raise ValueError(f"episode.joint_positions/joint_velocities: expected matching [T={T}, J], got {ep.joint_positions.shape} and {ep.joint_velocities.shape}")
+        raise ValueError(
+            f"episode.joint_positions/joint_velocities: expected matching [T={T}, J], got {ep.joint_positions.shape} and {ep.joint_velocities.shape}"
+        )
     kf = np.asarray(ep.keyframes)
     if kf.ndim != 1 or len(kf) == 0 or np.any(np.diff(kf) <= 0) or kf[0] < 0 or kf[-1] >= T:
         raise ValueError(f"episode.keyframes: expected increasing frame indices in [0, {T}), got {kf.tolist()}")
@@ -140,9 +142,15 @@ def validate(ep: Episode, images: bool = True) -> None:
         raise ValueError(f"episode.actions: expected shape ({len(kf)}, 9), got {ep.actions.shape}")
     if ep.body_q is not None and (ep.body_q.ndim != 3 or ep.body_q.shape[0] != T or ep.body_q.shape[2] != 7):
         raise ValueError(f"episode.body_q: expected shape [T={T}, B, 7], got {ep.body_q.shape}")
-    finite = [("gripper_pose", ep.gripper_pose), ("gripper_open", ep.gripper_open), ("finger_positions", ep.finger_positions),
-              ("joint_positions", ep.joint_positions), ("joint_velocities", ep.joint_velocities),
-              ("ignore_collisions", ep.ignore_collisions), ("actions", ep.actions)]
+    finite = [
+        ("gripper_pose", ep.gripper_pose),
+        ("gripper_open", ep.gripper_open),
+        ("finger_positions", ep.finger_positions),
+        ("joint_positions", ep.joint_positions),
+        ("joint_velocities", ep.joint_velocities),
+        ("ignore_collisions", ep.ignore_collisions),
+        ("actions", ep.actions),
+    ]
     finite += [(f"cameras.{n}.{k}", getattr(c, k)) for n, c in ep.cameras.items() for k in ("K", "viewmat")]
     finite += [(k, getattr(ep, k)) for k in ("view_K", "view_viewmat") if getattr(ep, k) is not None]
     if ep.body_q is not None:
@@ -155,7 +163,9 @@ def validate(ep: Episode, images: bool = True) -> None:
         off = np.abs(norm - 1.0) > QUAT_TOL
         if off.any():
             i = int(np.argmax(off))
-            raise ValueError(f"episode.{name}[{i}, 3:7]: expected a unit quaternion (norm 1 +- {QUAT_TOL:g}), got norm {norm[i]:.6g}")
+            raise ValueError(
+                f"episode.{name}[{i}, 3:7]: expected a unit quaternion (norm 1 +- {QUAT_TOL:g}), got norm {norm[i]:.6g}"
+            )
         far = np.abs(a[:, :3]) > POSITION_LIMIT
         if far.any():
             i, j = (int(x) for x in np.argwhere(far)[0])
@@ -174,7 +184,9 @@ def validate(ep: Episode, images: bool = True) -> None:
     if ep.view_rgb is not None:
         F = len(ep.view_frames)
         if ep.view_rgb.shape[0] != F or ep.view_depth is None or ep.view_depth.shape != ep.view_rgb.shape[:4]:
-            raise ValueError(f"episode.view_rgb/view_depth: expected [F={F}, V, H, W(, 3)], got {ep.view_rgb.shape} and {None if ep.view_depth is None else ep.view_depth.shape}")
+            raise ValueError(
+                f"episode.view_rgb/view_depth: expected [F={F}, V, H, W(, 3)], got {ep.view_rgb.shape} and {None if ep.view_depth is None else ep.view_depth.shape}"
+            )
         V = ep.view_rgb.shape[1]
         if ep.view_K is None or ep.view_K.shape != (V, 3, 3) or ep.view_viewmat is None or ep.view_viewmat.shape != (V, 4, 4):
             raise ValueError(f"episode.view_K/view_viewmat: expected [{V}, 3, 3] and [{V}, 4, 4]")
@@ -210,7 +222,14 @@ def write_episode(path: str | Path, ep: Episode, compression: str | None = "lzf"
             )
             kw = {"compression": compression} if compression else {}
             s = f.create_group("state")
-            for name in ("gripper_pose", "gripper_open", "finger_positions", "joint_positions", "joint_velocities", "ignore_collisions"):
+            for name in (
+                "gripper_pose",
+                "gripper_open",
+                "finger_positions",
+                "joint_positions",
+                "joint_velocities",
+                "ignore_collisions",
+            ):
                 s.create_dataset(name, data=np.asarray(getattr(ep, name), np.float32))
             if ep.body_q is not None:
                 s.create_dataset("body_q", data=np.asarray(ep.body_q, np.float32), **kw)
@@ -349,8 +368,12 @@ class EpisodeFile:
         g = self.f[f"cameras/{cam}"]
         vm = g["viewmat"]
         viewmat = vm[t] if vm.ndim == 3 else vm[()]  # the wrist camera moves: [T, 4, 4]
-        return {"rgb": g["rgb"][t], "depth": mm_to_depth(g["depth"][t]), "K": g["K"][()].astype(np.float32),
-                "viewmat": viewmat.astype(np.float32)}
+        return {
+            "rgb": g["rgb"][t],
+            "depth": mm_to_depth(g["depth"][t]),
+            "K": g["K"][()].astype(np.float32),
+            "viewmat": viewmat.astype(np.float32),
+        }
 
     # supervision views
     def view_frames(self) -> np.ndarray:
@@ -453,8 +476,26 @@ def file_sha256(path: str | Path) -> str:
 
 
 __all__ = [
-    "as_stored_depth", "ATTRS", "CAMERA_DATASETS", "CameraStream", "check_episode_file", "DEPTH_SCALE", "depth_to_mm",
-    "Episode", "EpisodeError", "EpisodeFile", "file_sha256", "FORMAT_VERSION", "MAX_DEPTH_M", "mm_to_depth",
-    "open_episode_file", "POSITION_LIMIT", "QUAT_TOL", "read_episode", "STATE", "validate", "VIEW_DATASETS",
+    "as_stored_depth",
+    "ATTRS",
+    "CAMERA_DATASETS",
+    "CameraStream",
+    "check_episode_file",
+    "DEPTH_SCALE",
+    "depth_to_mm",
+    "Episode",
+    "EpisodeError",
+    "EpisodeFile",
+    "file_sha256",
+    "FORMAT_VERSION",
+    "MAX_DEPTH_M",
+    "mm_to_depth",
+    "open_episode_file",
+    "POSITION_LIMIT",
+    "QUAT_TOL",
+    "read_episode",
+    "STATE",
+    "validate",
+    "VIEW_DATASETS",
     "write_episode",
 ]

@@ -19,7 +19,10 @@ from .episode import CameraStream, Episode, write_episode
 from .store import episode_path
 
 TABLE_Z = synthetic.TABLE_Z
-_BOXES = [((0.15, -0.20, TABLE_Z + 0.04), (0.04, 0.04, 0.04), (0.9, 0.1, 0.1)), ((0.30, 0.15, TABLE_Z + 0.06), (0.05, 0.08, 0.06), (0.1, 0.3, 0.9))]
+_BOXES = [
+    ((0.15, -0.20, TABLE_Z + 0.04), (0.04, 0.04, 0.04), (0.9, 0.1, 0.1)),
+    ((0.30, 0.15, TABLE_Z + 0.06), (0.05, 0.08, 0.06), (0.1, 0.3, 0.9)),
+]
 _SPHERE_R, _SPHERE_COL = 0.045, (0.95, 0.85, 0.1)
 
 
@@ -29,7 +32,9 @@ def ray_cast(viewmat: np.ndarray, K: np.ndarray, size: int, sphere_centre) -> tu
     return (rgb * 255).round().astype(np.uint8), depth
 
 
-def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, frames: int = 12, instruction: str | None = None) -> Episode:
+def make_episode(
+    task: str, index: int, image_size: int = 32, views: int = 3, frames: int = 12, instruction: str | None = None
+) -> Episode:
     rng = np.random.default_rng([index, len(task)])
     way = np.array([[0.0, 0.0, 1.1], [0.1 + 0.1 * rng.random(), -0.2, 0.9], [0.35, 0.2 * rng.random(), 1.0]])
     kf = np.array([frames // 2 - 1, frames - 1])
@@ -44,14 +49,31 @@ def make_episode(task: str, index: int, image_size: int = 32, views: int = 3, fr
     actions = np.concatenate([pos[kf], quat[kf], opened[kf, None], np.zeros((2, 1))], 1)
     J = 9
     return Episode(
-        task=task, variation=0, instruction=instruction or f"{task.replace('_', ' ')} {index}", seed=index, split="train", success=True,
-        dt=0.05, gripper_pose=np.concatenate([pos, quat], 1).astype(np.float32), gripper_open=opened,
+        task=task,
+        variation=0,
+        instruction=instruction or f"{task.replace('_', ' ')} {index}",
+        seed=index,
+        split="train",
+        success=True,
+        dt=0.05,
+        gripper_pose=np.concatenate([pos, quat], 1).astype(np.float32),
+        gripper_open=opened,
         finger_positions=np.tile(opened[:, None] * 0.04, (1, 2)).astype(np.float32),
-        joint_positions=np.zeros((frames, J), np.float32), joint_velocities=np.zeros((frames, J), np.float32),
-        ignore_collisions=np.zeros(frames, np.float32), keyframes=kf, actions=actions.astype(np.float32),
-        cameras={FRONT: CameraStream(np.stack([f[0] for f in front]), np.stack([f[1] for f in front]), fK.astype(np.float32), fv.astype(np.float32))},
-        view_frames=np.arange(frames), view_rgb=np.stack([[x[0] for x in row] for row in vimg]),
-        view_depth=np.stack([[x[1] for x in row] for row in vimg]), view_K=sK.astype(np.float32), view_viewmat=sv.astype(np.float32),
+        joint_positions=np.zeros((frames, J), np.float32),
+        joint_velocities=np.zeros((frames, J), np.float32),
+        ignore_collisions=np.zeros(frames, np.float32),
+        keyframes=kf,
+        actions=actions.astype(np.float32),
+        cameras={
+            FRONT: CameraStream(
+                np.stack([f[0] for f in front]), np.stack([f[1] for f in front]), fK.astype(np.float32), fv.astype(np.float32)
+            )
+        },
+        view_frames=np.arange(frames),
+        view_rgb=np.stack([[x[0] for x in row] for row in vimg]),
+        view_depth=np.stack([[x[1] for x in row] for row in vimg]),
+        view_K=sK.astype(np.float32),
+        view_viewmat=sv.astype(np.float32),
     )
 
 
@@ -65,5 +87,8 @@ def write_fixture_demos(root: str | Path, tasks: list[str], episodes: int = 1, *
 
 
 __all__ = [
-    "make_episode", "ray_cast", "TABLE_Z", "write_fixture_demos",
+    "make_episode",
+    "ray_cast",
+    "TABLE_Z",
+    "write_fixture_demos",
 ]

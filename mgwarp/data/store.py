@@ -73,8 +73,9 @@ def read_index(root: Path, split: str) -> tuple[dict[str, dict], str | None]:
         return {}, f"{p} is unreadable ({type(e).__name__}); checksums cannot be checked until it is rebuilt"
 
 
-def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), log=print, scene_group: int = 1,
-                scene_draw: int | None = None) -> Path:
+def write_index(
+    root: Path, split: str, base_seed: int | None = None, fresh=(), log=print, scene_group: int = 1, scene_draw: int | None = None
+) -> Path:
     """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
     base seed, scene grouping (``data.instructions_per_scene``) and the version of the scene draw its episodes were made
     with (:data:`mgwarp.tasks.base.SCENE_DRAW`). ``fresh``: files just written by this process (trusted). Any other file
@@ -94,11 +95,20 @@ def write_index(root: Path, split: str, base_seed: int | None = None, fresh=(), 
                 log(f"index: leaving out {p}: {why} (`mg generate-demos` with the same settings rebuilds it)")
                 continue
         ep = read_episode(p, images=False)
-        entries.append({
-            "task": ep.task, "file": rel, "index": episode_index(p), "variation": ep.variation,
-            "seed": ep.seed, "instruction": ep.instruction, "frames": ep.num_frames, "keyframes": int(len(ep.keyframes)),
-            "bytes": p.stat().st_size, "sha256": file_sha256(p),
-        })
+        entries.append(
+            {
+                "task": ep.task,
+                "file": rel,
+                "index": episode_index(p),
+                "variation": ep.variation,
+                "seed": ep.seed,
+                "instruction": ep.instruction,
+                "frames": ep.num_frames,
+                "keyframes": int(len(ep.keyframes)),
+                "bytes": p.stat().st_size,
+                "sha256": file_sha256(p),
+            }
+        )
     out = d / INDEX
     head = {"split": split, "base_seed": base_seed, "instructions_per_scene": int(scene_group)}
     if scene_draw is not None:
@@ -182,8 +192,11 @@ class CorruptDemosError(ValueError):
 def refuse_corrupt(bad: dict[Path, str], rebuild: str) -> None:
     if bad:
         (p, why), more = next(iter(bad.items())), len(bad) - 1
-        raise CorruptDemosError(f"corrupt demo {p}: {why}" + (f" (and {more} more)" if more else "")
-                                + f"; rebuild with `{rebuild}` (it rebuilds every corrupt or incomplete file)")
+        raise CorruptDemosError(
+            f"corrupt demo {p}: {why}"
+            + (f" (and {more} more)" if more else "")
+            + f"; rebuild with `{rebuild}` (it rebuilds every corrupt or incomplete file)"
+        )
 
 
 def check_demos(root: Path, deep: bool = False) -> dict:
@@ -193,7 +206,9 @@ def check_demos(root: Path, deep: bool = False) -> dict:
     root = Path(root)
     splits = sorted(p.name for p in root.iterdir() if p.is_dir() and (any(p.glob(f"*/{EPISODE_GLOB}")) or (p / INDEX).is_file()))
     if not splits:
-        raise FileNotFoundError(f"no demos under {root} (expected {root}/<split>/<task>/episode_XXXX.h5, as mg generate-demos writes)")
+        raise FileNotFoundError(
+            f"no demos under {root} (expected {root}/<split>/<task>/episode_XXXX.h5, as mg generate-demos writes)"
+        )
     for split in splits:
         d = split_dir(root, split)
         files = sorted(d.glob(f"*/{EPISODE_GLOB}"))
@@ -201,9 +216,13 @@ def check_demos(root: Path, deep: bool = False) -> dict:
         if not index and note is None and files:
             note = f"{d / INDEX} is missing; checksums cannot be checked"
         rels = {str(p.relative_to(d)) for p in files}
-        out[split] = {"files": len(files), "bad": episode_problems(root, split, files, deep=deep), "index": note,
-                      "unindexed": [str(d / r) for r in sorted(rels - set(index))] if index else [],
-                      "missing": [str(d / r) for r in sorted(set(index) - rels)]}
+        out[split] = {
+            "files": len(files),
+            "bad": episode_problems(root, split, files, deep=deep),
+            "index": note,
+            "unindexed": [str(d / r) for r in sorted(rels - set(index))] if index else [],
+            "missing": [str(d / r) for r in sorted(set(index) - rels)],
+        }
     return out
 
 
@@ -215,8 +234,11 @@ def split_settings(root: Path, split: str) -> dict | None:
         return None
     try:
         data = json.loads(p.read_text())
-        return {"base_seed": data.get("base_seed"), "instructions_per_scene": data.get("instructions_per_scene", 1),
-                "scene_draw": data.get("scene_draw", 1)}
+        return {
+            "base_seed": data.get("base_seed"),
+            "instructions_per_scene": data.get("instructions_per_scene", 1),
+            "scene_draw": data.get("scene_draw", 1),
+        }
     except (ValueError, AttributeError):
         return None
 
@@ -233,7 +255,21 @@ def missing_episodes(root: Path, split: str, tasks: list[str], episodes: int) ->
 
 
 __all__ = [
-    "EPISODE_GLOB", "INDEX", "SPLITS", "CorruptDemosError", "check_demos", "episode_index", "episode_path", "episode_problems",
-    "find_episodes", "missing_episodes", "read_index", "refuse_corrupt", "split_base_seed", "split_dir", "split_settings",
-    "verify_split", "write_index",
+    "EPISODE_GLOB",
+    "INDEX",
+    "SPLITS",
+    "CorruptDemosError",
+    "check_demos",
+    "episode_index",
+    "episode_path",
+    "episode_problems",
+    "find_episodes",
+    "missing_episodes",
+    "read_index",
+    "refuse_corrupt",
+    "split_base_seed",
+    "split_dir",
+    "split_settings",
+    "verify_split",
+    "write_index",
 ]

@@ -35,10 +35,14 @@ def resolve_eval_dir(path: str | Path, name: str = "last") -> Path:
         return d
     if eval_root(p).is_dir():
         have = sorted(x.name for x in eval_root(p).iterdir() if (x / "summary.json").is_file())
-        raise FileNotFoundError(f"{p}: no evaluation {d} (--eval {name}); this run has "
-                                + (", ".join(have) if have else "no evaluations yet (mg eval RUN)"))
-    raise FileNotFoundError(f"{p}: expected a run directory with {EVAL}/{name}/summary.json or an evaluation directory "
-                            "holding summary.json (as mg eval writes)")
+        raise FileNotFoundError(
+            f"{p}: no evaluation {d} (--eval {name}); this run has "
+            + (", ".join(have) if have else "no evaluations yet (mg eval RUN)")
+        )
+    raise FileNotFoundError(
+        f"{p}: expected a run directory with {EVAL}/{name}/summary.json or an evaluation directory "
+        "holding summary.json (as mg eval writes)"
+    )
 
 
 def load_eval(d: Path) -> tuple[dict, list[dict] | None]:
@@ -60,8 +64,15 @@ def difference(a: tuple[int, int], b: tuple[int, int], alpha: float = ALPHA) -> 
     s, n = ka + kb, na + nb
     small = min(m * x / n for m in (na, nb) for x in (s, n - s)) < 5
     p = pf if small else pz
-    return {"diff": 100.0 * (ka / na - kb / nb), "z": z, "p_z": pz, "p_fisher": pf, "test": "fisher" if small else "z",
-            "p": p, "significant": p < alpha}
+    return {
+        "diff": 100.0 * (ka / na - kb / nb),
+        "z": z,
+        "p_z": pz,
+        "p_fisher": pf,
+        "test": "fisher" if small else "z",
+        "p": p,
+        "significant": p < alpha,
+    }
 
 
 def _paired(ra: list[dict], rb: list[dict]) -> dict | None:
@@ -98,18 +109,33 @@ def compare(path_a: str | Path, path_b: str | Path, eval_name: str = "last", alp
             return None
         return [r for r in records if r["task"] in common and (t is None or r["task"] == t)]
 
-    rows = [row(t, (ta[t]["successes"], ta[t]["episodes"]), (tb[t]["successes"], tb[t]["episodes"]), recs(ra, t), recs(rb, t))
-            for t in common]
+    rows = [
+        row(t, (ta[t]["successes"], ta[t]["episodes"]), (tb[t]["successes"], tb[t]["episodes"]), recs(ra, t), recs(rb, t))
+        for t in common
+    ]
     pa = (sum(ta[t]["successes"] for t in common), sum(ta[t]["episodes"] for t in common))
     pb = (sum(tb[t]["successes"] for t in common), sum(tb[t]["episodes"] for t in common))
     pooled = row("pooled", pa, pb, recs(ra), recs(rb))
 
     def about(d, s):
-        return {"dir": str(d), "run": s.get("run"), "checkpoint_step": s.get("checkpoint_step"), "split": s.get("split"),
-                "seed": s.get("seed"), "seeds": s.get("seeds")}
+        return {
+            "dir": str(d),
+            "run": s.get("run"),
+            "checkpoint_step": s.get("checkpoint_step"),
+            "split": s.get("split"),
+            "seed": s.get("seed"),
+            "seeds": s.get("seeds"),
+        }
 
-    return {"a": about(dirs[0], sa), "b": about(dirs[1], sb), "alpha": alpha, "tasks": rows, "pooled": pooled,
-            "only_a": [t for t in ta if t not in tb], "only_b": [t for t in tb if t not in ta]}
+    return {
+        "a": about(dirs[0], sa),
+        "b": about(dirs[1], sb),
+        "alpha": alpha,
+        "tasks": rows,
+        "pooled": pooled,
+        "only_a": [t for t in ta if t not in tb],
+        "only_b": [t for t in tb if t not in ta],
+    }
 
 
 def verdict(row: dict, alpha: float) -> str:
@@ -128,11 +154,13 @@ def fmt_p(p: float) -> str:
     return "<0.001" if p < 0.001 else f"{p:.3g}"
 
 
-NOTE = ("p: two-sided test of equal rates of independent samples, the verdict's: z the pooled two-proportion z-test, F "
-        "Fisher's exact test (used where an expected count is below 5). M (second line): the exact McNemar test on the "
-        "episodes both evaluated (same task, index, variation and seed), where they evaluated the same ones: the paired test, "
-        "sharper when two runs share a test split. pooled: the counts summed over the tasks both evaluated. Intervals: "
-        "Wilson 95 %.")
+NOTE = (
+    "p: two-sided test of equal rates of independent samples, the verdict's: z the pooled two-proportion z-test, F "
+    "Fisher's exact test (used where an expected count is below 5). M (second line): the exact McNemar test on the "
+    "episodes both evaluated (same task, index, variation and seed), where they evaluated the same ones: the paired test, "
+    "sharper when two runs share a test split. pooled: the counts summed over the tasks both evaluated. Intervals: "
+    "Wilson 95 %."
+)
 
 
 __all__ = ["ALPHA", "compare", "difference", "load_eval", "NOTE", "p_text", "resolve_eval_dir", "verdict"]

@@ -92,8 +92,17 @@ def keyframe_transitions(ep) -> list[dict]:
     out = []
     for obs, pos, nxt, step in build_samples(kf, ep.num_frames, int(kf[-1])):  # one start: frame 0
         if obs in have and nxt in have:
-            out.append({"keyframe": pos, "keyframe_frame": int(kf[pos]), "obs_frame": obs, "next_frame": nxt, "step": step,
-                        "obs_view_row": have[obs], "next_view_row": have[nxt]})
+            out.append(
+                {
+                    "keyframe": pos,
+                    "keyframe_frame": int(kf[pos]),
+                    "obs_frame": obs,
+                    "next_frame": nxt,
+                    "step": step,
+                    "obs_view_row": have[obs],
+                    "next_view_row": have[nxt],
+                }
+            )
     return out
 
 
@@ -106,7 +115,9 @@ def _choose_views(views, num_views: int) -> list[int]:
         raise ValueError("--views: expected at least one supervision view index")
     bad = [v for v in views if not 0 <= v < num_views]
     if bad:
-        raise ValueError(f"--views: index {bad[0]} out of range; the episode has {num_views} supervision views (0..{num_views - 1})")
+        raise ValueError(
+            f"--views: index {bad[0]} out of range; the episode has {num_views} supervision views (0..{num_views - 1})"
+        )
     if len(set(views)) != len(views):
         raise ValueError(f"--views: repeated view index in {views}")
     return views
@@ -155,19 +166,25 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
             raise ValueError(f"--episode: {episode_path} has no {name!r} input camera (found {sorted(ep.cameras)})")
         cam = ep.cameras[name]
         if tuple(cam.rgb.shape[1:3]) != (size, size):
-            raise ValueError(f"--episode: {name} camera of {episode_path} is {cam.rgb.shape[1]}x{cam.rgb.shape[2]}, the run was trained "
-                             f"at data.image_size={size}")
+            raise ValueError(
+                f"--episode: {name} camera of {episode_path} is {cam.rgb.shape[1]}x{cam.rgb.shape[2]}, the run was trained "
+                f"at data.image_size={size}"
+            )
     if ep.view_rgb is None or ep.view_rgb.shape[1] == 0:
         raise ValueError(f"--episode: {episode_path} has no recorded supervision views")
     if tuple(ep.view_rgb.shape[2:4]) != (size, size):
-        raise ValueError(f"--episode: supervision views of {episode_path} are {ep.view_rgb.shape[2]}x{ep.view_rgb.shape[3]}, the run was "
-                         f"trained at data.image_size={size}")
+        raise ValueError(
+            f"--episode: supervision views of {episode_path} are {ep.view_rgb.shape[2]}x{ep.view_rgb.shape[3]}, the run was "
+            f"trained at data.image_size={size}"
+        )
     chosen = _choose_views(views, int(ep.view_rgb.shape[1]))
     assert ep.view_viewmat is not None and ep.view_K is not None  # an episode's views come whole (episode.validate)
     transitions = keyframe_transitions(ep)
     if not transitions:
-        raise ValueError(f"--episode: no keyframe transition of {episode_path} has supervision views at both its observation and "
-                         f"next-keyframe frames (views recorded at frames {[int(f) for f in ep.view_frames]})")
+        raise ValueError(
+            f"--episode: no keyframe transition of {episode_path} has supervision views at both its observation and "
+            f"next-keyframe frames (views recorded at frames {[int(f) for f in ep.view_frames]})"
+        )
 
     policy = Policy(run_dir, ckpt, device or exp.device, exp)
     model, dev = policy.model, policy.device
@@ -183,8 +200,9 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     for t in transitions:
         obs = t["obs_frame"]
         action = np.asarray(ep.actions[t["keyframe"]], np.float64)
-        inputs = policy.inputs(episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps),
-                               ep.instruction)
+        inputs = policy.inputs(
+            episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps), ep.instruction
+        )
         inputs |= {"cur_viewmat": vms, "cur_K": Ks, "next_viewmat": vms, "next_K": Ks, "action": f32(action[:8])[None]}
         out = model(inputs, Branches(current=True, semantic=True, future=True))
         predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
@@ -210,8 +228,12 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
         _save_uint8_png(out_dir / name, img)
         sheets.append(img)
         rec = {k: t[k] for k in ("keyframe", "keyframe_frame", "obs_frame", "next_frame", "step")}
-        rec.update(image=name, action=[round(float(x), 6) for x in action], predicted_action=[round(float(x), 6) for x in predicted],
-                   psnr=per_view)
+        rec.update(
+            image=name,
+            action=[round(float(x), 6) for x in action],
+            predicted_action=[round(float(x), 6) for x in predicted],
+            psnr=per_view,
+        )
         records.append(rec)
 
     width = max(s.shape[1] for s in sheets)
@@ -221,9 +243,18 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
 
     mean = {k: round(float(np.mean([r["psnr"][str(v)][k] for r in records for v in chosen])), 4) for k in ("current", "future")}
     table = {
-        "run": str(run_dir), "checkpoint": str(policy.path), "checkpoint_step": policy.step, "episode": str(episode_path),
-        "task": ep.task, "instruction": ep.instruction, "views": chosen, "image_size": size, "out_dir": str(out_dir),
-        "contact_sheet": "contact_sheet.png", "keyframes": records, "mean_psnr": mean,
+        "run": str(run_dir),
+        "checkpoint": str(policy.path),
+        "checkpoint_step": policy.step,
+        "episode": str(episode_path),
+        "task": ep.task,
+        "instruction": ep.instruction,
+        "views": chosen,
+        "image_size": size,
+        "out_dir": str(out_dir),
+        "contact_sheet": "contact_sheet.png",
+        "keyframes": records,
+        "mean_psnr": mean,
     }
     atomic_write_text(out_dir / "psnr.json", json.dumps(table, indent=2) + "\n")
     buf = io.StringIO()
@@ -231,7 +262,9 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
     w.writerow(["keyframe", "obs_frame", "next_frame", "view", "psnr_current_db", "psnr_future_db"])
     for r in records:
         for v in chosen:
-            w.writerow([r["keyframe"], r["obs_frame"], r["next_frame"], v, r["psnr"][str(v)]["current"], r["psnr"][str(v)]["future"]])
+            w.writerow(
+                [r["keyframe"], r["obs_frame"], r["next_frame"], v, r["psnr"][str(v)]["current"], r["psnr"][str(v)]["future"]]
+            )
     atomic_write_text(out_dir / "psnr.csv", buf.getvalue())
     return table
 

@@ -27,8 +27,9 @@ class EpisodeSpec:
 # ------------------------------------------------------------------------------------------------ test episodes
 
 
-def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, generate: bool = True,
-                         config: str = "RUN/config.yaml") -> list[EpisodeSpec]:
+def stored_test_episodes(
+    exp: Experiment, tasks: list[str], episodes: int, generate: bool = True, config: str = "RUN/config.yaml"
+) -> list[EpisodeSpec]:
     """(task, index, variation, seed) of the first ``episodes`` stored test episodes per task.
 
     When the test split is missing or short, it is produced first through the demo generation code (as
@@ -38,12 +39,19 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
 
     stored = split_base_seed(Path(exp.data.root), "test")
     if stored is not None and stored != exp.eval.seed:
-        raise ValueError(f"--seed: the test split under {Path(exp.data.root) / 'test'} was built with base seed {stored}, "
-                         f"not eval.seed={exp.eval.seed}; mg eval builds and evaluates the split of that seed beside it, under "
-                         f"{seed_split_root(Path(exp.data.root), exp.eval.seed)} (seed_experiment)")
+        raise ValueError(
+            f"--seed: the test split under {Path(exp.data.root) / 'test'} was built with base seed {stored}, "
+            f"not eval.seed={exp.eval.seed}; mg eval builds and evaluates the split of that seed beside it, under "
+            f"{seed_split_root(Path(exp.data.root), exp.eval.seed)} (seed_experiment)"
+        )
     if generate:  # a corrupt stored test episode is refused here, naming it and the command that rebuilds it
-        ensure_demos(exp, "test", tasks, episodes, refuse=f"mg generate-demos --config {config} --out {exp.data.root} "
-                     f"--split test --seed {exp.eval.seed}")
+        ensure_demos(
+            exp,
+            "test",
+            tasks,
+            episodes,
+            refuse=f"mg generate-demos --config {config} --out {exp.data.root} --split test --seed {exp.eval.seed}",
+        )
     files = find_episodes(exp.data.root, "test", tasks, episodes)
     specs = []
     for t in tasks:
@@ -51,7 +59,6 @@ def stored_test_episodes(exp: Experiment, tasks: list[str], episodes: int, gener
             with EpisodeFile(p) as f:
                 specs.append(EpisodeSpec(t, i, f.variation, f.seed))
     return specs
-
 
 
 def seed_split_root(root: Path, seed: int) -> Path:
@@ -75,8 +82,9 @@ def seed_experiment(exp: Experiment, seed: int) -> Experiment:
     return out
 
 
-def stored_episodes(exp: Experiment, tasks: list[str], episodes: int | None, split: str = "test",
-                    config: str = "RUN/config.yaml") -> list[EpisodeSpec]:
+def stored_episodes(
+    exp: Experiment, tasks: list[str], episodes: int | None, split: str = "test", config: str = "RUN/config.yaml"
+) -> list[EpisodeSpec]:
     """The episodes ``mg eval --split`` runs: ``test`` the stored test episodes (:func:`stored_test_episodes`); ``train`` the
     training demos' own (variation, seed), episodes 0 .. data.train_episodes-1 of the train split (can the policy do what it
     was shown?); ``val`` the held-out validation demos', the next data.val_episodes. ``episodes`` caps the count per task

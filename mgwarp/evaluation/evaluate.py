@@ -36,8 +36,9 @@ def _check_int(name: str, value, lo: int, hi: int | None = None, what: str = "")
         raise ValueError(f"{name}: expected {bound}{what}, got {value!r}")
 
 
-def check_eval_args(episodes=None, max_steps=None, workers=None, seed=None, batch_worlds=None, split: str = "test",
-                    seeds=None) -> None:
+def check_eval_args(
+    episodes=None, max_steps=None, workers=None, seed=None, batch_worlds=None, split: str = "test", seeds=None
+) -> None:
     """Every option of ``mg eval`` that can be checked without the run: one ValueError naming the option, what it got
     and what it expects, before any policy is loaded or episode built."""
     if split not in SPLITS:
@@ -45,15 +46,18 @@ def check_eval_args(episodes=None, max_steps=None, workers=None, seed=None, batc
     for name, v, lo in (("--episodes", episodes, 1), ("--max-steps", max_steps, 1), ("--workers", workers, 1)):
         if v is not None:
             _check_int(name, v, lo)
-    if batch_worlds is not None and (isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer))
-                                     or batch_worlds < 0):  # worded as mgwarp.tasks.batch.check_worlds, without Newton
+    if batch_worlds is not None and (
+        isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0
+    ):  # worded as mgwarp.tasks.batch.check_worlds, without Newton
         raise ValueError(f"--batch-worlds: expected 0 (no batched worlds) or a positive number of worlds, got {batch_worlds!r}")
     if seed is not None and seeds is not None:
         raise ValueError(f"--seed/--seeds: expected one of them, got --seed {seed} and --seeds {','.join(map(str, seeds))}")
     for name, v in (("--seed", seed), ("--seeds", seeds)):
         if v is not None and split != "test":
-            raise ValueError(f"{name}: base seeds choose test episodes; expected --split test, got --split {split} (the "
-                             f"{split} episodes are the training demos' own)")
+            raise ValueError(
+                f"{name}: base seeds choose test episodes; expected --split test, got --split {split} (the "
+                f"{split} episodes are the training demos' own)"
+            )
     if seed is not None:
         _check_int("--seed", seed, 0, MAX_SEED)
     if seeds is not None:
@@ -174,10 +178,19 @@ def seeds_dir(run_dir: Path, ckpt: str, seeds: list[int]) -> Path:
     return eval_root(run_dir) / f"{ckpt}-seeds-{'-'.join(map(str, seeds))}"
 
 
-def evaluate_seeds(run_dir: str | Path, seeds: list[int], ckpt: str = "last", tasks: list[str] | None = None,
-                   episodes: int | None = None, max_steps: int | None = None, workers: int | None = None,
-                   video: bool | None = None, device: str | None = None, progress=None,
-                   batch_worlds: int | None = None) -> tuple[dict, Path, list[tuple[int, dict, Path]]]:
+def evaluate_seeds(
+    run_dir: str | Path,
+    seeds: list[int],
+    ckpt: str = "last",
+    tasks: list[str] | None = None,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+    workers: int | None = None,
+    video: bool | None = None,
+    device: str | None = None,
+    progress=None,
+    batch_worlds: int | None = None,
+) -> tuple[dict, Path, list[tuple[int, dict, Path]]]:
     """:func:`evaluate` on the test split of each base seed (each in its own :func:`eval_dir`), then the counts pooled
     over all of them (per task: the successes and episodes of every seed summed; categories and the Average from those,
     as :func:`~mgwarp.evaluation.tables.count_stats`), written to :func:`seeds_dir` (summary.json with ``per_seed``,
@@ -190,17 +203,32 @@ def evaluate_seeds(run_dir: str | Path, seeds: list[int], ckpt: str = "last", ta
     check_writable(pooled_dir, "RUN")
     results, records = [], []
     for sd in seeds:
-        summary, out = evaluate(run_dir, ckpt, tasks, episodes, max_steps, workers, video, device, sd,
-                                progress=(lambda d, n, sd=sd: progress(sd, d, n)) if progress else None,
-                                batch_worlds=batch_worlds)
+        summary, out = evaluate(
+            run_dir,
+            ckpt,
+            tasks,
+            episodes,
+            max_steps,
+            workers,
+            video,
+            device,
+            sd,
+            progress=(lambda d, n, sd=sd: progress(sd, d, n)) if progress else None,
+            batch_worlds=batch_worlds,
+        )
         results.append((sd, summary, out))
         records += tables.read_records(out / "episodes.jsonl")
     pooled = tables.summarize(records)
     first = results[0][1]
-    pooled.update(run=str(run_dir), checkpoint=first["checkpoint"], checkpoint_step=first["checkpoint_step"],
-                  max_steps=first["max_steps"], split="test", seeds=list(seeds),
-                  per_seed=[{"seed": sd, "dir": str(out), "test_split": s["test_split"], "stats": s["stats"]}
-                            for sd, s, out in results])
+    pooled.update(
+        run=str(run_dir),
+        checkpoint=first["checkpoint"],
+        checkpoint_step=first["checkpoint_step"],
+        max_steps=first["max_steps"],
+        split="test",
+        seeds=list(seeds),
+        per_seed=[{"seed": sd, "dir": str(out), "test_split": s["test_split"], "stats": s["stats"]} for sd, s, out in results],
+    )
     atomic_write_text(pooled_dir / "summary.json", tables.to_json(pooled))
     atomic_write_text(pooled_dir / "success.md", seeds_markdown(pooled))
     atomic_write_text(pooled_dir / "success.csv", seeds_csv(pooled))
@@ -210,8 +238,11 @@ def evaluate_seeds(run_dir: str | Path, seeds: list[int], ckpt: str = "last", ta
 def _seed_cells(pooled: dict) -> list[tuple[str, list[str]]]:
     """(row name, [successes/episodes of each seed]) for the tasks, categories and Average of a pooled summary."""
     out = []
-    for name, key in [(t, ("tasks", t)) for t in pooled["stats"]["tasks"]] + \
-            [(f"[{c}]", ("categories", c)) for c in pooled["stats"]["categories"]] + [("Average", ("average", None))]:
+    for name, key in (
+        [(t, ("tasks", t)) for t in pooled["stats"]["tasks"]]
+        + [(f"[{c}]", ("categories", c)) for c in pooled["stats"]["categories"]]
+        + [("Average", ("average", None))]
+    ):
         cells = []
         for ps in pooled["per_seed"]:
             st = ps["stats"][key[0]] if key[1] is None else ps["stats"][key[0]].get(key[1])
@@ -227,8 +258,14 @@ def seeds_markdown(pooled: dict) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(" --- " for _ in head) + "|"]
     for (name, cells), (_, count, pct, ci) in zip(_seed_cells(pooled), tables.text_rows(pooled)):
         lines.append("| " + " | ".join([name, *cells, count, pct, ci]) + " |")
-    return "\n".join(lines) + "\n\nPooled over the test splits of base seeds " + ", ".join(map(str, seeds)) + ". " \
-        + tables.INTERVAL_NOTE + "\n"
+    return (
+        "\n".join(lines)
+        + "\n\nPooled over the test splits of base seeds "
+        + ", ".join(map(str, seeds))
+        + ". "
+        + tables.INTERVAL_NOTE
+        + "\n"
+    )
 
 
 def seeds_csv(pooled: dict) -> str:
@@ -242,7 +279,13 @@ def seeds_csv(pooled: dict) -> str:
     return tables.to_csv(rows, cols + extra)
 
 
-
 __all__ = [
-    "check_eval_args", "eval_dir", "evaluate", "evaluate_seeds", "MAX_SEED", "parse_seeds", "seeds_dir", "write_results",
+    "check_eval_args",
+    "eval_dir",
+    "evaluate",
+    "evaluate_seeds",
+    "MAX_SEED",
+    "parse_seeds",
+    "seeds_dir",
+    "write_results",
 ]

@@ -34,8 +34,12 @@ def warn_non_finite(where: str) -> None:
         _warned_non_finite = True
         import warnings
 
-        warnings.warn(f"{NON_FINITE} ({where}): the episode is marked failed with reason {NON_FINITE!r}; "
-                      "further occurrences are only recorded in episodes.jsonl", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"{NON_FINITE} ({where}): the episode is marked failed with reason {NON_FINITE!r}; "
+            "further occurrences are only recorded in episodes.jsonl",
+            RuntimeWarning,
+            stacklevel=2,
+        )
 
 
 class Policy:
@@ -65,8 +69,15 @@ class Policy:
     def inputs(self, frames: dict, proprio: np.ndarray, instruction: str) -> dict:
         """One frame of the input cameras (:mod:`mgwarp.models.observation`) + proprio [4] + instruction -> the agent's inputs."""
         exp = self.exp
-        return policy_inputs(frames, np.asarray(proprio, np.float32)[None], self.lang(instruction), self.cameras, exp.data.bounds,
-                             exp.model.voxel_size, self.device)
+        return policy_inputs(
+            frames,
+            np.asarray(proprio, np.float32)[None],
+            self.lang(instruction),
+            self.cameras,
+            exp.data.bounds,
+            exp.model.voxel_size,
+            self.device,
+        )
 
     @torch.no_grad()
     def act(self, frames: dict, proprio: np.ndarray, instruction: str) -> np.ndarray:

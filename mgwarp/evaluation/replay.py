@@ -42,8 +42,12 @@ class ActionSpace:
 
     @classmethod
     def of(cls, exp: Experiment) -> ActionSpace:
-        return cls(tuple(exp.data.bounds), int(exp.model.voxel_size), float(exp.model.rotation_resolution),
-                   bool(exp.model.translation_offset))
+        return cls(
+            tuple(exp.data.bounds),
+            int(exp.model.voxel_size),
+            float(exp.model.rotation_resolution),
+            bool(exp.model.translation_offset),
+        )
 
 
 def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
@@ -156,8 +160,16 @@ def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) ->
     for t in tasks:
         for i, p in enumerate(files[t]):
             with EpisodeFile(p) as f:
-                jobs.append({"task": t, "index": i, "variation": f.variation, "seed": f.seed, "actions": f.actions().tolist(),
-                             "source": str(p)})
+                jobs.append(
+                    {
+                        "task": t,
+                        "index": i,
+                        "variation": f.variation,
+                        "seed": f.seed,
+                        "actions": f.actions().tolist(),
+                        "source": str(p),
+                    }
+                )
     return jobs
 
 
@@ -165,18 +177,25 @@ def fresh_jobs(tasks: list[str], seeds: list[int]) -> list[dict]:
     """Jobs for fresh expert runs: seed s gets variation s mod the task's variation count (every variation is covered)."""
     from mgwarp.tasks import get_task
 
-    return [{"task": t, "index": i, "variation": s % get_task(t).variation_count, "seed": int(s), "source": "fresh expert"}
-            for t in tasks for i, s in enumerate(seeds)]
+    return [
+        {"task": t, "index": i, "variation": s % get_task(t).variation_count, "seed": int(s), "source": "fresh expert"}
+        for t in tasks
+        for i, s in enumerate(seeds)
+    ]
 
 
-def run_replays(jobs: list[dict], exp: Experiment, modes=MODES, max_steps: int | None = None, workers: int = 1,
-                progress=None) -> list[dict]:
+def run_replays(
+    jobs: list[dict], exp: Experiment, modes=MODES, max_steps: int | None = None, workers: int = 1, progress=None
+) -> list[dict]:
     """Replay every job (stored jobs carry ``actions``; fresh ones run their expert first), in ``workers`` processes."""
     for m in modes:
         if m not in MODES:
             raise ValueError(f"--mode: expected raw, decoded or both, got {m!r}")
-    common = {"space": ActionSpace.of(exp).__dict__, "modes": list(modes),
-              "max_steps": int(max_steps if max_steps is not None else exp.eval.max_steps)}
+    common = {
+        "space": ActionSpace.of(exp).__dict__,
+        "modes": list(modes),
+        "max_steps": int(max_steps if max_steps is not None else exp.eval.max_steps),
+    }
     jobs = [{**j, **common} for j in jobs]
     records = []
     if workers <= 1:
@@ -205,18 +224,33 @@ def summarize(records: list[dict], modes=MODES) -> dict[str, dict]:
     for t in dict.fromkeys(r["task"] for r in records):
         rs = [r for r in records if r["task"] == t]
         ok = [r for r in rs if "expert_failure" not in r]
-        row = {"episodes": len(ok), "expert_failures": len(rs) - len(ok),
-               "keyframes_mean": round(float(np.mean([r["keyframes"] for r in ok])), 2) if ok else None,
-               "keyframes_max": max((r["keyframes"] for r in ok), default=None)}
+        row = {
+            "episodes": len(ok),
+            "expert_failures": len(rs) - len(ok),
+            "keyframes_mean": round(float(np.mean([r["keyframes"] for r in ok])), 2) if ok else None,
+            "keyframes_max": max((r["keyframes"] for r in ok), default=None),
+        }
         for m in modes:
             row[f"{m}_success"] = round(100.0 * sum(r[m]["success"] for r in ok) / len(ok), 1) if ok else None
             row[f"{m}_failures"] = dict(Counter(r[m]["reason"] for r in ok if not r[m]["success"]))
         if "decoded" in modes and "raw" in modes:
-            row["decoded_diverges_at"] = dict(Counter(str(r["decoded"]["diverges_at"]) for r in ok
-                                                      if not r["decoded"]["success"] and r["raw"]["success"]))
+            row["decoded_diverges_at"] = dict(
+                Counter(str(r["decoded"]["diverges_at"]) for r in ok if not r["decoded"]["success"] and r["raw"]["success"])
+            )
         out[t] = row
     return out
 
 
-__all__ = ["ActionSpace", "MODES", "divergence", "expert_actions", "fresh_jobs", "quantize", "replay", "replay_episode",
-           "run_replays", "stored_jobs", "summarize"]
+__all__ = [
+    "ActionSpace",
+    "MODES",
+    "divergence",
+    "expert_actions",
+    "fresh_jobs",
+    "quantize",
+    "replay",
+    "replay_episode",
+    "run_replays",
+    "stored_jobs",
+    "summarize",
+]

@@ -34,8 +34,15 @@ from .tables import CATEGORY_OF
 # mgwarp.tasks (Newton, MuJoCo) is imported in the functions that step physics.
 
 
-def run_episode(policy: Policy, spec: EpisodeSpec, max_steps: int, video_dir: Path | None = None, timing: dict | None = None,
-                sim_factory=None, lock=None) -> dict:
+def run_episode(
+    policy: Policy,
+    spec: EpisodeSpec,
+    max_steps: int,
+    video_dir: Path | None = None,
+    timing: dict | None = None,
+    sim_factory=None,
+    lock=None,
+) -> dict:
     """Evaluate one episode; returns its JSON record. ``timing`` (optional) accumulates seconds per stage: reset, observe
     (render of every input camera; the wrist camera from the current tip pose), policy, physics (motion layer + simulation;
     batched, it includes the wait for the other worlds' episodes), wait (for ``lock``).
@@ -163,8 +170,16 @@ def _worker(args) -> list[dict]:
     return [run_episode(policy, EpisodeSpec(**s), max_steps, Path(video_dir) if video_dir else None) for s in specs]
 
 
-def run_workers(run_dir: Path, ckpt: str, specs: list[EpisodeSpec], max_steps: int, workers: int, device: str,
-                video_dir: Path | None = None, progress=None) -> list[dict]:
+def run_workers(
+    run_dir: Path,
+    ckpt: str,
+    specs: list[EpisodeSpec],
+    max_steps: int,
+    workers: int,
+    device: str,
+    video_dir: Path | None = None,
+    progress=None,
+) -> list[dict]:
     """:func:`run_episode` for every spec, split over ``workers`` processes (spec ``w`` goes to worker ``w % workers``);
     records in the order they come back. Each worker loads its own copy of the policy on ``device`` (on a GPU: N copies
     on the one card; physics, which dominates an episode's time, runs on the workers' CPU cores)."""
@@ -179,8 +194,16 @@ def run_workers(run_dir: Path, ckpt: str, specs: list[EpisodeSpec], max_steps: i
     return records
 
 
-def run_batched(policy: Policy, specs: list[EpisodeSpec], max_steps: int, worlds: int, video_dir: Path | None = None,
-                progress=None, timing: dict | None = None, graph: bool = True) -> list[dict]:
+def run_batched(
+    policy: Policy,
+    specs: list[EpisodeSpec],
+    max_steps: int,
+    worlds: int,
+    video_dir: Path | None = None,
+    progress=None,
+    timing: dict | None = None,
+    graph: bool = True,
+) -> list[dict]:
     """:func:`run_episode` for every spec, in waves of up to ``worlds`` threads whose physics is batched (one BatchSim on
     the policy's device). Returns the records in ``specs`` order. ``timing`` (optional) sums the episodes' stages.
 

@@ -106,13 +106,21 @@ def average_interval(counts: list[tuple[int, int]], z: float = Z95) -> dict:
     z2 = z * z
     var = sum(((k + z2 / 2) / (n + z2)) * (1 - (k + z2 / 2) / (n + z2)) / (n + z2) for k, n in counts) / len(counts) ** 2
     half = z * math.sqrt(var)
-    return {"successes": K, "episodes": N, "rate": rate, "lo": max(0.0, rate - half), "hi": min(1.0, rate + half),
-            "method": "stratified"}
+    return {
+        "successes": K,
+        "episodes": N,
+        "rate": rate,
+        "lo": max(0.0, rate - half),
+        "hi": min(1.0, rate + half),
+        "method": "stratified",
+    }
 
 
-AVERAGE_NOTE = ("The interval of an average (category or Average row) is the Wilson interval of the pooled count when its "
-                "tasks have equal episode counts (the mean of their rates is then the pooled rate); otherwise the mean of "
-                "the task rates ± z·sqrt(Σ p̃(1-p̃)/ñ)/T with Agresti–Coull-adjusted task rates (marked *).")
+AVERAGE_NOTE = (
+    "The interval of an average (category or Average row) is the Wilson interval of the pooled count when its "
+    "tasks have equal episode counts (the mean of their rates is then the pooled rate); otherwise the mean of "
+    "the task rates ± z·sqrt(Σ p̃(1-p̃)/ñ)/T with Agresti–Coull-adjusted task rates (marked *)."
+)
 
 
 __all__ = ["AVERAGE_NOTE", "Z95", "average_interval", "fisher_exact", "mcnemar_exact", "two_proportion_test", "wilson"]

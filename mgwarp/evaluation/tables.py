@@ -32,8 +32,9 @@ assert sorted(t for ts in CATEGORIES.values() for t in ts) == sorted(PAPER_TASKS
 CATEGORY_OF = {t: c for c, ts in CATEGORIES.items() for t in ts}  # task -> its Table 1 category
 
 CONFIDENCE = "95 %"
-INTERVAL_NOTE = (f"Intervals: Wilson {CONFIDENCE} score intervals (z = {stats.Z95:.6f}) of successes/episodes. "
-                 + stats.AVERAGE_NOTE)
+INTERVAL_NOTE = (
+    f"Intervals: Wilson {CONFIDENCE} score intervals (z = {stats.Z95:.6f}) of successes/episodes. " + stats.AVERAGE_NOTE
+)
 
 
 def task_counts(records: list[dict]) -> dict[str, tuple[int, int]]:
@@ -64,8 +65,14 @@ def average_stat(counts: list[tuple[int, int]]) -> dict:
     """An average over tasks (a category, the Average) from their (successes, episodes): the mean of the task rates, the
     summed counts and the interval of :func:`~mgwarp.evaluation.stats.average_interval`, in percent, with its method."""
     a = stats.average_interval(counts)
-    return {"successes": a["successes"], "episodes": a["episodes"], "rate": 100.0 * a["rate"], "lo": 100.0 * a["lo"],
-            "hi": 100.0 * a["hi"], "method": a["method"]}
+    return {
+        "successes": a["successes"],
+        "episodes": a["episodes"],
+        "rate": 100.0 * a["rate"],
+        "lo": 100.0 * a["lo"],
+        "hi": 100.0 * a["hi"],
+        "method": a["method"],
+    }
 
 
 def count_stats(counts: dict[str, tuple[int, int]]) -> dict:
@@ -77,8 +84,11 @@ def count_stats(counts: dict[str, tuple[int, int]]) -> dict:
         members = [counts[t] for t in ts if t in counts]
         if members:
             cats[cat] = average_stat(members)
-    return {"tasks": {t: task_stat(*kn) for t, kn in counts.items()}, "categories": cats,
-            "average": average_stat(list(counts.values()))}
+    return {
+        "tasks": {t: task_stat(*kn) for t, kn in counts.items()},
+        "categories": cats,
+        "average": average_stat(list(counts.values())),
+    }
 
 
 def by_category(per_task: dict[str, float]) -> dict[str, float]:
@@ -103,9 +113,15 @@ def summarize(records: list[dict]) -> dict:
     ``successes`` in all, and ``stats``: every row's successes, episodes, rate and interval (:func:`count_stats`)."""
     counts = task_counts(records)
     per_task = {t: 100.0 * k / n for t, (k, n) in counts.items()}
-    return {"tasks": per_task, "categories": by_category(per_task), "average": average(per_task), "episodes": len(records),
-            "successes": sum(k for k, _ in counts.values()), "stats": count_stats(counts),
-            "interval": {"method": "wilson", "confidence": 0.95, "z": stats.Z95, "note": INTERVAL_NOTE}}
+    return {
+        "tasks": per_task,
+        "categories": by_category(per_task),
+        "average": average(per_task),
+        "episodes": len(records),
+        "successes": sum(k for k, _ in counts.values()),
+        "stats": count_stats(counts),
+        "interval": {"method": "wilson", "confidence": 0.95, "z": stats.Z95, "note": INTERVAL_NOTE},
+    }
 
 
 def read_records(path: str | Path) -> list[dict]:
@@ -254,8 +270,15 @@ def summary_rows(summary: dict) -> tuple[list[dict], list[str]]:
     s = summary["stats"]
 
     def row(name, st, how="wilson"):
-        return {"name": name, "successes": st["successes"], "episodes": st["episodes"], "success %": st["rate"],
-                "lo %": st["lo"], "hi %": st["hi"], "interval": st.get("method", how)}
+        return {
+            "name": name,
+            "successes": st["successes"],
+            "episodes": st["episodes"],
+            "success %": st["rate"],
+            "lo %": st["lo"],
+            "hi %": st["hi"],
+            "interval": st.get("method", how),
+        }
 
     rows = [row(t, st) for t, st in s["tasks"].items()]
     rows += [row(f"[{c}]", st) for c, st in s["categories"].items()]
@@ -267,7 +290,9 @@ def text_rows(summary: dict) -> list[tuple[str, str, str, str]]:
     """(name, successes/episodes, rate %, interval) per task, category ([name]) and Average, for screen and markdown."""
     s = summary["stats"]
     out = [(t, f"{st['successes']}/{st['episodes']}", f"{st['rate']:.1f}", interval(st)) for t, st in s["tasks"].items()]
-    out += [(f"[{c}]", f"{st['successes']}/{st['episodes']}", f"{st['rate']:.1f}", interval(st)) for c, st in s["categories"].items()]
+    out += [
+        (f"[{c}]", f"{st['successes']}/{st['episodes']}", f"{st['rate']:.1f}", interval(st)) for c, st in s["categories"].items()
+    ]
     a = s["average"]
     out.append(("Average", f"{a['successes']}/{a['episodes']}", f"{a['rate']:.1f}", interval(a)))
     return out
@@ -306,8 +331,15 @@ def table2_csv(rows: list[dict], losses: list[str]) -> str:
                 f[g], f[f"{g} std"] = r[g]
             st = r.get("pooled", {}).get(g)
             if st:
-                f.update({f"{g} successes": st["successes"], f"{g} episodes": st["episodes"], f"{g} pooled %": st["rate"],
-                          f"{g} lo %": st["lo"], f"{g} hi %": st["hi"]})
+                f.update(
+                    {
+                        f"{g} successes": st["successes"],
+                        f"{g} episodes": st["episodes"],
+                        f"{g} pooled %": st["rate"],
+                        f"{g} lo %": st["lo"],
+                        f"{g} hi %": st["hi"],
+                    }
+                )
         flat.append(f)
     return to_csv(flat, cols)
 
@@ -321,8 +353,36 @@ def to_json(obj) -> str:
 
 
 __all__ = [
-    "ablation_variants", "average", "average_stat", "by_category", "CATEGORIES", "CATEGORY_OF", "cell", "count_stats", "fmt_stat", "GROUPS",
-    "INTERVAL_NOTE", "interval", "mean_std", "pooled_over_seeds", "read_records", "read_summary", "success_by_task",
-    "summarize", "summary_markdown", "summary_rows", "table2", "table2_csv", "table2_json", "table2_pooled_rows",
-    "task_counts", "task_stat", "text_lines", "text_rows", "to_csv", "to_json", "to_markdown", "variant_name",
+    "ablation_variants",
+    "average",
+    "average_stat",
+    "by_category",
+    "CATEGORIES",
+    "CATEGORY_OF",
+    "cell",
+    "count_stats",
+    "fmt_stat",
+    "GROUPS",
+    "INTERVAL_NOTE",
+    "interval",
+    "mean_std",
+    "pooled_over_seeds",
+    "read_records",
+    "read_summary",
+    "success_by_task",
+    "summarize",
+    "summary_markdown",
+    "summary_rows",
+    "table2",
+    "table2_csv",
+    "table2_json",
+    "table2_pooled_rows",
+    "task_counts",
+    "task_stat",
+    "text_lines",
+    "text_rows",
+    "to_csv",
+    "to_json",
+    "to_markdown",
+    "variant_name",
 ]

@@ -35,7 +35,9 @@ def rotation_bins(resolution: float) -> int:
 def check_bounds(bounds) -> np.ndarray:
     b = np.asarray(bounds, np.float64)
     if b.shape != (6,) or not np.all(b[:3] < b[3:]):
-        raise ValueError(f"bounds: expected [xmin, ymin, zmin, xmax, ymax, zmax] with min < max, got {np.asarray(bounds).tolist()}")
+        raise ValueError(
+            f"bounds: expected [xmin, ymin, zmin, xmax, ymax, zmax] with min < max, got {np.asarray(bounds).tolist()}"
+        )
     return b
 
 
@@ -103,7 +105,11 @@ def encode_action(action: np.ndarray, bounds, voxel_size: int, rotation_resoluti
 
 
 def decode_action(
-    trans_logits: torch.Tensor, rot_grip_logits: torch.Tensor, collide_logits: torch.Tensor, bounds, rotation_resolution: float,
+    trans_logits: torch.Tensor,
+    rot_grip_logits: torch.Tensor,
+    collide_logits: torch.Tensor,
+    bounds,
+    rotation_resolution: float,
     trans_offset: torch.Tensor | None = None,
 ) -> np.ndarray:
     """Logits of one sample (trans [D^3], rot+grip [3*bins + 2], collide [2]) -> RLBench action [9]. ``trans_offset`` [3, D^3]

@@ -65,7 +65,9 @@ class ManiGaussianAgent(nn.Module):
             language_tiling=m.language_tiling,
             language_film=m.language_film,
         )
-        self.regressor = GaussianRegressor(m.feature_dim, m.regressor_width, m.regressor_blocks, m.sh_degree, m.semantic_channels, m.max_scale)
+        self.regressor = GaussianRegressor(
+            m.feature_dim, m.regressor_width, m.regressor_blocks, m.sh_degree, m.semantic_channels, m.max_scale
+        )
         self.deformation = DeformationPredictor(m.feature_dim, self.regressor.param_dim, m.regressor_width, m.regressor_blocks)
         self.register_buffer("bounds", torch.tensor(exp.data.bounds, dtype=torch.float32), persistent=False)
 
@@ -81,8 +83,19 @@ class ManiGaussianAgent(nn.Module):
         bg = torch.tensor(r.background, dtype=torch.float32, device=viewmats.device).expand(B, C, 3)
         feats = F.normalize(g.semantic.float(), dim=-1, eps=1e-8) if semantic else None  # per-Gaussian unit features
         return splat.rasterize(
-            g.means.float(), g.quats.float(), g.scales.float(), g.opacities.float(), sh=g.sh.float(), features=feats,
-            viewmats=viewmats.float(), Ks=Ks.float(), width=size, height=size, near=r.near, far=r.far, background=bg,
+            g.means.float(),
+            g.quats.float(),
+            g.scales.float(),
+            g.opacities.float(),
+            sh=g.sh.float(),
+            features=feats,
+            viewmats=viewmats.float(),
+            Ks=Ks.float(),
+            width=size,
+            height=size,
+            near=r.near,
+            far=r.far,
+            background=bg,
         )
 
     def forward(self, inputs: dict, branches: Branches = Branches(), timer=NO_TIMER) -> dict:
@@ -96,19 +109,33 @@ class ManiGaussianAgent(nn.Module):
         with timer("decoder"):
             out = dict(self.policy(volume, inputs["proprio"], inputs["lang"]))
         if branches.current or branches.future:
-            out.update(self.world_model(
-                volume, inputs["points"], inputs["valid"],
-                action=inputs["action"] if branches.future else None,
-                views=(inputs["cur_viewmat"], inputs["cur_K"]) if branches.current else None,
-                future_views=(inputs["next_viewmat"], inputs["next_K"]) if branches.future and "next_viewmat" in inputs else None,
-                semantic=branches.semantic, timer=timer,
-            ))
+            out.update(
+                self.world_model(
+                    volume,
+                    inputs["points"],
+                    inputs["valid"],
+                    action=inputs["action"] if branches.future else None,
+                    views=(inputs["cur_viewmat"], inputs["cur_K"]) if branches.current else None,
+                    future_views=(inputs["next_viewmat"], inputs["next_K"])
+                    if branches.future and "next_viewmat" in inputs
+                    else None,
+                    semantic=branches.semantic,
+                    timer=timer,
+                )
+            )
         return out
 
-    def world_model(self, volume: torch.Tensor, points: torch.Tensor, valid: torch.Tensor, action: torch.Tensor | None = None,
-                    views: tuple[torch.Tensor, torch.Tensor] | None = None,
-                    future_views: tuple[torch.Tensor, torch.Tensor] | None = None, semantic: bool = False,
-                    timer=NO_TIMER) -> dict:
+    def world_model(
+        self,
+        volume: torch.Tensor,
+        points: torch.Tensor,
+        valid: torch.Tensor,
+        action: torch.Tensor | None = None,
+        views: tuple[torch.Tensor, torch.Tensor] | None = None,
+        future_views: tuple[torch.Tensor, torch.Tensor] | None = None,
+        semantic: bool = False,
+        timer=NO_TIMER,
+    ) -> dict:
         """The Gaussian world model on a representation volume [B,C,D,D,D] (:attr:`encoder`'s output): the current Gaussians
         regressed at the front camera's points [B,N,3] (``valid`` [B,N]) -> ``gaussians``; rendered into ``views``
         (viewmats [B,C,4,4], Ks [B,C,3,3]; with the semantic features when ``semantic``) -> ``render``; deformed with
@@ -131,5 +158,7 @@ class ManiGaussianAgent(nn.Module):
 
 
 __all__ = [
-    "Branches", "ManiGaussianAgent", "PROPRIO_DIM",
+    "Branches",
+    "ManiGaussianAgent",
+    "PROPRIO_DIM",
 ]

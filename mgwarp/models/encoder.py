@@ -42,7 +42,10 @@ class UNet3D(nn.Module):
         self.in_channels = in_channels
         self.stem = _block(in_channels, channels[0])
         self.down = nn.ModuleList(
-            [nn.Sequential(_block(channels[i - 1], channels[i], stride=2), _block(channels[i], channels[i])) for i in range(1, len(channels))]
+            [
+                nn.Sequential(_block(channels[i - 1], channels[i], stride=2), _block(channels[i], channels[i]))
+                for i in range(1, len(channels))
+            ]
         )
         self.up = nn.ModuleList([_Up(channels[i], channels[i - 1]) for i in range(len(channels) - 1, 0, -1)])
         self.out = nn.Conv3d(channels[0], feature_dim, 1)
@@ -63,5 +66,6 @@ class UNet3D(nn.Module):
 
 
 __all__ = [
-    "SLOPE", "UNet3D",
+    "SLOPE",
+    "UNet3D",
 ]

@@ -52,7 +52,9 @@ class Gaussians:
     def flat_params(self) -> torch.Tensor:
         """[B, N, 11 + 3(d+1)^2 + F]: every parameter per Gaussian, in field order."""
         B, N = self.opacities.shape
-        return torch.cat([self.means, self.quats, self.scales, self.opacities[..., None], self.sh.reshape(B, N, -1), self.semantic], -1)
+        return torch.cat(
+            [self.means, self.quats, self.scales, self.opacities[..., None], self.sh.reshape(B, N, -1), self.semantic], -1
+        )
 
     def detach(self) -> Gaussians:
         return Gaussians(*(getattr(self, f.name).detach() for f in fields(self)))
@@ -91,7 +93,9 @@ class ResidualTrunk(nn.Module):
             raise ValueError(f"model.regressor_width / model.regressor_blocks: expected >= 1, got {width} / {blocks}")
         self.inp = nn.Linear(in_dim, width)
         self.lat = nn.ModuleList([nn.Linear(latent_dim, width) for _ in range(min(LATENT_BLOCKS, blocks))])
-        self.blocks = nn.ModuleList([nn.Sequential(nn.ReLU(), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width)) for _ in range(blocks)])
+        self.blocks = nn.ModuleList(
+            [nn.Sequential(nn.ReLU(), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, width)) for _ in range(blocks)]
+        )
         self.out = nn.Sequential(nn.ReLU(), nn.Linear(width, out_dim))
         # the official ResnetFC's init: Kaiming-normal fan-in layers, each block's second layer zero, zero biases
         for layer in [self.inp, *self.lat, *(b[1] for b in self.blocks), self.out[-1]]:
@@ -185,6 +189,13 @@ class DeformationPredictor(nn.Module):
 
 
 __all__ = [
-    "DeformationPredictor", "GaussianRegressor", "Gaussians", "LATENT_BLOCKS", "normalize_to_bounds", "PE_FREQUENCIES",
-    "positional_encoding", "ResidualTrunk", "sample_volume",
+    "DeformationPredictor",
+    "GaussianRegressor",
+    "Gaussians",
+    "LATENT_BLOCKS",
+    "normalize_to_bounds",
+    "PE_FREQUENCIES",
+    "positional_encoding",
+    "ResidualTrunk",
+    "sample_volume",
 ]

@@ -45,16 +45,27 @@ def episode_frames(ep: Episode, frame: int, cameras) -> dict[str, dict]:
             raise ValueError(f"episode: the run's input camera {c!r} is not in this episode (it has {sorted(ep.cameras)})")
         cam = ep.cameras[c]
         vm = cam.viewmat[frame] if cam.viewmat.ndim == 3 else cam.viewmat  # the wrist camera moves: [T, 4, 4]
-        out[c] = {"rgb": cam.rgb[frame][None], "depth": np.asarray(cam.depth[frame], np.float32)[None],
-                  "K": np.asarray(cam.K, np.float32)[None], "viewmat": np.asarray(vm, np.float32)[None]}
+        out[c] = {
+            "rgb": cam.rgb[frame][None],
+            "depth": np.asarray(cam.depth[frame], np.float32)[None],
+            "K": np.asarray(cam.K, np.float32)[None],
+            "viewmat": np.asarray(vm, np.float32)[None],
+        }
     return out
 
 
 def live_frames(images: Mapping[str, tuple]) -> dict[str, dict]:
     """{camera: (rgb [H,W,3] uint8, depth [H,W] metres, K [3,3], viewmat [4,4])} of one live frame -> a frame (batch of one).
     The depth should be as a stored demo gives it back (:func:`~mgwarp.data.episode.as_stored_depth`)."""
-    return {c: {"rgb": np.asarray(rgb)[None], "depth": np.asarray(depth, np.float32)[None], "K": np.asarray(K, np.float32)[None],
-                "viewmat": np.asarray(vm, np.float32)[None]} for c, (rgb, depth, K, vm) in images.items()}
+    return {
+        c: {
+            "rgb": np.asarray(rgb)[None],
+            "depth": np.asarray(depth, np.float32)[None],
+            "K": np.asarray(K, np.float32)[None],
+            "viewmat": np.asarray(vm, np.float32)[None],
+        }
+        for c, (rgb, depth, K, vm) in images.items()
+    }
 
 
 def episode_proprio(ep: Episode, frame: int, step: int, max_steps: int) -> np.ndarray:
@@ -62,16 +73,33 @@ def episode_proprio(ep: Episode, frame: int, step: int, max_steps: int) -> np.nd
     return proprioception(float(ep.gripper_open[frame]), ep.finger_positions[frame], step, max_steps)
 
 
-def policy_inputs(frames: Mapping[str, Mapping], proprio, lang: torch.Tensor, cameras, bounds, voxel_size: int, device,
-                  transform: Callable[[torch.Tensor, int], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+def policy_inputs(
+    frames: Mapping[str, Mapping],
+    proprio,
+    lang: torch.Tensor,
+    cameras,
+    bounds,
+    voxel_size: int,
+    device,
+    transform: Callable[[torch.Tensor, int], torch.Tensor] | None = None,
+) -> dict[str, torch.Tensor]:
     """A frame (see the module docstring) + proprioception [B,4] + language embeddings [B,L,E] -> the agent's inputs on
     ``device``: :func:`observe`'s ``voxels``, ``points`` and ``valid``, with ``proprio`` and ``lang``."""
     dev = torch.device(device)
-    return observe(frames, cameras, bounds, voxel_size, dev, transform) | {"proprio": upload(proprio, dev), "lang": upload(lang, dev, None)}
+    return observe(frames, cameras, bounds, voxel_size, dev, transform) | {
+        "proprio": upload(proprio, dev),
+        "lang": upload(lang, dev, None),
+    }
 
 
-def observe(frames: Mapping[str, Mapping], cameras, bounds, voxel_size: int, device,
-            transform: Callable[[torch.Tensor, int], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+def observe(
+    frames: Mapping[str, Mapping],
+    cameras,
+    bounds,
+    voxel_size: int,
+    device,
+    transform: Callable[[torch.Tensor, int], torch.Tensor] | None = None,
+) -> dict[str, torch.Tensor]:
     """A frame -> ``voxels`` [B,10,D,D,D] (every input camera fused), ``points`` [B,H*W,3] and ``valid`` [B,H*W] (the front
     camera's, for the Gaussian regressor) on ``device``.
 
@@ -88,10 +116,14 @@ def observe(frames: Mapping[str, Mapping], cameras, bounds, voxel_size: int, dev
     for c in order:
         f = frames[c]
         K = torch.as_tensor(np.asarray(f["K"]) if not isinstance(f["K"], torch.Tensor) else f["K"], dtype=torch.float32)
-        lifted.append(lift_points(
-            upload(f["depth"], dev), K, invert_rigid(upload(f["viewmat"], dev)),  # host K: checked there, no sync
-            rgb=rgb_to_unit(upload(f["rgb"], dev, None)),  # images cross as uint8, become float on the device
-        ))
+        lifted.append(
+            lift_points(
+                upload(f["depth"], dev),
+                K,
+                invert_rigid(upload(f["viewmat"], dev)),  # host K: checked there, no sync
+                rgb=rgb_to_unit(upload(f["rgb"], dev, None)),  # images cross as uint8, become float on the device
+            )
+        )
     pts = [x.points for x in lifted]
     if transform is not None:
         B = pts[0].shape[0]
@@ -102,4 +134,13 @@ def observe(frames: Mapping[str, Mapping], cameras, bounds, voxel_size: int, dev
     return {"voxels": voxelize(fused, colors, bounds, voxel_size, valid=valid), "points": pts[0], "valid": lifted[0].valid}
 
 
-__all__ = ["FRAME_KEYS", "batch_frames", "episode_frames", "episode_proprio", "live_frames", "observe", "policy_inputs", "rgb_to_unit"]
+__all__ = [
+    "FRAME_KEYS",
+    "batch_frames",
+    "episode_frames",
+    "episode_proprio",
+    "live_frames",
+    "observe",
+    "policy_inputs",
+    "rgb_to_unit",
+]

@@ -136,7 +136,9 @@ def upsample_conv(x: torch.Tensor, conv: nn.Conv3d) -> torch.Tensor:
     dt = torch.promote_types(conv.weight.dtype, torch.float32)
     A = torch.tensor(_upsample_taps(p), dtype=dt, device=x.device)
     with torch.autocast(x.device.type, enabled=False):  # fold in (at least) fp32; the conv below runs at the autocast precision
-        w = torch.einsum("oiabc,rad,sbe,tcf->rstoidef", conv.weight.to(dt), A, A, A).reshape(p**3 * cout, conv.in_channels, 3, 3, 3)
+        w = torch.einsum("oiabc,rad,sbe,tcf->rstoidef", conv.weight.to(dt), A, A, A).reshape(
+            p**3 * cout, conv.in_channels, 3, 3, 3
+        )
     bias = conv.bias.repeat(p**3) if conv.bias is not None else None
     y = F.conv3d(F.pad(x, (1,) * 6, mode="replicate"), w.to(conv.weight.dtype), bias)  # [B, (r1 r2 r3 C_out), g, g, g]
     return y.view(B, p, p, p, cout, g, g, g).permute(0, 4, 5, 1, 6, 2, 7, 3).reshape(B, cout, g * p, g * p, g * p)
@@ -169,8 +171,13 @@ def _init_like_peract(layer: nn.Module, activation: bool) -> None:
 MAX_CONV_ELEMENTS = 2**31 - 1
 
 
-def conv_in_slices(conv: nn.Conv3d, x: torch.Tensor, limit: int | None = None, weight: torch.Tensor | None = None,
-                   bias: torch.Tensor | None = None) -> torch.Tensor:
+def conv_in_slices(
+    conv: nn.Conv3d,
+    x: torch.Tensor,
+    limit: int | None = None,
+    weight: torch.Tensor | None = None,
+    bias: torch.Tensor | None = None,
+) -> torch.Tensor:
     """``conv(x)``, on slices of the batch whose padded input stays within ``limit`` (default MAX_CONV_ELEMENTS) elements
     each; the same numbers as one call (the batch's samples are independent). ``weight``/``bias``: run conv's geometry
     (kernel, padding and its mode) with these instead of its own (several heads over one volume as one conv)."""
@@ -240,7 +247,10 @@ class PerceiverIOPolicy(nn.Module):
         self.cross_attn = Attention(latent_dim, tok, CROSS_HEADS, DIM_HEAD, dropout)
         self.cross_ff = GEGLUFeedForward(latent_dim, FF_MULT)
         self.self_attn = nn.ModuleList(
-            [nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT)]) for _ in range(layers)]
+            [
+                nn.ModuleList([Attention(latent_dim, None, heads, DIM_HEAD, dropout), GEGLUFeedForward(latent_dim, FF_MULT)])
+                for _ in range(layers)
+            ]
         )
         self.decoder_attn = Attention(tok, latent_dim, CROSS_HEADS, DIM_HEAD, 0.0)
         self.up0 = UpsampleConv(tok, C, patch_size)
@@ -254,9 +264,21 @@ class PerceiverIOPolicy(nn.Module):
             nn.init.zeros_(self.offset_decoder.bias)
         pooled = 4 * C + 4 * tok + 4 * C
         self.rot_mlp = nn.Sequential(
-            nn.Linear(pooled, 256), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(256, 128), nn.LeakyReLU(SLOPE, inplace=True), nn.Linear(128, 3 * rotation_bins + 4)
+            nn.Linear(pooled, 256),
+            nn.LeakyReLU(SLOPE, inplace=True),
+            nn.Linear(256, 128),
+            nn.LeakyReLU(SLOPE, inplace=True),
+            nn.Linear(128, 3 * rotation_bins + 4),
         )
-        for layer in (self.patchify[0], self.proprio[0], self.up0.conv0, self.up0.conv1, self.final, self.rot_mlp[0], self.rot_mlp[2]):
+        for layer in (
+            self.patchify[0],
+            self.proprio[0],
+            self.up0.conv0,
+            self.up0.conv1,
+            self.final,
+            self.rot_mlp[0],
+            self.rot_mlp[2],
+        ):
             _init_like_peract(layer, activation=True)
         for layer in (self.trans_decoder, self.rot_mlp[4]):
             _init_like_peract(layer, activation=False)
@@ -283,23 +305,44 @@ class PerceiverIOPolicy(nn.Module):
             x = x + ff(x)
         out = self.decoder_attn(tokens, x)[:, self.language_tokens :]  # [B, g^3, 2C]
         out_vol = out.transpose(1, 2).reshape(B, -1, g, g, g)
-        final = F.leaky_relu(conv_in_slices(self.final, torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True)  # [B, C, D^3 grid]
+        final = F.leaky_relu(
+            conv_in_slices(self.final, torch.cat([volume, self.up0(out_vol)], 1)), SLOPE, inplace=True
+        )  # [B, C, D^3 grid]
         if self.lang_film is not None:
             scale, shift = self.lang_film(sentence).to(final.dtype)[:, :, None, None, None].chunk(2, 1)
             final = final * (1 + scale) + shift
         heads = [self.trans_decoder] + ([self.offset_decoder] if self.offset_decoder is not None else [])
         # the translation logit and the offsets read the same volume: one conv of 1 + 3 outputs, not two passes over it
-        y = conv_in_slices(self.trans_decoder, final, weight=torch.cat([h.weight for h in heads]), bias=torch.cat([h.bias for h in heads]))
+        y = conv_in_slices(
+            self.trans_decoder, final, weight=torch.cat([h.weight for h in heads]), bias=torch.cat([h.bias for h in heads])
+        )
         rg = self.rot_mlp(torch.cat([pool_features(volume), pool_features(out_vol), pool_features(final)], -1))
         nb = self.rotation_bins
-        out = {"trans": y[:, 0].flatten(1), "rot": rg[:, : 3 * nb].view(B, 3, nb), "grip": rg[:, 3 * nb : 3 * nb + 2], "collide": rg[:, 3 * nb + 2 :]}
+        out = {
+            "trans": y[:, 0].flatten(1),
+            "rot": rg[:, : 3 * nb].view(B, 3, nb),
+            "grip": rg[:, 3 * nb : 3 * nb + 2],
+            "collide": rg[:, 3 * nb + 2 :],
+        }
         if self.offset_decoder is not None:
             out["trans_offset"] = y[:, 1:].flatten(2).float()  # [B, 3, D^3]; decoding clamps to +-0.5
         return out
 
 
 __all__ = [
-    "Attention", "conv_in_slices", "CROSS_HEADS", "DIM_HEAD", "FF_MULT", "GEGLUFeedForward", "MAX_CONV_ELEMENTS", "patchify_tokens",
+    "Attention",
+    "conv_in_slices",
+    "CROSS_HEADS",
+    "DIM_HEAD",
+    "FF_MULT",
+    "GEGLUFeedForward",
+    "MAX_CONV_ELEMENTS",
+    "patchify_tokens",
     "PerceiverIOPolicy",
-    "pool_features", "SLOPE", "spatial_softmax_3d", "TEMPERATURE", "upsample_conv", "UpsampleConv",
+    "pool_features",
+    "SLOPE",
+    "spatial_softmax_3d",
+    "TEMPERATURE",
+    "upsample_conv",
+    "UpsampleConv",
 ]

@@ -37,7 +37,11 @@ def _make_divisible(v: float, divisor: int = 8) -> int:
 
 class _ConvBNReLU(nn.Sequential):
     def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1, groups: int = 1):
-        super().__init__(nn.Conv2d(cin, cout, kernel, stride, (kernel - 1) // 2, groups=groups, bias=False), nn.BatchNorm2d(cout), nn.ReLU6(inplace=True))
+        super().__init__(
+            nn.Conv2d(cin, cout, kernel, stride, (kernel - 1) // 2, groups=groups, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU6(inplace=True),
+        )
 
 
 class _InvertedResidual(nn.Module):
@@ -48,7 +52,11 @@ class _InvertedResidual(nn.Module):
         layers: list[nn.Module] = []
         if expand != 1:
             layers.append(_ConvBNReLU(cin, hidden, kernel=1))
-        layers += [_ConvBNReLU(hidden, hidden, stride=stride, groups=hidden), nn.Conv2d(hidden, cout, 1, 1, 0, bias=False), nn.BatchNorm2d(cout)]
+        layers += [
+            _ConvBNReLU(hidden, hidden, stride=stride, groups=hidden),
+            nn.Conv2d(hidden, cout, 1, 1, 0, bias=False),
+            nn.BatchNorm2d(cout),
+        ]
         self.conv = nn.Sequential(*layers)
 
     def forward(self, x):
@@ -98,7 +106,9 @@ def load_mobilenet_v2(path: str | Path | None = None) -> MobileNetV2:
     net = MobileNetV2()
     missing, unexpected = net.load_state_dict(sd, strict=False)
     if missing or unexpected:
-        raise ValueError(f"model.semantic_teacher: {path} does not match MobileNetV2: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        raise ValueError(
+            f"model.semantic_teacher: {path} does not match MobileNetV2: missing {missing[:5]}, unexpected {unexpected[:5]}"
+        )
     return net
 
 
@@ -166,7 +176,9 @@ def make_teacher(name: str) -> nn.Module:
         return MobileNetTeacher(name.split(":", 1)[1])
     if name.startswith("hf:"):
         return HFVisionTeacher(name[3:])
-    raise ValueError(f"model.semantic_teacher: expected 'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>', got {name!r}")
+    raise ValueError(
+        f"model.semantic_teacher: expected 'mobilenet_v2', 'mobilenet_v2:<state-dict file>' or 'hf:<directory>', got {name!r}"
+    )
 
 
 def top_eigenvectors(cov: torch.Tensor, k: int, sweeps: int = 20, power: int = 8) -> torch.Tensor:
@@ -238,6 +250,15 @@ class TeacherCache:
 
 
 __all__ = [
-    "default_mobilenet_weights", "HFVisionTeacher", "IMAGENET_MEAN", "IMAGENET_STD", "load_mobilenet_v2", "make_teacher",
-    "MobileNetTeacher", "MobileNetV2", "pca_reduce", "TeacherCache", "top_eigenvectors",
+    "default_mobilenet_weights",
+    "HFVisionTeacher",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "load_mobilenet_v2",
+    "make_teacher",
+    "MobileNetTeacher",
+    "MobileNetV2",
+    "pca_reduce",
+    "TeacherCache",
+    "top_eigenvectors",
 ]

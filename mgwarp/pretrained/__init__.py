@@ -42,8 +42,9 @@ def install_run(name: str, run_dir: str | Path, data_root: str | Path, overrides
     from mgwarp.checkpoint import LAST, read_checkpoint
 
     src, run = _folder(name), Path(run_dir)
-    exp = load_experiment(config_path(src), [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}",
-                                             *(overrides or [])])
+    exp = load_experiment(
+        config_path(src), [f"data.root={Path(data_root).resolve()}", f"run_root={run.parent.resolve()}", *(overrides or [])]
+    )
     weights = checkpoints_dir(run) / LAST
     read_checkpoint(src / "policy.safetensors")  # the shipped file itself is intact
     if not weights.is_file() or weights.read_bytes() != (src / "policy.safetensors").read_bytes():

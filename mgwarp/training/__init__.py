@@ -2,5 +2,15 @@
 
 # the package's modules (imported on use: they pull torch, Warp or Newton)
 __all__ = [
-    "augment", "batch", "distributed", "logs", "losses", "metrics", "optim", "preview", "runtime", "trainer", "validation",
+    "augment",
+    "batch",
+    "distributed",
+    "logs",
+    "losses",
+    "metrics",
+    "optim",
+    "preview",
+    "runtime",
+    "trainer",
+    "validation",
 ]

@@ -34,8 +34,17 @@ class FrozenEncoders:
             self.teacher = TeacherCache(make_teacher(exp.model.semantic_teacher).to(device), exp.model.semantic_channels)
 
 
-def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER,
-                  skip_actions=(), augment: bool = True):
+def prepare_batch(
+    batch: dict,
+    exp: Experiment,
+    step: int,
+    frozen: FrozenEncoders,
+    device,
+    weights: dict,
+    timer=NO_TIMER,
+    skip_actions=(),
+    augment: bool = True,
+):
     """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled (and
     ``augment``: validation passes False).
 
@@ -62,11 +71,20 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
             actions.append(transform_action(a, T))
             cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
             next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
-        inputs = policy_inputs(batch_frames(batch, exp.data.input_cameras), batch["proprio"], frozen.language.encode(batch["instruction"]),
-                               exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size, dev,
-                               transform=lambda p, b: transform_points(p, transforms[b]))
+        inputs = policy_inputs(
+            batch_frames(batch, exp.data.input_cameras),
+            batch["proprio"],
+            frozen.language.encode(batch["instruction"]),
+            exp.data.input_cameras,
+            exp.data.bounds,
+            exp.model.voxel_size,
+            dev,
+            transform=lambda p, b: transform_points(p, transforms[b]),
+        )
         enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
-        labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")}
+        labels = {
+            k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")
+        }
         act = np.stack(actions)
         f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
         inputs |= {

@@ -60,7 +60,9 @@ class DistInfo:
 def from_env() -> DistInfo:
     """Rank and world size as torchrun sets them (RANK, WORLD_SIZE, LOCAL_RANK); a plain process is rank 0 of 1."""
     try:
-        return DistInfo(int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0)))
+        return DistInfo(
+            int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
+        )
     except ValueError as e:
         raise ValueError(f"RANK/WORLD_SIZE/LOCAL_RANK: expected integers from torchrun, got {e}") from None
 
@@ -79,7 +81,9 @@ def setup(device: str) -> tuple[DistInfo, torch.device]:
         if want_cuda:
             n = torch.cuda.device_count()
             if info.local_rank >= n:
-                raise ValueError(f"--gpus/--nproc_per_node: local rank {info.local_rank} needs cuda:{info.local_rank}, but torch sees {n} GPU(s)")
+                raise ValueError(
+                    f"--gpus/--nproc_per_node: local rank {info.local_rank} needs cuda:{info.local_rank}, but torch sees {n} GPU(s)"
+                )
             torch.cuda.set_device(info.local_rank)
             dev = torch.device("cuda", info.local_rank)
         else:
@@ -179,7 +183,9 @@ def launch(nproc: int, argv: list[str]) -> int:
     while True:
         try:
             rc = proc.wait()
-            return 130 if interrupted and rc != 0 else rc  # torchrun itself exits 1 on SIGINT; say "interrupted" as one process does
+            return (
+                130 if interrupted and rc != 0 else rc
+            )  # torchrun itself exits 1 on SIGINT; say "interrupted" as one process does
         except KeyboardInterrupt:
             interrupted = True
 
@@ -214,6 +220,19 @@ def global_render_means(total, terms: dict, targets: dict, weights: dict, info: 
 
 
 __all__ = [
-    "all_parameters_used", "any_across", "barrier", "broadcast_str", "check_gpus", "cleanup", "DistInfo", "from_env",
-    "global_render_means", "launch", "mean_across", "setup", "step_seed", "sum_across", "torchrun_command",
+    "all_parameters_used",
+    "any_across",
+    "barrier",
+    "broadcast_str",
+    "check_gpus",
+    "cleanup",
+    "DistInfo",
+    "from_env",
+    "global_render_means",
+    "launch",
+    "mean_across",
+    "setup",
+    "step_seed",
+    "sum_across",
+    "torchrun_command",
 ]

@@ -56,7 +56,6 @@ class MetricsLog:
             self.tb.close()
 
 
-
 def read_terms(pending: list[tuple[int, dict]]) -> list[dict[str, float]]:
     """[(step, train_step's terms)] -> the terms as floats (one device-to-host copy for all). Raises FloatingPointError
     naming the first step whose loss is not finite (its update has been applied; no checkpoint is written after it)."""

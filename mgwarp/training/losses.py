@@ -67,5 +67,8 @@ def total_loss(out: dict, labels: dict, targets: dict, weights: dict[str, float]
 
 
 __all__ = [
-    "action_loss", "rgb_loss", "semantic_loss", "total_loss",
+    "action_loss",
+    "rgb_loss",
+    "semantic_loss",
+    "total_loss",
 ]

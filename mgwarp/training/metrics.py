@@ -28,9 +28,20 @@ import numpy as np
 import torch
 
 ACCURACY_TERMS = [
-    "acc_trans", "acc_trans_1vox", "acc_trans_2cm",
-    "acc_rot_x", "acc_rot_y", "acc_rot_z", "acc_rot_x_1bin", "acc_rot_y_1bin", "acc_rot_z_1bin",
-    "acc_grip", "acc_collide", "acc_action", "acc_rot_sym", "acc_action_sym",
+    "acc_trans",
+    "acc_trans_1vox",
+    "acc_trans_2cm",
+    "acc_rot_x",
+    "acc_rot_y",
+    "acc_rot_z",
+    "acc_rot_x_1bin",
+    "acc_rot_y_1bin",
+    "acc_rot_z_1bin",
+    "acc_grip",
+    "acc_collide",
+    "acc_action",
+    "acc_rot_sym",
+    "acc_action_sym",
 ]
 SYM_TOLERANCE_BINS = 2.0  # acc_rot_sym's geodesic tolerance, in rotation bins
 AXES = "xyz"

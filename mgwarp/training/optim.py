@@ -19,9 +19,22 @@ class Lamb(torch.optim.Optimizer):
     tests/test_train.py compares both on random problems.
     """
 
-    def __init__(self, params, lr: float = 1e-3, betas=(0.9, 0.999), eps: float = 1e-6, weight_decay: float = 0.0, clamp_value: float = 10.0):
-        for key, v, ok in [("lr", lr, lr > 0), ("eps", eps, eps >= 0), ("weight_decay", weight_decay, weight_decay >= 0),
-                           ("clamp_value", clamp_value, clamp_value >= 0), ("betas", betas, len(betas) == 2 and all(0 <= b < 1 for b in betas))]:
+    def __init__(
+        self,
+        params,
+        lr: float = 1e-3,
+        betas=(0.9, 0.999),
+        eps: float = 1e-6,
+        weight_decay: float = 0.0,
+        clamp_value: float = 10.0,
+    ):
+        for key, v, ok in [
+            ("lr", lr, lr > 0),
+            ("eps", eps, eps >= 0),
+            ("weight_decay", weight_decay, weight_decay >= 0),
+            ("clamp_value", clamp_value, clamp_value >= 0),
+            ("betas", betas, len(betas) == 2 and all(0 <= b < 1 for b in betas)),
+        ]:
             if not ok:
                 raise ValueError(f"Lamb {key}: got {v}")
         self.clamp_value = clamp_value
@@ -112,5 +125,9 @@ def make_scheduler(opt: torch.optim.Optimizer, cfg: OptimConfig, total_steps: in
 
 
 __all__ = [
-    "Lamb", "lr_factor", "make_optimizer", "make_scheduler", "zero_missing_grads",
+    "Lamb",
+    "lr_factor",
+    "make_optimizer",
+    "make_scheduler",
+    "zero_missing_grads",
 ]

@@ -29,8 +29,14 @@ def save_preview(model: torch.nn.Module, inputs: dict, targets: dict, out: dict,
     was_training = model.training
     model.eval()
     try:
-        wm = model.world_model(model.encoder(sel(inputs["voxels"])), sel(inputs["points"]), sel(inputs["valid"]),
-                               sel(inputs["action"]), views=view, future_views=view)
+        wm = model.world_model(
+            model.encoder(sel(inputs["voxels"])),
+            sel(inputs["points"]),
+            sel(inputs["valid"]),
+            sel(inputs["action"]),
+            views=view,
+            future_views=view,
+        )
     finally:
         model.train(was_training)
     imgs = [targets["next_rgb"][b], wm["render"].rgb[0, 0], wm["future_render"].rgb[0, 0]]

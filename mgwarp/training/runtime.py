@@ -12,9 +12,11 @@ from mgwarp.kernels import BACKEND as KERNELS
 def configure_torch(exp: Experiment, device: torch.device) -> None:
     t = exp.train  # its ranges were checked when the experiment loaded (mgwarp.config.validate)
     if KERNELS != "warp" and (exp.loss.geo > 0 or exp.loss.sem > 0 or exp.loss.dyna > 0):
-        raise ValueError(f"loss.geo/sem/dyna = {exp.loss.geo}/{exp.loss.sem}/{exp.loss.dyna}: the Gaussian losses render with "
-                         "Warp's splatting kernels, but the kernels run on torch here (MGWARP_KERNELS=torch or no warp-lang); "
-                         "set them to 0 or install warp-lang")
+        raise ValueError(
+            f"loss.geo/sem/dyna = {exp.loss.geo}/{exp.loss.sem}/{exp.loss.dyna}: the Gaussian losses render with "
+            "Warp's splatting kernels, but the kernels run on torch here (MGWARP_KERNELS=torch or no warp-lang); "
+            "set them to 0 or install warp-lang"
+        )
     if t.precision in ("bf16", "tf32") and device.type != "cuda":
         raise ValueError(f"train.precision: {t.precision} needs a CUDA device, got device {device}")
     if device.type == "cpu":

@@ -75,12 +75,16 @@ class Trainer:
         t = exp.train
         configure_torch(exp, self.device)
         episodes, val_episodes = training_episodes(exp)
-        self.dataset = DemoDataset(episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size, exp.data.input_cameras)
+        self.dataset = DemoDataset(
+            episodes, exp.data.sample_every, exp.eval.max_steps, exp.data.image_size, exp.data.input_cameras
+        )
         self.frozen = FrozenEncoders(exp, self.device)
         # rank 0 alone validates (it writes the best checkpoint); validation runs the unwrapped module in eval mode
         self.validator = Validator(exp, val_episodes, self.frozen, self.device) if val_episodes and self.dist.is_main else None
         if hasattr(self.frozen.language, "require"):  # precomputed features: every instruction of the demos, checked now
-            self.frozen.language.require(self.dataset.instructions + (self.validator.dataset.instructions if self.validator else []))
+            self.frozen.language.require(
+                self.dataset.instructions + (self.validator.dataset.instructions if self.validator else [])
+            )
         torch.manual_seed(exp.train.seed)  # after the frozen encoders: the agent's initialisation depends on the seed only
         self.model = ManiGaussianAgent(exp, self.frozen.language.dim).to(self.device)
         if t.compile:
@@ -94,21 +98,26 @@ class Trainer:
         self.scheduler = make_scheduler(self.optimizer, exp.optim, t.steps)
         self.step = 0
         if resume:
-            ck = resume_checkpoint(self.run_dir, log=lambda m: print(f"resume: {m}", file=sys.stderr) if self.dist.is_main else None)
+            ck = resume_checkpoint(
+                self.run_dir, log=lambda m: print(f"resume: {m}", file=sys.stderr) if self.dist.is_main else None
+            )
             self.step = load_checkpoint(ck or checkpoints_dir(self.run_dir) / LAST, self.model, self.optimizer, self.scheduler)
         self.net = self.model  # what the forward goes through: the module itself, or its DDP wrapper
         self.find_unused = False
         if self.dist.enabled:
             self.find_unused = not distributed.all_parameters_used(exp.loss, t.dyna_warmup, self.step)
             self.net = torch.nn.parallel.DistributedDataParallel(
-                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                self.model,
+                device_ids=[self.device.index] if self.device.type == "cuda" else None,
                 find_unused_parameters=self.find_unused,
             )
         self.sampler: StepSampler | None = None
         self.best: tuple[int, tuple] | None = None  # (step, score) of checkpoints/best.safetensors
         if resume and self.validator is not None:
             prev = read_best(self.run_dir)
-            if prev is not None and prev[0] <= self.step and "acc_action" in prev[1]:  # a best past the checkpoint is of a lost future
+            if (
+                prev is not None and prev[0] <= self.step and "acc_action" in prev[1]
+            ):  # a best past the checkpoint is of a lost future
                 self.best = (prev[0], score(prev[1]))
         self.last_val: dict | None = None
         self.timer = StageTimer(self.device)
@@ -157,8 +166,9 @@ class Trainer:
     def preview(self, step: int) -> Path | None:
         """previews/step_XXXXXXX.png of the last training batch (:func:`mgwarp.training.preview.save_preview`)."""
         inputs, targets, out = self._last
-        return save_preview(self.model, inputs, targets, out, self.exp.data.image_size,
-                            self.run_dir / "previews" / f"step_{step:07d}.png")
+        return save_preview(
+            self.model, inputs, targets, out, self.exp.data.image_size, self.run_dir / "previews" / f"step_{step:07d}.png"
+        )
 
     # ------------------------------------------------------------------------------------------------------ validation
     def validate(self, step: int, console=None) -> dict:
@@ -205,8 +215,14 @@ class Trainer:
                 signal.signal(signal.SIGINT, old)
             if loop.logs is not None:
                 loop.logs.close()
-        return {"status": loop.status, "step": self.step, "it_per_s": loop.it_s, "run_dir": str(self.run_dir), "val": self.last_val,
-                "best_step": self.best[0] if self.best else None}
+        return {
+            "status": loop.status,
+            "step": self.step,
+            "it_per_s": loop.it_s,
+            "run_dir": str(self.run_dir),
+            "val": self.last_val,
+            "best_step": self.best[0] if self.best else None,
+        }
 
     def _start_loop(self) -> _Loop:
         from rich.console import Console
@@ -214,12 +230,20 @@ class Trainer:
 
         t, info = self.exp.train, self.dist
         logs = MetricsLog(self.run_dir, self.step if self.step > 0 else None) if info.is_main else None
-        self.sampler = StepSampler(self.dataset, t.batch_size, t.seed, self.step, t.steps, info.rank, info.world_size,
-                                   self.exp.data.task_weights)
+        self.sampler = StepSampler(
+            self.dataset, t.batch_size, t.seed, self.step, t.steps, info.rank, info.world_size, self.exp.data.task_weights
+        )
         loader = make_loader(self.dataset, self.sampler, t.workers)
         progress = Progress(
-            TextColumn("[bold]train[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
-            TextColumn("{task.fields[terms]}"), console=self.console or Console(stderr=True), transient=False, disable=not info.is_main,
+            TextColumn("[bold]train[/]"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[terms]}"),
+            console=self.console or Console(stderr=True),
+            transient=False,
+            disable=not info.is_main,
         )
         budget = TimeBudget(t.max_minutes, self.step)
         return _Loop(budget, progress, logs, t_interval=budget.t0, loader=loader)
@@ -287,8 +311,12 @@ class Trainer:
         if budget.enabled:
             self.scheduler.lr_lambdas[0].total = int(min(self.exp.train.steps, max(done, round(means.pop("_horizon")))))
         if info.is_main:
-            row = {"step": done, "lr": self.scheduler.get_last_lr()[0], "it_per_s": f"{loop.it_s:.4f}",
-                   "wall_s": f"{now - budget.t0:.3f}"}  # since this process began training
+            row = {
+                "step": done,
+                "lr": self.scheduler.get_last_lr()[0],
+                "it_per_s": f"{loop.it_s:.4f}",
+                "wall_s": f"{now - budget.t0:.3f}",
+            }  # since this process began training
             row.update({k: f"{v:.6g}" for k, v in means.items()})
             assert loop.logs is not None  # the main process logs
             loop.logs.write(row | (val or {}))

@@ -38,8 +38,9 @@ REPLAY_DIRECTION = (1.0, -0.5, 0.75)
 GAUSSIANS_DIRECTION = (1.0, -0.3, 0.6)  # the three groups in a row along y: more from the front, lower
 
 
-def frame_points(points, direction, fov_deg: float = FOV_DEG, aspect: float = PAGE_ASPECT, free: float = FREE_WIDTH,
-                 margin: float = 0.92) -> tuple[np.ndarray, np.ndarray]:
+def frame_points(
+    points, direction, fov_deg: float = FOV_DEG, aspect: float = PAGE_ASPECT, free: float = FREE_WIDTH, margin: float = 0.92
+) -> tuple[np.ndarray, np.ndarray]:
     """(camera position, look-at target) seeing ``points`` [N, 3] from ``direction`` (target -> camera, any length), z up, as
     near as it can with every point inside ``margin`` of the page's height and of the width left of the panel (``free`` of
     the page, from its left edge).
@@ -153,14 +154,24 @@ class ReplayPage(_Page):
         with self.server.atomic():
             for b in r.boxes:
                 if b.body < 0:
-                    s.add_box(f"/static/{_node(b.name)}", color=_u8(b.color), dimensions=tuple(2 * b.half), position=tuple(b.pos),
-                              wxyz=tuple(xyzw_to_wxyz(b.quat)))
+                    s.add_box(
+                        f"/static/{_node(b.name)}",
+                        color=_u8(b.color),
+                        dimensions=tuple(2 * b.half),
+                        position=tuple(b.pos),
+                        wxyz=tuple(xyzw_to_wxyz(b.quat)),
+                    )
             for name in r.body_names:
                 self.body_nodes[name] = s.add_frame(f"/bodies/{_node(name)}", show_axes=False)
             for b in r.boxes:
                 if b.body >= 0:
-                    s.add_box(f"/bodies/{_node(r.body_names[b.body])}/{_node(b.name)}", color=_u8(b.color), dimensions=tuple(2 * b.half),
-                              position=tuple(b.pos), wxyz=tuple(xyzw_to_wxyz(b.quat)))
+                    s.add_box(
+                        f"/bodies/{_node(r.body_names[b.body])}/{_node(b.name)}",
+                        color=_u8(b.color),
+                        dimensions=tuple(2 * b.half),
+                        position=tuple(b.pos),
+                        wxyz=tuple(xyzw_to_wxyz(b.quat)),
+                    )
             # parents whose visibility the checkboxes switch (a node's visibility hides its children)
             self.parents = {k: s.add_frame(k, show_axes=False) for k in ("/targets", "/reached", "/cameras")}
             self._targets()
@@ -179,16 +190,35 @@ class ReplayPage(_Page):
         evaluating = r.outcome is not None
         for k, tgt in enumerate(r.targets):
             name = f"/targets/{'step' if evaluating else 'kf'}_{k:02d}"
-            s.add_frame(name, axes_length=0.05, axes_radius=0.003, origin_radius=0.008,
-                        origin_color=(230, 60, 60) if evaluating else (240, 200, 40), position=tuple(tgt[:3]), wxyz=tuple(xyzw_to_wxyz(tgt[3:7])))
+            s.add_frame(
+                name,
+                axes_length=0.05,
+                axes_radius=0.003,
+                origin_radius=0.008,
+                origin_color=(230, 60, 60) if evaluating else (240, 200, 40),
+                position=tuple(tgt[:3]),
+                wxyz=tuple(xyzw_to_wxyz(tgt[3:7])),
+            )
             grip = "open" if tgt[7] > 0.5 else "closed"
-            s.add_label(f"{name}/label", f"{'predicted ' if evaluating else 'kf '}{k} ({grip})", position=(0.0, 0.0, 0.02), font_screen_scale=0.7)
+            s.add_label(
+                f"{name}/label",
+                f"{'predicted ' if evaluating else 'kf '}{k} ({grip})",
+                position=(0.0, 0.0, 0.02),
+                font_screen_scale=0.7,
+            )
         if evaluating:
             seg = []
             for k, st in enumerate(r.steps):
                 p = np.asarray(st["reached"], np.float64)
-                s.add_frame(f"/reached/step_{k:02d}", axes_length=0.035, axes_radius=0.002, origin_radius=0.006, origin_color=(60, 200, 90),
-                            position=tuple(p[:3]), wxyz=tuple(xyzw_to_wxyz(p[3:7])))
+                s.add_frame(
+                    f"/reached/step_{k:02d}",
+                    axes_length=0.035,
+                    axes_radius=0.002,
+                    origin_radius=0.006,
+                    origin_color=(60, 200, 90),
+                    position=tuple(p[:3]),
+                    wxyz=tuple(xyzw_to_wxyz(p[3:7])),
+                )
                 seg.append([st["predicted"][:3], p[:3]])
             if seg:
                 s.add_line_segments("/reached/error", np.asarray(seg, np.float32), colors=(230, 60, 60), thickness=0.003)
@@ -201,28 +231,41 @@ class ReplayPage(_Page):
             fov = 2 * np.arctan2(H / 2, cam.K[1, 1])
             pos, wxyz = _c2w(cam.viewmat_at(0))
             main = cam.name in INPUT_CAMERAS
-            h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(fov), aspect=W / H, scale=0.09 if main else 0.05,
-                                     thickness=1.5, thickness_units="screen", color=(30, 120, 230) if main else (120, 120, 120),
-                                     position=tuple(pos), wxyz=tuple(wxyz))
+            h = s.add_camera_frustum(
+                f"/cameras/{_node(cam.name)}",
+                fov=float(fov),
+                aspect=W / H,
+                scale=0.09 if main else 0.05,
+                thickness=1.5,
+                thickness_units="screen",
+                color=(30, 120, 230) if main else (120, 120, 120),
+                position=tuple(pos),
+                wxyz=tuple(wxyz),
+            )
             h.on_click(lambda event, c=cam: self.show_camera(c.name))
             self.frusta[cam.name] = h
 
     # ------------------------------------------------------------------------------------------ GUI
     def _gui(self, gui) -> None:
         r = self.replay
-        gui.add_markdown(f"**{r.title}**\n\n*\"{r.instruction}\"*\n\n{r.task}, variation {r.variation}, seed {r.seed}; "
-                         f"{r.num_frames} frames, {len(r.keyframes)} {'steps' if r.outcome else 'keyframes'}\n\nposes: {r.source}")
+        gui.add_markdown(
+            f'**{r.title}**\n\n*"{r.instruction}"*\n\n{r.task}, variation {r.variation}, seed {r.seed}; '
+            f"{r.num_frames} frames, {len(r.keyframes)} {'steps' if r.outcome else 'keyframes'}\n\nposes: {r.source}"
+        )
         if r.outcome is not None:
             rec, rep = r.outcome["recorded"], r.outcome["replayed"]
             verdict = "SUCCESS" if rec["success"] else "FAILURE"
             text = f"**{verdict}** — {rec['reason']} ({rec['steps']} steps)"
             if not r.outcome["matches"]:
-                text += (f"\n\n⚠ the CPU replay ends differently: {rep['reason']} after {rep['steps']} steps (an evaluation with "
-                         "--batch-worlds runs mujoco_warp physics)")
+                text += (
+                    f"\n\n⚠ the CPU replay ends differently: {rep['reason']} after {rep['steps']} steps (an evaluation with "
+                    "--batch-worlds runs mujoco_warp physics)"
+                )
             self.outcome = gui.add_markdown(text)
         marks = tuple((int(f), f"{'s' if r.outcome else 'kf'}{k}") for k, f in enumerate(r.keyframes))
-        self.slider = gui.add_slider("frame", min=0, max=max(1, r.num_frames - 1), step=1, initial_value=0, marks=marks or None,
-                                     disabled=r.num_frames < 2)
+        self.slider = gui.add_slider(
+            "frame", min=0, max=max(1, r.num_frames - 1), step=1, initial_value=0, marks=marks or None, disabled=r.num_frames < 2
+        )
         self.slider.on_update(lambda _: self.set_frame(int(self.slider.value), from_slider=True))
         self.play = gui.add_button("Play", icon=None)
         self.play.on_click(lambda _: self.toggle())
@@ -273,9 +316,12 @@ class ReplayPage(_Page):
                     self.frusta[cam.name].position, self.frusta[cam.name].wxyz = tuple(pos), tuple(wxyz)
         past = int(np.searchsorted(r.keyframes, t, side="right"))
         label = "step" if r.outcome else "keyframe"
-        self.status.content = f"frame **{t}** / {r.num_frames - 1} — t = {t * r.dt:.2f} s — {past} of {len(r.keyframes)} {label}s reached"
+        self.status.content = (
+            f"frame **{t}** / {r.num_frames - 1} — t = {t * r.dt:.2f} s — {past} of {len(r.keyframes)} {label}s reached"
+        )
         self.body_table.content = "| body | x | y | z |\n| --- | --- | --- | --- |\n" + "".join(
-            f"| {name} | {q[i, 0]:.3f} | {q[i, 1]:.3f} | {q[i, 2]:.3f} |\n" for i, name in enumerate(r.body_names))
+            f"| {name} | {q[i, 0]:.3f} | {q[i, 1]:.3f} | {q[i, 2]:.3f} |\n" for i, name in enumerate(r.body_names)
+        )
         if not from_slider and int(self.slider.value) != t:
             self.slider.value = t
         if self.selected is not None:
@@ -336,11 +382,23 @@ class GaussiansPage(_Page):
         self.layout = gui.add_dropdown("layout", ("side by side", "overlaid"), initial_value="side by side")
         self.size = gui.add_slider("point size (mm)", min=1, max=20, step=1, initial_value=6)
         n = len(scene.transitions)
-        self.keyframe = gui.add_slider("keyframe", min=0, max=max(1, n - 1), step=1, initial_value=scene.keyframe,
-                                       disabled=n < 2 or load is None,
-                                       marks=tuple((i, f"kf{t['keyframe']}") for i, t in enumerate(scene.transitions)))
-        self.groups = {k: gui.add_checkbox(label, True) for k, label in
-                       (("current", "current Gaussians"), ("future", "future Gaussians (predicted)"), ("truth", "next keyframe (ground truth)"))}
+        self.keyframe = gui.add_slider(
+            "keyframe",
+            min=0,
+            max=max(1, n - 1),
+            step=1,
+            initial_value=scene.keyframe,
+            disabled=n < 2 or load is None,
+            marks=tuple((i, f"kf{t['keyframe']}") for i, t in enumerate(scene.transitions)),
+        )
+        self.groups = {
+            k: gui.add_checkbox(label, True)
+            for k, label in (
+                ("current", "current Gaussians"),
+                ("future", "future Gaussians (predicted)"),
+                ("truth", "next keyframe (ground truth)"),
+            )
+        }
         self.info = gui.add_markdown("")
         for h in (self.draw, self.colour, self.layout, self.size, *self.groups.values()):
             h.on_update(lambda _: self.redraw())
@@ -367,11 +425,25 @@ class GaussiansPage(_Page):
         s = self.server.scene
         cols = g.semantic if self.colour.value == "semantic" and g.semantic is not None else g.rgb
         if self.draw.value == "splats":
-            s.add_gaussian_splats(f"/{name}", g.centers.astype(np.float32), g.covariances.astype(np.float32), cols.astype(np.float32),
-                                  g.opacity[:, None].astype(np.float32), position=tuple(offset), visible=visible)
+            s.add_gaussian_splats(
+                f"/{name}",
+                g.centers.astype(np.float32),
+                g.covariances.astype(np.float32),
+                cols.astype(np.float32),
+                g.opacity[:, None].astype(np.float32),
+                position=tuple(offset),
+                visible=visible,
+            )
         else:
-            s.add_point_cloud(f"/{name}", g.centers.astype(np.float32), (cols * 255).astype(np.uint8), point_size=self.size.value / 1000,
-                              point_shape="circle", position=tuple(offset), visible=visible)
+            s.add_point_cloud(
+                f"/{name}",
+                g.centers.astype(np.float32),
+                (cols * 255).astype(np.uint8),
+                point_size=self.size.value / 1000,
+                point_shape="circle",
+                position=tuple(offset),
+                visible=visible,
+            )
 
     def redraw(self) -> None:
         sc, s = self.scene, self.server.scene
@@ -380,34 +452,64 @@ class GaussiansPage(_Page):
         with self.server.atomic():
             self._set("current", sc.current, off["current"], self.groups["current"].value)
             self._set("future", sc.future, off["future"], self.groups["future"].value)
-            s.add_point_cloud("/truth", sc.truth_points.astype(np.float32), (sc.truth_colors * 255).astype(np.uint8),
-                              point_size=self.size.value / 1000, point_shape="circle", position=tuple(off["truth"]),
-                              visible=self.groups["truth"].value)
+            s.add_point_cloud(
+                "/truth",
+                sc.truth_points.astype(np.float32),
+                (sc.truth_colors * 255).astype(np.uint8),
+                point_size=self.size.value / 1000,
+                point_shape="circle",
+                position=tuple(off["truth"]),
+                visible=self.groups["truth"].value,
+            )
             for k, text in (("current", "current"), ("future", "future (predicted)"), ("truth", "next keyframe (ground truth)")):
-                s.add_box(f"/bounds_{k}", color=(90, 90, 90), dimensions=tuple(b[3:] - b[:3]), wireframe=True,
-                          position=tuple((b[:3] + b[3:]) / 2 + off[k]), visible=self.groups[k].value)
-                s.add_label(f"/bounds_{k}/label", text, position=(0.0, 0.0, float(b[5] - b[2]) / 2 + 0.05), visible=self.groups[k].value)
+                s.add_box(
+                    f"/bounds_{k}",
+                    color=(90, 90, 90),
+                    dimensions=tuple(b[3:] - b[:3]),
+                    wireframe=True,
+                    position=tuple((b[:3] + b[3:]) / 2 + off[k]),
+                    visible=self.groups[k].value,
+                )
+                s.add_label(
+                    f"/bounds_{k}/label", text, position=(0.0, 0.0, float(b[5] - b[2]) / 2 + 0.05), visible=self.groups[k].value
+                )
             a = sc.action
-            s.add_frame("/action", axes_length=0.06, axes_radius=0.004, position=tuple(a[:3] + off["future"]), wxyz=tuple(xyzw_to_wxyz(a[3:7])))
+            s.add_frame(
+                "/action",
+                axes_length=0.06,
+                axes_radius=0.004,
+                position=tuple(a[:3] + off["future"]),
+                wxyz=tuple(xyzw_to_wxyz(a[3:7])),
+            )
             self.frusta = {}
             for cam in sc.cameras:
                 W, H = cam.size
                 pos, wxyz = _c2w(cam.viewmat)
-                h = s.add_camera_frustum(f"/cameras/{_node(cam.name)}", fov=float(2 * np.arctan2(H / 2, cam.K[1, 1])), aspect=W / H,
-                                         scale=0.09 if cam.name == FRONT else 0.05, thickness=1.5,
-                                         thickness_units="screen", color=(30, 120, 230) if cam.name == FRONT else (120, 120, 120),
-                                         position=tuple(pos + off["current"]), wxyz=tuple(wxyz))
+                h = s.add_camera_frustum(
+                    f"/cameras/{_node(cam.name)}",
+                    fov=float(2 * np.arctan2(H / 2, cam.K[1, 1])),
+                    aspect=W / H,
+                    scale=0.09 if cam.name == FRONT else 0.05,
+                    thickness=1.5,
+                    thickness_units="screen",
+                    color=(30, 120, 230) if cam.name == FRONT else (120, 120, 120),
+                    position=tuple(pos + off["current"]),
+                    wxyz=tuple(wxyz),
+                )
                 h.on_click(lambda event, c=cam: self.show_camera(c))
                 self.frusta[cam.name] = h
         t = sc.transitions[sc.keyframe]
         p = sc.predicted
-        self.title.content = (f"**{sc.title}**\n\n*\"{sc.instruction}\"*\n\nkeyframe {t['keyframe']}: frame {t['obs_frame']} → "
-                              f"{t['next_frame']}")
-        self.info.content = (f"{len(sc.current.centers)} current / {len(sc.future.centers)} future Gaussians, "
-                             f"{len(sc.truth_points)} ground-truth points\n\n"
-                             f"demo action (deforms the future): xyz {np.round(sc.action[:3], 3).tolist()}, open {int(sc.action[7] > 0.5)}\n\n"
-                             f"policy's prediction: xyz {np.round(p[:3], 3).tolist()}, open {int(p[7] > 0.5)}\n\n"
-                             f"colours: SH degree 0 (view-independent part); semantic: first 3 principal components of the features")
+        self.title.content = (
+            f'**{sc.title}**\n\n*"{sc.instruction}"*\n\nkeyframe {t["keyframe"]}: frame {t["obs_frame"]} → {t["next_frame"]}'
+        )
+        self.info.content = (
+            f"{len(sc.current.centers)} current / {len(sc.future.centers)} future Gaussians, "
+            f"{len(sc.truth_points)} ground-truth points\n\n"
+            f"demo action (deforms the future): xyz {np.round(sc.action[:3], 3).tolist()}, open {int(sc.action[7] > 0.5)}\n\n"
+            f"policy's prediction: xyz {np.round(p[:3], 3).tolist()}, open {int(p[7] > 0.5)}\n\n"
+            f"colours: SH degree 0 (view-independent part); semantic: first 3 principal components of the features"
+        )
 
     def show_camera(self, cam) -> None:
         f, img = cam.image_at(0)
@@ -450,11 +552,21 @@ def chrome(size: tuple[int, int] = (1280, 800)):
     binary = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
     drv = shutil.which("chromedriver")
     if not binary or not drv:
-        raise ValueError("--screenshot: needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)")
+        raise ValueError(
+            "--screenshot: needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)"
+        )
     opts = webdriver.ChromeOptions()
     opts.binary_location = binary
-    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-              "--ignore-gpu-blocklist", f"--window-size={size[0]},{size[1]}", "--disable-extensions"):
+    for a in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        f"--window-size={size[0]},{size[1]}",
+        "--disable-extensions",
+    ):
         opts.add_argument(a)
     driver = webdriver.Chrome(service=Service(drv), options=opts)
     # software WebGL on a busy machine: a screenshot may wait long for the renderer (chromedriver's default gives up at 10 s)
@@ -477,7 +589,9 @@ def png(driver, element=None, attempts: int = 6) -> bytes:
             time.sleep(2.0)
     args: dict[str, Any] = {"format": "png"}
     if element is not None:
-        r = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.x, r.y, r.width, r.height];", element)
+        r = driver.execute_script(
+            "const r = arguments[0].getBoundingClientRect(); return [r.x, r.y, r.width, r.height];", element
+        )
         args["clip"] = {"x": r[0], "y": r[1], "width": r[2], "height": r[3], "scale": 1}
     return base64.b64decode(driver.execute_cdp_cmd("Page.captureScreenshot", args)["data"])
 
@@ -491,6 +605,19 @@ def wait_for_canvas(driver, timeout: float = 60.0) -> None:
 
 
 __all__ = [
-    "chrome", "FOV_DEG", "frame_box", "frame_points", "FREE_WIDTH", "GAUSSIANS_DIRECTION", "GaussiansPage", "HOST", "PAGE_ASPECT",
-    "png", "REPLAY_DIRECTION", "ReplayPage", "screenshot", "SPEEDS", "wait_for_canvas",
+    "chrome",
+    "FOV_DEG",
+    "frame_box",
+    "frame_points",
+    "FREE_WIDTH",
+    "GAUSSIANS_DIRECTION",
+    "GaussiansPage",
+    "HOST",
+    "PAGE_ASPECT",
+    "png",
+    "REPLAY_DIRECTION",
+    "ReplayPage",
+    "screenshot",
+    "SPEEDS",
+    "wait_for_canvas",
 ]

@@ -139,9 +139,19 @@ def scene_boxes(model) -> tuple[list[str], list[Box]]:
     boxes = []
     for i in range(len(body)):
         if int(kind[i]) != int(newton.GeoType.BOX):
-            raise ValueError(f"mg view: shape {names[i]!r} is of type {int(kind[i])}; only boxes are drawn (tasks build boxes only)")
-        boxes.append(Box(str(names[i]), int(body[i]), xf[i, :3].astype(np.float64), xf[i, 3:7].astype(np.float64),
-                         scale[i, :3].astype(np.float64), np.clip(np.asarray(color[i][:3], np.float64), 0, 1)))
+            raise ValueError(
+                f"mg view: shape {names[i]!r} is of type {int(kind[i])}; only boxes are drawn (tasks build boxes only)"
+            )
+        boxes.append(
+            Box(
+                str(names[i]),
+                int(body[i]),
+                xf[i, :3].astype(np.float64),
+                xf[i, 3:7].astype(np.float64),
+                scale[i, :3].astype(np.float64),
+                np.clip(np.asarray(color[i][:3], np.float64), 0, 1),
+            )
+        )
     return [str(x) for x in labels], boxes
 
 
@@ -186,32 +196,67 @@ def load_demo(path: str | Path) -> Replay:
     names, boxes = scene_boxes(env.sim.model)
     if ep.body_q is not None:
         if ep.body_q.shape[1] != len(names):
-            raise ValueError(f"{path}: /state/body_q has {ep.body_q.shape[1]} bodies, the scene of {ep.task} variation "
-                             f"{ep.variation} seed {ep.seed} has {len(names)}")
+            raise ValueError(
+                f"{path}: /state/body_q has {ep.body_q.shape[1]} bodies, the scene of {ep.task} variation "
+                f"{ep.variation} seed {ep.seed} has {len(names)}"
+            )
         body_q, source = np.asarray(ep.body_q, np.float64), "recorded body poses (/state/body_q)"
     else:
         res = env.run_expert()
         got = np.stack([f.tip_pose for f in env.frames]) if env.frames else np.zeros((0, 7))
         err = float(np.abs(got[:, :3] - ep.gripper_pose[:, :3]).max()) if res.ok and len(got) == ep.num_frames else float("inf")
         if not err <= REPLAY_TOLERANCE_M:
-            raise ValueError(f"{path}: has no /state/body_q, and running the expert again on CPU does not reproduce its gripper "
-                             f"trajectory ({len(got)} frames against {ep.num_frames}, max position error {err:.3g} m; a demo made "
-                             f"with --batch-worlds?); regenerate it with mg generate-demos")
-        body_q, source = np.stack([f.body_q for f in env.frames]).astype(np.float64), "the expert re-run on CPU (matches the recorded gripper)"
+            raise ValueError(
+                f"{path}: has no /state/body_q, and running the expert again on CPU does not reproduce its gripper "
+                f"trajectory ({len(got)} frames against {ep.num_frames}, max position error {err:.3g} m; a demo made "
+                f"with --batch-worlds?); regenerate it with mg generate-demos"
+            )
+        body_q, source = (
+            np.stack([f.body_q for f in env.frames]).astype(np.float64),
+            "the expert re-run on CPU (matches the recorded gripper)",
+        )
     size = int(ep.cameras[FRONT].rgb.shape[1]) if FRONT in ep.cameras else 128
     cams = []
     for name, c in ep.cameras.items():
-        cams.append(Camera(name, np.asarray(c.viewmat, np.float64), np.asarray(c.K, np.float64), (c.rgb.shape[2], c.rgb.shape[1]),
-                           np.arange(ep.num_frames), c.rgb))
+        cams.append(
+            Camera(
+                name,
+                np.asarray(c.viewmat, np.float64),
+                np.asarray(c.K, np.float64),
+                (c.rgb.shape[2], c.rgb.shape[1]),
+                np.arange(ep.num_frames),
+                c.rgb,
+            )
+        )
     if ep.view_rgb is not None:
         assert ep.view_viewmat is not None and ep.view_K is not None  # an episode's views come whole (episode.validate)
         for v in range(ep.view_rgb.shape[1]):
-            cams.append(Camera(f"view_{v:02d}", np.asarray(ep.view_viewmat[v], np.float64), np.asarray(ep.view_K[v], np.float64),
-                               (ep.view_rgb.shape[3], ep.view_rgb.shape[2]), np.asarray(ep.view_frames), ep.view_rgb[:, v]))
+            cams.append(
+                Camera(
+                    f"view_{v:02d}",
+                    np.asarray(ep.view_viewmat[v], np.float64),
+                    np.asarray(ep.view_K[v], np.float64),
+                    (ep.view_rgb.shape[3], ep.view_rgb.shape[2]),
+                    np.asarray(ep.view_frames),
+                    ep.view_rgb[:, v],
+                )
+            )
     return Replay(
-        title=f"demo {path.name}", task=ep.task, variation=ep.variation, seed=ep.seed, instruction=ep.instruction, dt=ep.dt,
-        body_names=names, boxes=boxes, body_q=body_q, keyframes=np.asarray(ep.keyframes), targets=np.asarray(ep.actions[:, :8], np.float64),
-        cameras=cams, source=source, image_size=size, bounds=tuple(env.bounds),
+        title=f"demo {path.name}",
+        task=ep.task,
+        variation=ep.variation,
+        seed=ep.seed,
+        instruction=ep.instruction,
+        dt=ep.dt,
+        body_names=names,
+        boxes=boxes,
+        body_q=body_q,
+        keyframes=np.asarray(ep.keyframes),
+        targets=np.asarray(ep.actions[:, :8], np.float64),
+        cameras=cams,
+        source=source,
+        image_size=size,
+        bounds=tuple(env.bounds),
     )
 
 
@@ -244,7 +289,9 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     eval_dir = Path(eval_dir)
     records = eval_records(eval_dir)
     if not 0 <= episode < len(records):
-        raise ValueError(f"--episode: expected 0..{len(records) - 1} ({len(records)} episodes in {eval_dir / 'episodes.jsonl'}), got {episode}")
+        raise ValueError(
+            f"--episode: expected 0..{len(records) - 1} ({len(records)} episodes in {eval_dir / 'episodes.jsonl'}), got {episode}"
+        )
     rec = records[episode]
     for k in ("task", "variation", "seed", "actions", "success", "reason", "steps"):
         if k not in rec:
@@ -252,7 +299,6 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     size, views, bounds = 128, 0, None
     cfg = config_path(eval_dir.parent.parent)
     if cfg.is_file():
-
         exp = load_experiment(cfg)
         size, views, bounds = exp.data.image_size, exp.data.supervision_views, tuple(exp.data.bounds)
     env = _reset_env(rec["task"], int(rec["variation"]), int(rec["seed"]), bounds=bounds)
@@ -260,8 +306,14 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     steps, success, reason = [], False, "max steps reached"
     for a in rec["actions"]:  # run_episode's step, execute_step itself, with the frames recorded
         ended = execute_step(env, np.asarray(a, np.float64))
-        steps.append({"frame": len(env.frames) - 1, "predicted": list(a[:8]), "reached": env.tip_pose().tolist(),
-                      "ok": ended is None or not ended[1].startswith("planning failure")})
+        steps.append(
+            {
+                "frame": len(env.frames) - 1,
+                "predicted": list(a[:8]),
+                "reached": env.tip_pose().tolist(),
+                "ok": ended is None or not ended[1].startswith("planning failure"),
+            }
+        )
         if ended is not None:
             success, reason = ended
             break
@@ -270,12 +322,22 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     outcome = {"recorded": recorded, "replayed": replayed, "matches": replayed == recorded}
     return Replay(
         title=f"eval {eval_dir.parent.parent.name}/{eval_dir.name} episode {episode} ({rec['task']} #{rec.get('index', '?')})",
-        task=rec["task"], variation=int(rec["variation"]), seed=int(rec["seed"]), instruction=rec.get("instruction", env.instruction),
+        task=rec["task"],
+        variation=int(rec["variation"]),
+        seed=int(rec["seed"]),
+        instruction=rec.get("instruction", env.instruction),
         dt=FRAME_DT,  # an evaluation record holds no dt: the recorded frame interval of the tasks
-        body_names=names, boxes=boxes, body_q=np.stack([f.body_q for f in env.frames]).astype(np.float64),
-        keyframes=np.asarray([s["frame"] for s in steps], np.int64), targets=np.asarray([s["predicted"] for s in steps], np.float64).reshape(-1, 8),
-        cameras=_rig_cameras(size, views), source="the recorded actions executed again on CPU MuJoCo", steps=steps, outcome=outcome,
-        image_size=size, bounds=bounds if bounds is not None else tuple(env.bounds),
+        body_names=names,
+        boxes=boxes,
+        body_q=np.stack([f.body_q for f in env.frames]).astype(np.float64),
+        keyframes=np.asarray([s["frame"] for s in steps], np.int64),
+        targets=np.asarray([s["predicted"] for s in steps], np.float64).reshape(-1, 8),
+        cameras=_rig_cameras(size, views),
+        source="the recorded actions executed again on CPU MuJoCo",
+        steps=steps,
+        outcome=outcome,
+        image_size=size,
+        bounds=bounds if bounds is not None else tuple(env.bounds),
     )
 
 
@@ -350,8 +412,9 @@ def gaussian_set(g, semantic: bool) -> GaussianSet:
     return GaussianSet(means[keep], cov[keep], rgb[keep], op[keep], sem)
 
 
-def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int = 0, ckpt: str = "last", device: str | None = None,
-                   policy=None) -> GaussianScene:
+def load_gaussians(
+    run_dir: str | Path, episode_path: str | Path, keyframe: int = 0, ckpt: str = "last", device: str | None = None, policy=None
+) -> GaussianScene:
     """The Gaussians of transition ``keyframe`` (an index into :func:`~mgwarp.evaluation.episode_renders.keyframe_transitions`)."""
     import torch
 
@@ -385,35 +448,66 @@ def load_gaussians(run_dir: str | Path, episode_path: str | Path, keyframe: int 
     viewmat = front.viewmat[obs] if front.viewmat.ndim == 3 else front.viewmat
     action = np.asarray(ep.actions[t["keyframe"]], np.float64)
     with torch.no_grad():
-        inputs = policy.inputs(episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps),
-                               ep.instruction)
+        inputs = policy.inputs(
+            episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps), ep.instruction
+        )
         out = model(inputs | {"action": f32(action[:8])[None]}, Branches(future=True))  # Gaussians, deformed; no render
         predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
         g, fut = out["gaussians"], out["future_gaussians"]
     # ground truth of the next observation frame: its front and supervision depth as coloured world points
-    assert ep.view_rgb is not None and ep.view_depth is not None and ep.view_K is not None and ep.view_viewmat is not None  # transitions need views
+    assert (
+        ep.view_rgb is not None and ep.view_depth is not None and ep.view_K is not None and ep.view_viewmat is not None
+    )  # transitions need views
     nxt = t["next_frame"]
     vm_next = front.viewmat[nxt] if front.viewmat.ndim == 3 else front.viewmat
     depths = [front.depth[nxt]] + [ep.view_depth[t["next_view_row"], v] for v in range(ep.view_depth.shape[1])]
     rgbs = [front.rgb[nxt]] + [ep.view_rgb[t["next_view_row"], v] for v in range(ep.view_rgb.shape[1])]
     Ks = [front.K] + list(ep.view_K)
     vms = [vm_next] + list(ep.view_viewmat)
-    lt = lift_points(torch.as_tensor(np.stack(depths), dtype=torch.float32), torch.as_tensor(np.stack(Ks), dtype=torch.float32),
-                     torch.as_tensor(np.stack([invert_rigid(np.asarray(v, np.float64)) for v in vms]), dtype=torch.float32),
-                     rgb=torch.as_tensor(np.stack(rgbs), dtype=torch.float32) / 255.0)
+    lt = lift_points(
+        torch.as_tensor(np.stack(depths), dtype=torch.float32),
+        torch.as_tensor(np.stack(Ks), dtype=torch.float32),
+        torch.as_tensor(np.stack([invert_rigid(np.asarray(v, np.float64)) for v in vms]), dtype=torch.float32),
+        rgb=torch.as_tensor(np.stack(rgbs), dtype=torch.float32) / 255.0,
+    )
     pts = lt.points.reshape(-1, 3).numpy()
     cols = lt.colors.reshape(-1, 3).numpy()
     b = np.asarray(exp.data.bounds)
     ok = lt.valid.reshape(-1).numpy().astype(bool) & np.all((pts >= b[:3]) & (pts <= b[3:]), 1)
-    cams = [Camera(FRONT, np.asarray(viewmat, np.float64), np.asarray(front.K, np.float64), (size, size), np.asarray([obs]), front.rgb[obs][None])]
+    cams = [
+        Camera(
+            FRONT,
+            np.asarray(viewmat, np.float64),
+            np.asarray(front.K, np.float64),
+            (size, size),
+            np.asarray([obs]),
+            front.rgb[obs][None],
+        )
+    ]
     for v in range(ep.view_rgb.shape[1]):
-        cams.append(Camera(f"view_{v:02d}", np.asarray(ep.view_viewmat[v], np.float64), np.asarray(ep.view_K[v], np.float64), (size, size),
-                           np.asarray([obs]), ep.view_rgb[t["obs_view_row"], v][None]))
+        cams.append(
+            Camera(
+                f"view_{v:02d}",
+                np.asarray(ep.view_viewmat[v], np.float64),
+                np.asarray(ep.view_K[v], np.float64),
+                (size, size),
+                np.asarray([obs]),
+                ep.view_rgb[t["obs_view_row"], v][None],
+            )
+        )
     return GaussianScene(
-        title=f"Gaussians {run_dir.name} @ step {policy.step} — {episode_path.name}", instruction=ep.instruction,
-        transitions=transitions, keyframe=keyframe, current=gaussian_set(g, True), future=gaussian_set(fut, False),
-        truth_points=pts[ok].astype(np.float64), truth_colors=np.clip(cols[ok], 0, 1).astype(np.float64), action=action[:8],
-        predicted=np.asarray(predicted, np.float64), cameras=cams, bounds=tuple(exp.data.bounds),
+        title=f"Gaussians {run_dir.name} @ step {policy.step} — {episode_path.name}",
+        instruction=ep.instruction,
+        transitions=transitions,
+        keyframe=keyframe,
+        current=gaussian_set(g, True),
+        future=gaussian_set(fut, False),
+        truth_points=pts[ok].astype(np.float64),
+        truth_colors=np.clip(cols[ok], 0, 1).astype(np.float64),
+        action=action[:8],
+        predicted=np.asarray(predicted, np.float64),
+        cameras=cams,
+        bounds=tuple(exp.data.bounds),
     )
 
 
@@ -428,7 +522,6 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
     except ImportError:
         raise ValueError("--export: USD export needs usd-core (pip install usd-core)") from None
     from newton.viewer import ViewerUSD
-
 
     path = Path(path)
     if path.suffix not in (".usd", ".usda", ".usdc", ".usdz"):
@@ -458,7 +551,20 @@ def export_usd(replay: Replay, path: str | Path, fps: float | None = None) -> Pa
 
 
 __all__ = [
-    "Box", "Camera", "eval_records", "export_usd", "gaussian_set", "GaussianScene", "GaussianSet", "load_demo",
-    "load_eval_episode", "load_gaussians", "occupied_points", "render_frame", "Replay", "REPLAY_TOLERANCE_M", "scene_boxes",
+    "Box",
+    "Camera",
+    "eval_records",
+    "export_usd",
+    "gaussian_set",
+    "GaussianScene",
+    "GaussianSet",
+    "load_demo",
+    "load_eval_episode",
+    "load_gaussians",
+    "occupied_points",
+    "render_frame",
+    "Replay",
+    "REPLAY_TOLERANCE_M",
+    "scene_boxes",
     "xyzw_to_wxyz",
 ]
