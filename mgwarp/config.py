@@ -184,11 +184,7 @@ class Experiment:
 
 
 # Semantic checks beyond types. Every leaf key of the schema has one (tests/test_config.py walks them all).
-_CHOICES = {
-    "optim.name": ["lamb", "adam"],
-    "optim.schedule": ["cosine", "constant"],
-    "train.precision": ["fp32", "tf32", "bf16"],
-}
+_CHOICES = {"optim.name": ["lamb", "adam"], "optim.schedule": ["cosine", "constant"], "train.precision": ["fp32", "tf32", "bf16"]}
 
 INF = float("inf")
 # Numeric ranges: dotted key -> (low, high, low inclusive, high inclusive). Lists are checked element-wise.

@@ -65,9 +65,4 @@ def check_writable(path: str | Path, what: str) -> None:
         raise ValueError(f"{what}: {path} is not writable ({probe}: {e.strerror or type(e).__name__})") from None
 
 
-__all__ = [
-    "atomic_path",
-    "atomic_write_bytes",
-    "atomic_write_text",
-    "check_writable",
-]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "check_writable"]

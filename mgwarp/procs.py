@@ -88,11 +88,4 @@ def init_warp_quietly() -> bool:
     return bool(wp.is_cuda_available())
 
 
-__all__ = [
-    "CUDA_WARNING",
-    "die_with_parent",
-    "init_warp_quietly",
-    "PR_SET_PDEATHSIG",
-    "worker_executor",
-    "worker_pool",
-]
+__all__ = ["CUDA_WARNING", "die_with_parent", "init_warp_quietly", "PR_SET_PDEATHSIG", "worker_executor", "worker_pool"]

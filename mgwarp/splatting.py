@@ -223,8 +223,5 @@ def rasterize(
         )
     shape = ([B, C] if batched else [C]) + [H, W]
     return RenderResult(
-        rgb.reshape(shape + [3]),
-        feat.reshape(shape + [F]),
-        depth.reshape(shape + [1]),
-        alpha.reshape(shape + [1]),
+        rgb.reshape(shape + [3]), feat.reshape(shape + [F]), depth.reshape(shape + [1]), alpha.reshape(shape + [1])
     )

@@ -98,9 +98,4 @@ def render_view(image_size: int = 128) -> SyntheticView:
     return SyntheticView(rgb=(rgb * shade).astype(np.float32), depth=depth, K=K, viewmat=viewmat)
 
 
-__all__ = [
-    "ray_cast",
-    "render_view",
-    "SyntheticView",
-    "TABLE_Z",
-]
+__all__ = ["ray_cast", "render_view", "SyntheticView", "TABLE_Z"]

@@ -70,8 +70,4 @@ class TimeBudget:
         return done + (done - self.start_step) / max(el, 1e-9) * max(self.seconds - el, 0.0)
 
 
-__all__ = [
-    "TimeBudget",
-    "NO_TIMER",
-    "StageTimer",
-]
+__all__ = ["TimeBudget", "NO_TIMER", "StageTimer"]

@@ -98,13 +98,4 @@ def save_png(path: str | Path, img: np.ndarray) -> Path:
     return path
 
 
-__all__ = [
-    "caption",
-    "depth_to_rgb",
-    "GAP",
-    "save_png",
-    "tile",
-    "to_uint8",
-    "upscale",
-    "voxel_projections",
-]
+__all__ = ["caption", "depth_to_rgb", "GAP", "save_png", "tile", "to_uint8", "upscale", "voxel_projections"]

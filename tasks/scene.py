@@ -148,12 +148,7 @@ class Sim:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
         self.solver = SolverMuJoCo(
-            self.model,
-            use_mujoco_cpu=True,
-            cone="elliptic",
-            impratio=10.0,
-            iterations=50,
-            ls_iterations=20,
+            self.model, use_mujoco_cpu=True, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20
         )
         self._q_start = self.model.joint_q_start.numpy()
         self._qd_start = self.model.joint_qd_start.numpy()

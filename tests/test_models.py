@@ -13,10 +13,7 @@ from mgwarp.models.perceiver import PerceiverIOPolicy
 from mgwarp.training.batch import loss_weights
 from tiny import TINY_MODEL
 
-TINY = TINY_MODEL + [
-    "data.image_size=16",
-    "model.dropout=0.0",
-]
+TINY = TINY_MODEL + ["data.image_size=16", "model.dropout=0.0"]
 
 
 def tiny_exp(*extra):

@@ -86,9 +86,4 @@ def write_fixture_demos(root: str | Path, tasks: list[str], episodes: int = 1, *
     return out
 
 
-__all__ = [
-    "make_episode",
-    "ray_cast",
-    "TABLE_Z",
-    "write_fixture_demos",
-]
+__all__ = ["make_episode", "ray_cast", "TABLE_Z", "write_fixture_demos"]

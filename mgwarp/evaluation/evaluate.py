@@ -279,13 +279,4 @@ def seeds_csv(pooled: dict) -> str:
     return tables.to_csv(rows, cols + extra)
 
 
-__all__ = [
-    "check_eval_args",
-    "eval_dir",
-    "evaluate",
-    "evaluate_seeds",
-    "MAX_SEED",
-    "parse_seeds",
-    "seeds_dir",
-    "write_results",
-]
+__all__ = ["check_eval_args", "eval_dir", "evaluate", "evaluate_seeds", "MAX_SEED", "parse_seeds", "seeds_dir", "write_results"]

@@ -157,8 +157,4 @@ class ManiGaussianAgent(nn.Module):
         return out
 
 
-__all__ = [
-    "Branches",
-    "ManiGaussianAgent",
-    "PROPRIO_DIM",
-]
+__all__ = ["Branches", "ManiGaussianAgent", "PROPRIO_DIM"]

@@ -65,7 +65,4 @@ class UNet3D(nn.Module):
         return self.out(x)
 
 
-__all__ = [
-    "SLOPE",
-    "UNet3D",
-]
+__all__ = ["SLOPE", "UNet3D"]

@@ -66,9 +66,4 @@ def total_loss(out: dict, labels: dict, targets: dict, weights: dict[str, float]
     return total, terms
 
 
-__all__ = [
-    "action_loss",
-    "rgb_loss",
-    "semantic_loss",
-    "total_loss",
-]
+__all__ = ["action_loss", "rgb_loss", "semantic_loss", "total_loss"]

@@ -124,10 +124,4 @@ def make_scheduler(opt: torch.optim.Optimizer, cfg: OptimConfig, total_steps: in
     return torch.optim.lr_scheduler.LambdaLR(opt, _Factor(total_steps, cfg.warmup_steps, cfg.schedule))
 
 
-__all__ = [
-    "Lamb",
-    "lr_factor",
-    "make_optimizer",
-    "make_scheduler",
-    "zero_missing_grads",
-]
+__all__ = ["Lamb", "lr_factor", "make_optimizer", "make_scheduler", "zero_missing_grads"]
