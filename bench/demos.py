@@ -24,8 +24,8 @@ from pathlib import Path
 
 from mgwarp.tasks import list_tasks
 from mgwarp.data.store import episode_path
-from mgwarp.tasks.demos import generate_batched, generate_one
-from mgwarp.tasks.scene import SCENE_BOUNDS
+from mgwarp.tasks.demos.record import generate_batched, generate_one
+from mgwarp.tasks.sim.scene import SCENE_BOUNDS
 
 
 def _job(root: Path, task: str, k: int, a) -> dict:
@@ -137,7 +137,7 @@ def main() -> None:
     if a.batch_worlds < 0:
         raise SystemExit(f"--batch-worlds: expected 0 (the CPU path) or a positive number of worlds, got {a.batch_worlds}")
     if a.batch_worlds:
-        from mgwarp.tasks.batch import check_device
+        from mgwarp.tasks.sim.batch import check_device
 
         try:
             check_device(a.device, "--device")

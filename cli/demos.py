@@ -94,11 +94,11 @@ def generate_demos(
                 cams.append(c)
     from mgwarp.io import check_writable
     from mgwarp.data.store import missing_episodes, verify_split
-    from mgwarp.tasks.demos import generate
+    from mgwarp.tasks.demos.record import generate
 
     if split not in ("train", "test"):
         raise ValueError(f"--split: expected train or test, got {split!r}")
-    from mgwarp.tasks.batch import check_device, check_worlds
+    from mgwarp.tasks.sim.batch import check_device, check_worlds
 
     if check_worlds(batch_worlds):  # before the summary line, as the other argument checks
         check_device(batch_device, "--batch-device")
@@ -159,7 +159,7 @@ def inspect(
     file: Path = typer.Argument(..., help="An episode HDF5 file written by mg generate-demos."),
     out: Path = typer.Option(None, "--out", help="Where to write the contact sheet PNG (default: ./<task>_<episode>.png)."),
 ) -> None:
-    from mgwarp.tasks.sheet import contact_sheet, summary
+    from mgwarp.tasks.demos.sheet import contact_sheet, summary
 
     from mgwarp.data.episode import read_episode
 

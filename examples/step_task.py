@@ -4,7 +4,7 @@ What it shows: the task layer (``mgwarp.tasks``) that demos and closed-loop eval
 task, ``TaskEnv.reset(variation, seed)`` builds its scene deterministically, ``task.expert(env)`` yields keyframe actions
 (xyz, quaternion xyzw, gripper open, ignore collisions) and ``TaskEnv.step`` plans and simulates each one; the task's
 physical success check says whether it worked. The front camera's view before and after is rendered with Newton's camera
-sensor (``mgwarp.tasks.cameras``) and written as one PNG.
+sensor (``mgwarp.tasks.sim.cameras``) and written as one PNG.
 
 Run it from the repository root (CPU physics, a few seconds of simulation):
 
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from mgwarp.rig import FRONT
 from mgwarp.tasks import TaskEnv, get_task, list_tasks
-from mgwarp.tasks.cameras import Renderer, capture
+from mgwarp.tasks.sim.cameras import Renderer, capture
 from mgwarp.viz import save_png, tile, upscale
 
 

@@ -54,7 +54,7 @@ class DataConfig:
     input_cameras: list[str] = field(default_factory=lambda: [FRONT])
     supervision_views: int = 20  # cameras on the arc around the workspace (never the front camera)
     # scene box, metres: the voxel grid's, and the box the expert planner keeps targets in (demo generation, eval and replay
-    # pass it to TaskEnv; its default, tasks/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
+    # pass it to TaskEnv; its default, tasks/sim/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
     bounds: list[float] = field(default_factory=lambda: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6])
     sample_every: int = 10  # start a training sample at every 10th frame (official demo augmentation)
     # train split: consecutive demos in groups of this many that share one scene (one seed) under different variations,

@@ -17,7 +17,7 @@ def demos(exp: Experiment, split: str = "train", *, refuse: str | None = None, l
 
     Stored files are verified first (sizes, checksums, values; cached by mtime). ``refuse`` (the command that rebuilds
     them): a corrupt or incomplete file is an error naming it and that command (``mg train`` never repairs data behind the
-    user's back); without it they are rebuilt. Missing demos are made by the demo stage (:mod:`mgwarp.tasks.demos`, the
+    user's back); without it they are rebuilt. Missing demos are made by the demo stage (:mod:`mgwarp.tasks.demos.record`, the
     code behind ``mg generate-demos``), imported only then: it loads Newton and Warp."""
     n = train_split_episodes(exp) if split == "train" else exp.eval.episodes
     root = Path(exp.data.root)
@@ -25,7 +25,7 @@ def demos(exp: Experiment, split: str = "train", *, refuse: str | None = None, l
     if refuse is not None:
         refuse_corrupt(bad, refuse)
     if bad or missing_episodes(root, split, exp.tasks, n):
-        from mgwarp.tasks.demos import ensure_demos
+        from mgwarp.tasks.demos.record import ensure_demos
 
         ensure_demos(exp, split, log=log, refuse=refuse)
     find_episodes(root, split, exp.tasks, n)

@@ -1,4 +1,6 @@
-"""Newton tabletop tasks (RLBench-like), expert demonstrations and keyframes.
+"""Newton tabletop tasks (RLBench-like), expert demonstrations and keyframes, in three wings: ``sim/`` the simulation
+core (scene, robot, motion layer, TaskEnv, cameras, batched worlds), ``library/`` the ten tasks, ``demos/`` demo
+generation (recording, keyframes, contact sheets).
 
     from mgwarp.tasks import get_task, list_tasks, TaskEnv
     env = TaskEnv(get_task("open_drawer"))
@@ -6,14 +8,14 @@
     result = env.step(action9)          # xyz, quat xyzw, open, ignore_collisions -> StepResult(ok, reason)
     env.success()
 
-The paper's ten tasks (166 variations; docs/tasks.md). A new task: a module here with a :class:`Task` subclass, registered
-in ``_load`` below, and its name in :data:`mgwarp.config.PAPER_TASKS` (the experiment's task list).
+The paper's ten tasks (166 variations; docs/tasks.md). A new task: a module in ``library/`` with a :class:`Task` subclass,
+registered in ``_load`` below, and its name in :data:`mgwarp.config.PAPER_TASKS` (the experiment's task list).
 """
 
 from __future__ import annotations
 
-from .base import Task, TaskEnv, StepResult
-from .motion import Action, PlanningError
+from .sim.base import Task, TaskEnv, StepResult
+from .sim.motion import Action, PlanningError
 
 _REGISTRY: dict[str, type[Task]] = {}
 
@@ -26,16 +28,16 @@ def register(cls: type[Task]) -> type[Task]:
 def _load() -> None:
     if _REGISTRY:
         return
-    from .close_jar import CloseJar
-    from .drag_stick import DragStick
-    from .meat_off_grill import MeatOffGrill
-    from .open_drawer import OpenDrawer
-    from .push_buttons import PushButtons
-    from .put_in_drawer import PutInDrawer
-    from .slide_block import SlideBlock
-    from .stack_blocks import StackBlocks
-    from .sweep_to_dustpan import SweepToDustpan
-    from .turn_tap import TurnTap
+    from .library.close_jar import CloseJar
+    from .library.drag_stick import DragStick
+    from .library.meat_off_grill import MeatOffGrill
+    from .library.open_drawer import OpenDrawer
+    from .library.push_buttons import PushButtons
+    from .library.put_in_drawer import PutInDrawer
+    from .library.slide_block import SlideBlock
+    from .library.stack_blocks import StackBlocks
+    from .library.sweep_to_dustpan import SweepToDustpan
+    from .library.turn_tap import TurnTap
 
     for cls in (
         OpenDrawer,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from mgwarp.tasks.furniture import facing_quat
+from mgwarp.tasks.library.furniture import facing_quat
 from mgwarp.geometry import (
     down_quat,
     euler_xyz_to_matrix,

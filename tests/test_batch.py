@@ -13,10 +13,10 @@ import pytest
 import torch
 
 from mgwarp.tasks import TaskEnv, get_task
-from mgwarp.tasks.base import HOME_POSE, episode_rng
-from mgwarp.tasks.batch import BatchSim, structure_signature
-from mgwarp.tasks.demos import derive_seed, generate, plan_episode, run_expert_episode
-from mgwarp.tasks.scene import Scene
+from mgwarp.tasks.sim.base import HOME_POSE, episode_rng
+from mgwarp.tasks.sim.batch import BatchSim, structure_signature
+from mgwarp.tasks.demos.record import derive_seed, generate, plan_episode, run_expert_episode
+from mgwarp.tasks.sim.scene import Scene
 
 TASK = "slide_block"
 # Episode indices (base seed 0) of three short experts: in [A, B] B ends first, in [C, A] A ends first.
@@ -133,7 +133,7 @@ def test_mixed_structures_and_a_failing_episode():
 
 
 def test_generate_batched_retries_and_resumes(tmp_path, monkeypatch):
-    import mgwarp.tasks.demos as demos
+    import mgwarp.tasks.demos.record as demos
 
     real = demos.run_expert_episode
     first_seed = derive_seed(0, TASK, 0, 0)

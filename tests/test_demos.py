@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from mgwarp.cli.app import app
 from mgwarp.data.episode import read_episode, write_episode
-from mgwarp.tasks.demos import plan_episode, record_episode
+from mgwarp.tasks.demos.record import plan_episode, record_episode
 
 SIZE, VIEWS = 32, 2
 
@@ -102,7 +102,7 @@ def test_cli_bad_input_exits_2(tmp_path):
 def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
     """The experiment's data.bounds is the box the expert's planner keeps targets in (demo generation through ensure_demos
     and generate-demos), not only the voxel grid's."""
-    import mgwarp.tasks.demos as D
+    import mgwarp.tasks.demos.record as D
     from mgwarp.config import load_experiment
 
     seen = []
@@ -130,8 +130,8 @@ def test_data_bounds_reach_the_expert_planner(tmp_path, monkeypatch):
 def test_scene_groups_share_one_scene_under_distinct_instructions(tmp_path):
     from mgwarp.data.store import write_index, episode_path
     from mgwarp.tasks import get_task
-    from mgwarp.tasks.base import SCENE_DRAW, TaskEnv
-    from mgwarp.tasks.demos import check_scene_draw, generate
+    from mgwarp.tasks.sim.base import SCENE_DRAW, TaskEnv
+    from mgwarp.tasks.demos.record import check_scene_draw, generate
 
     # Without groups every episode has its own seed; with groups of 3 consecutive episodes share one seed under the
     # three variations, and the next group draws another.

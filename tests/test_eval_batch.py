@@ -130,9 +130,9 @@ def test_batched_eval_tables_and_independence_of_grouping(trained, monkeypatch):
 def test_a_batch_failure_fails_only_its_episode(trained, monkeypatch):
     """A world that overflows aborts its whole batch; the wave is rerun one world at a time, so only that episode fails."""
     import mgwarp.evaluation.rollout as ev
-    import mgwarp.tasks.batch as batch
+    import mgwarp.tasks.sim.batch as batch
     from mgwarp.evaluation.policy import Policy
-    from mgwarp.tasks.base import SETTLE_START_FRAMES
+    from mgwarp.tasks.sim.base import SETTLE_START_FRAMES
 
     run, specs, experts = trained
     Replay(monkeypatch, experts)

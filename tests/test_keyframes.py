@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mgwarp.tasks.keyframes import discover_keyframes
+from mgwarp.tasks.demos.keyframes import discover_keyframes
 
 
 def moving(T, J=3, v=0.5):

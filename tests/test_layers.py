@@ -192,7 +192,7 @@ def test_no_import_cycle():
 
 # The camera rig's facts have one owner, mgwarp/rig.py: no other library module spells a camera's name (a docstring may).
 CAMERA_NAMES = {"front", "left_shoulder", "right_shoulder", "wrist"}
-NOT_CAMERAS = {("mgwarp.tasks.robot", "wrist")}  # the gripper's wrist box
+NOT_CAMERAS = {("mgwarp.tasks.sim.robot", "wrist")}  # the gripper's wrist box
 
 
 def _docstrings(tree) -> set[int]:

@@ -113,7 +113,7 @@ def test_symmetric_rotation_accuracy_accepts_the_flipped_grasp():
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     """Two open_drawer demos (train split) as mg generate-demos makes them."""
-    from mgwarp.tasks.demos import generate
+    from mgwarp.tasks.demos.record import generate
 
     root = tmp_path_factory.mktemp("learn") / "data"
     reports = generate([TASK], DEMOS, "train", root, BASE_SEED, 1, 32, 0, ["front"], 1000)

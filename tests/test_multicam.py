@@ -39,7 +39,7 @@ def exp_for(root, *extra):
 @pytest.fixture(scope="module")
 def newton(tmp_path_factory):
     """One open_drawer train episode recorded in Newton with the front, left_shoulder and wrist cameras (16 px)."""
-    from mgwarp.tasks.demos import ensure_demos
+    from mgwarp.tasks.demos.record import ensure_demos
 
     root = tmp_path_factory.mktemp("multicam")
     exp = exp_for(root, f"data.input_cameras=[{','.join(CAMS)}]")

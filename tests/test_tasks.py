@@ -6,7 +6,7 @@ import pytest
 
 from mgwarp.tasks import PlanningError, TaskEnv, get_task, list_tasks
 from mgwarp.geometry import down_quat
-from mgwarp.tasks.motion import Action, plan
+from mgwarp.tasks.sim.motion import Action, plan
 
 CASES = [
     ("open_drawer", 0, 11),
@@ -105,8 +105,8 @@ def test_a_grasp_is_one_keyframe_and_recording_does_not_change_the_physics():
     """The fingers' frames are stepped, not recorded (RLBench's record_gripper_closing=False): a move that closes the
     gripper on arrival is one keyframe, the recorded frame after the change has the fingers still on the block, and the
     move after it starts without a stop. Recording or not follows the same physics."""
-    from mgwarp.tasks.keyframes import discover_keyframes
-    from mgwarp.tasks.stack_blocks import _grasp_yaw
+    from mgwarp.tasks.demos.keyframes import discover_keyframes
+    from mgwarp.tasks.library.stack_blocks import _grasp_yaw
 
     ends = []
     for record in (True, False):
@@ -141,8 +141,8 @@ def test_a_release_opens_the_fingers_at_their_speed():
     """A release ramps the finger targets at FINGER_OPEN_SPEED from where the fingers are (a held, turned jar lid let go
     in one frame sprang back on sub-mm differences), and the motion layer waits for the opening to finish; a grasp still
     closes in the fast stroke."""
-    from mgwarp.tasks.robot import FINGER_OPEN_SPEED, FINGER_TRAVEL
-    from mgwarp.tasks.scene import FRAME_DT
+    from mgwarp.tasks.sim.robot import FINGER_OPEN_SPEED, FINGER_TRAVEL
+    from mgwarp.tasks.sim.scene import FRAME_DT
 
     env = TaskEnv(get_task("slide_block"), record=False)
     env.reset(0, 7000)
@@ -171,9 +171,9 @@ def test_joint_targets_ramp_across_a_frames_substeps():
     (0.05-0.58 m/s within every frame of a 0.3 m/s cruise) and kicked pushed blocks ahead of the fingers."""
     import warp as wp
 
-    from mgwarp.tasks.batch import _ramp
-    from mgwarp.tasks.motion import LINEAR_SPEED
-    from mgwarp.tasks.scene import SUBSTEPS, ramp_target
+    from mgwarp.tasks.sim.batch import _ramp
+    from mgwarp.tasks.sim.motion import LINEAR_SPEED
+    from mgwarp.tasks.sim.scene import SUBSTEPS, ramp_target
 
     rng = np.random.default_rng(0)
     prev, target = rng.normal(size=13), rng.normal(size=13)

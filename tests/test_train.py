@@ -74,7 +74,7 @@ def test_dataset_items_and_sampler(demos):
 def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="mg generate-demos"):
         find_episodes(tmp_path, "train", TASKS, 2)
-    import mgwarp.tasks.demos as demos_lib
+    import mgwarp.tasks.demos.record as demos_lib
     from mgwarp.cli.app import app
 
     calls = []

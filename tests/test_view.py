@@ -22,7 +22,7 @@ SIZE, VIEWS = 16, 3
 def demo(tmp_path_factory):
     """A real Newton demo (open_drawer), small images."""
     from mgwarp.data.episode import write_episode
-    from mgwarp.tasks.demos import record_episode
+    from mgwarp.tasks.demos.record import record_episode
 
     ep, why = record_episode("open_drawer", 0, 7, "train", image_size=SIZE, views=VIEWS)
     assert why is None, why

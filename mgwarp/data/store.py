@@ -8,7 +8,7 @@
 
 Splits are ``train`` (the training and validation demos) and ``test`` (the stored evaluation episodes). Episode k of a task is
 ``episode_{k:04d}.h5``; a stage takes episodes 0 .. n-1 (sorted by name). The split's base seed (the one the episodes' seeds
-derive from, :func:`mgwarp.tasks.demos.derive_seed`) is recorded in index.json.
+derive from, :func:`mgwarp.tasks.demos.record.derive_seed`) is recorded in index.json.
 
 Integrity: :func:`verify_split` checks every stored episode a stage will use (cached per file by size and mtime in
 ``.verified.json``, so a second start costs a stat per file); ``mg train`` and ``mg eval`` refuse a corrupt one
@@ -78,7 +78,7 @@ def write_index(
 ) -> Path:
     """Rebuild ``<root>/<split>/index.json`` from the episode files present (sizes and checksums included), with the split's
     base seed, scene grouping (``data.instructions_per_scene``) and the version of the scene draw its episodes were made
-    with (:data:`mgwarp.tasks.base.SCENE_DRAW`). ``fresh``: files just written by this process (trusted). Any other file
+    with (:data:`mgwarp.tasks.sim.base.SCENE_DRAW`). ``fresh``: files just written by this process (trusted). Any other file
     that no longer matches its old index entry, or fails :func:`~mgwarp.data.episode.check_episode_file`, is left out of
     the index with one line saying so, so
     the checksum of a corrupted file is never recorded as good."""

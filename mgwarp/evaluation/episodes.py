@@ -35,7 +35,7 @@ def stored_test_episodes(
     When the test split is missing or short, it is produced first through the demo generation code (as
     ``mg generate-demos --split test`` would), so ``mg eval`` runs on a fresh checkout.
     """
-    from mgwarp.tasks.demos import ensure_demos  # Newton: imported when episodes are needed
+    from mgwarp.tasks.demos.record import ensure_demos  # Newton: imported when episodes are needed
 
     stored = split_base_seed(Path(exp.data.root), "test")
     if stored is not None and stored != exp.eval.seed:
@@ -98,7 +98,7 @@ def stored_episodes(
     if hi == lo:
         raise ValueError("--split val: the run has no validation demos (data.val_episodes=0)")
     hi = min(hi, lo + episodes) if episodes is not None else hi
-    from mgwarp.tasks.demos import check_scene_draw  # Newton: imported when episodes are needed
+    from mgwarp.tasks.demos.record import check_scene_draw  # Newton: imported when episodes are needed
 
     check_scene_draw(exp.data.root, "train", f"evaluated with --split {split}")
     files = find_episodes(exp.data.root, "train", tasks, hi)

@@ -48,7 +48,7 @@ def check_eval_args(
             _check_int(name, v, lo)
     if batch_worlds is not None and (
         isinstance(batch_worlds, bool) or not isinstance(batch_worlds, (int, np.integer)) or batch_worlds < 0
-    ):  # worded as mgwarp.tasks.batch.check_worlds, without Newton
+    ):  # worded as mgwarp.tasks.sim.batch.check_worlds, without Newton
         raise ValueError(f"--batch-worlds: expected 0 (no batched worlds) or a positive number of worlds, got {batch_worlds!r}")
     if seed is not None and seeds is not None:
         raise ValueError(f"--seed/--seeds: expected one of them, got --seed {seed} and --seeds {','.join(map(str, seeds))}")
@@ -137,7 +137,7 @@ def evaluate(
     batch_worlds = batch_worlds if batch_worlds is not None else exp.eval.batch_worlds
     video = exp.eval.video if video is None else video
     from mgwarp.tasks import list_tasks
-    from mgwarp.tasks.batch import check_device, check_worlds
+    from mgwarp.tasks.sim.batch import check_device, check_worlds
 
     unknown = [t for t in tasks if t not in list_tasks()]
     if unknown:

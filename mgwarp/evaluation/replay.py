@@ -132,7 +132,7 @@ def replay_episode(job: dict) -> dict:
 def expert_actions(task: str, variation: int, seed: int, bounds=None) -> tuple[np.ndarray | None, str]:
     """A fresh expert run (recorded, not rendered; targets within ``bounds``, None: the scene's): its keyframe actions
     [K, 9], or None and the expert's failure."""
-    from mgwarp.tasks.demos import keyframe_actions, run_expert_episode
+    from mgwarp.tasks.demos.record import keyframe_actions, run_expert_episode
 
     env, why = run_expert_episode(task, variation, seed, **({"bounds": bounds} if bounds is not None else {}))
     if env is None:
@@ -152,7 +152,7 @@ def _fresh_job(job: dict) -> dict:
 
 def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) -> list[dict]:
     """Jobs for the first ``episodes`` stored demos per task (their (variation, seed) and keyframe actions)."""
-    from mgwarp.tasks.demos import check_scene_draw
+    from mgwarp.tasks.demos.record import check_scene_draw
 
     check_scene_draw(exp.data.root, split)
     files = find_episodes(exp.data.root, split, tasks, episodes)

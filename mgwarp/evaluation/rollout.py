@@ -3,7 +3,7 @@ keyframe action in Newton), the step rules every replay shares (:func:`execute_s
 processes, and batched waves of mujoco_warp worlds.
 
 With ``batch_worlds`` K > 0 the episodes run in waves of K threads whose physics steps together as the worlds of
-:class:`~mgwarp.tasks.batch.BatchSim` (mujoco_warp) on the policy's device; each thread runs the same per-episode loop,
+:class:`~mgwarp.tasks.sim.batch.BatchSim` (mujoco_warp) on the policy's device; each thread runs the same per-episode loop,
 renders and policy calls taken one at a time under a lock. An episode's outcome depends only on its own inputs (the batch
 steps each world independently), so results do not depend on K or on thread scheduling; they are mujoco_warp's physics,
 not CPU MuJoCo's, so they need not match the unbatched path's.
@@ -58,7 +58,7 @@ def run_episode(
         return now
 
     from mgwarp.tasks import TaskEnv, get_task
-    from mgwarp.tasks.cameras import Renderer, capture
+    from mgwarp.tasks.sim.cameras import Renderer, capture
 
     exp = policy.exp
     size = exp.data.image_size
@@ -212,7 +212,7 @@ def run_batched(
     alone is a failure with that reason, the others get the records they get in any batch. Any other exception an episode
     raises (outside the physics step, as in the unbatched path) is re-raised once its wave has ended.
     """
-    from mgwarp.tasks.batch import BatchSim, check_worlds
+    from mgwarp.tasks.sim.batch import BatchSim, check_worlds
 
     check_worlds(worlds, allow_zero=False)
     batch = BatchSim(warp_device(policy.device), graph=graph)

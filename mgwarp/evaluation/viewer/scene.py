@@ -175,7 +175,7 @@ def _reset_env(task: str, variation: int, seed: int, fresh: bool = True, bounds=
 
 
 def _rig_cameras(image_size: int, views: int) -> list[Camera]:
-    from mgwarp.tasks.cameras import rig
+    from mgwarp.tasks.sim.cameras import rig
 
     (fv, fK), (sv, sK) = rig(image_size, views)
     cams = [Camera(FRONT, np.asarray(fv), np.asarray(fK), (image_size, image_size))]
@@ -282,7 +282,7 @@ def eval_records(eval_dir: str | Path) -> list[dict]:
 def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
     """Replay record ``episode`` (its line in episodes.jsonl, from 0) of an evaluation directory: its actions through
     evaluation's own :func:`~mgwarp.evaluation.rollout.execute_step`, in a scene planning within the run's data.bounds."""
-    from mgwarp.tasks.scene import FRAME_DT
+    from mgwarp.tasks.sim.scene import FRAME_DT
 
     from mgwarp.evaluation.rollout import execute_step
 
@@ -343,7 +343,7 @@ def load_eval_episode(eval_dir: str | Path, episode: int = 0) -> Replay:
 
 def render_frame(replay: Replay, camera: Camera, t: int, _cache: dict = {}) -> np.ndarray:  # noqa: B006 - one renderer per scene
     """RGB [H, W, 3] of ``camera`` at frame ``t``, rendered from the replayed body poses (Newton's SensorCamera, as demos are)."""
-    from mgwarp.tasks.cameras import Renderer
+    from mgwarp.tasks.sim.cameras import Renderer
 
     key = (replay.task, replay.variation, replay.seed, camera.size[0])
     if key not in _cache:

@@ -14,13 +14,13 @@ import math
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, quat_to_matrix, yaw_quat
 from .layout import place_apart, rot2
-from .motion import pose_action
+from mgwarp.tasks.sim.motion import pose_action
 from .parts import add_compound, quat_yaw
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 NUM_TARGETS = 4
 STICK_HALF = (0.12, 0.008, 0.006)  # the shaft (local x); the hook at its far end points along local +y

@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, quat_from_axis_angle, quat_mul, quat_to_matrix, yaw_quat
 from .layout import rot2
-from .motion import pose_action
-from .robot import FINGER_HALF, FINGER_Z
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.motion import pose_action
+from mgwarp.tasks.sim.robot import FINGER_HALF, FINGER_Z
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 TARGET_COLORS = ("green", "blue", "rose", "yellow")
 BLOCK_HALF = 0.025

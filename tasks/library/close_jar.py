@@ -15,13 +15,13 @@ import math
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart
-from .motion import pose_action
+from mgwarp.tasks.sim.motion import pose_action
 from .parts import add_compound, carry_yaw, quat_yaw, tilt, wrap
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 JAR_HALF = 0.028  # outer half width
 JAR_WALL = 0.005

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from .furniture import CAB_D, CAB_W, DRAWER_H, DRAWER_NAMES, PLATE, add_cabinet, drawer_centre_z, facing_quat, handle_position
 from mgwarp.geometry import down_quat, quat_to_matrix, yaw_quat
-from .motion import held_bodies, pose_action
+from mgwarp.tasks.sim.motion import held_bodies, pose_action
 from .parts import carry_yaw, grasp_yaw, quat_yaw
 
 ITEM_HALF = 0.02

@@ -2,7 +2,7 @@
 
 One world runs faster on CPU MuJoCo than on a GPU; the GPU pays only when hundreds of worlds share each kernel launch.
 Episodes keep their sequential code (``TaskEnv.reset`` -> expert -> success check): each runs in its own Python thread
-against a :class:`WorldView`, which offers the interface of :class:`~mgwarp.tasks.scene.Sim`. ``WorldView.step_frame``
+against a :class:`WorldView`, which offers the interface of :class:`~mgwarp.tasks.sim.scene.Sim`. ``WorldView.step_frame``
 is a barrier: once every still-running episode has asked for a frame, the coordinator (the thread that called
 :meth:`BatchSim.run`) writes all joint targets, steps every world one frame, copies the state to the host once and
 releases them. An episode that ends leaves the barrier; its world idles.

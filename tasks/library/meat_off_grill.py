@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat, yawed_frame
-from .motion import held_bodies, pose_action
+from mgwarp.tasks.sim.motion import held_bodies, pose_action
 from .parts import add_compound, carry_yaw, grasp_yaw, quat_yaw
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 ITEMS = ("chicken", "steak")
 GRILL_HALF = (0.1, 0.16, 0.04)  # body; the grate sits on top

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat, yawed_frame
-from .motion import pose_action
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.motion import pose_action
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 SIDES = ("left", "right")
 SPREAD = 0.1  # handle axes at +-SPREAD along the faucet's y axis

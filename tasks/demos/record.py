@@ -28,11 +28,11 @@ from mgwarp.data.store import SPLITS, episode_path, missing_episodes, refuse_cor
 from mgwarp.io import check_writable
 from mgwarp.rig import EXTRA_CAMERAS, FRONT, MOVING_CAMERAS, camera_order
 
-from . import get_task
-from .base import SCENE_DRAW, TaskEnv
+from mgwarp.tasks import get_task
+from mgwarp.tasks.sim.base import SCENE_DRAW, TaskEnv
 from .keyframes import discover_keyframes
-from .cameras import Renderer, capture, rig
-from .scene import FRAME_DT, SCENE_BOUNDS
+from mgwarp.tasks.sim.cameras import Renderer, capture, rig
+from mgwarp.tasks.sim.scene import FRAME_DT, SCENE_BOUNDS
 
 MAX_ATTEMPTS = 5
 
@@ -205,7 +205,7 @@ def check_scene_group(task_name: str, group: int, name: str = "data.instructions
 
 
 def check_scene_draw(root: Path, split: str, what: str = "replayed", where: str = "data.root") -> None:
-    """Refuse a stored split whose episodes were made under another scene draw (:data:`~mgwarp.tasks.base.SCENE_DRAW`):
+    """Refuse a stored split whose episodes were made under another scene draw (:data:`~mgwarp.tasks.sim.base.SCENE_DRAW`):
     their (variation, seed) would rebuild other scenes than the recorded ones, so they cannot be ``what``."""
     settings = split_settings(root, split)
     stored = None if settings is None else settings["scene_draw"]
@@ -223,7 +223,7 @@ def plan_episode(
     """(variation, seed) of episode ``index``: the variation is fixed by attempt 0's seed, retries change the seed only.
 
     ``group`` G > 1: episode ``index`` is member j = index % G of scene group index // G. The group's seed (and so its
-    scene, :func:`~mgwarp.tasks.base.episode_rng`) is shared; member j gets variation (v0 + j) mod V, v0 drawn from the
+    scene, :func:`~mgwarp.tasks.sim.base.episode_rng`) is shared; member j gets variation (v0 + j) mod V, v0 drawn from the
     group's seed. A member's retry gets its own seed, so it leaves the group's scene."""
     task = get_task(task_name)
     g = check_scene_group(task_name, group)
@@ -294,7 +294,7 @@ def generate_batched(
     jobs: list[dict], worlds: int, device: str = "cuda", progress=None, stats: dict | None = None, graph: bool = True
 ) -> list[dict]:
     """Build ``jobs`` (generate_one's) with their physics batched: waves of up to ``worlds`` episodes run as the worlds of
-    :class:`~mgwarp.tasks.batch.BatchSim` models on ``device``; the successful ones are then rendered one by one, each
+    :class:`~mgwarp.tasks.sim.batch.BatchSim` models on ``device``; the successful ones are then rendered one by one, each
     written by a writer thread while the next renders.
     A failed attempt is retried with the next attempt's seed in a later wave (same variation), as generate_one does.
 
@@ -303,7 +303,7 @@ def generate_batched(
     """
     from collections import deque
 
-    from .batch import BatchSim, check_device, check_worlds
+    from mgwarp.tasks.sim.batch import BatchSim, check_device, check_worlds
 
     check_worlds(worlds, allow_zero=False)
     batch = BatchSim(check_device(device, "--batch-device"), graph=graph)
@@ -393,7 +393,7 @@ def generate(
         raise ValueError(f"--seed: expected a non-negative integer, got {base_seed}")
     if workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
-    from .batch import check_device, check_worlds
+    from mgwarp.tasks.sim.batch import check_device, check_worlds
 
     if check_worlds(batch_worlds):
         check_device(batch_device, "--batch-device")  # no CUDA: one clear error before any work
@@ -497,7 +497,7 @@ def ensure_demos(
     check_writable(root / split, "data.root")
     device = "cpu"
     if d.batch_worlds:
-        from .batch import check_device
+        from mgwarp.tasks.sim.batch import check_device
 
         device = exp.device
         if device == "auto":

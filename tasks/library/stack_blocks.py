@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart
-from .motion import pose_action
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.motion import pose_action
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 COUNTS = (2, 3, 4)
 NUMBERS = {2: "two", 3: "three", 4: "four"}

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat
 from .layout import place_apart
-from .motion import pose_action
-from .robot import FINGER_HALF, FINGER_Z
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.motion import pose_action
+from mgwarp.tasks.sim.robot import FINGER_HALF, FINGER_Z
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 NUM_BUTTONS = 3
 BASE_HALF = (0.04, 0.04, 0.012)

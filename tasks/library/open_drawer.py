@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from .furniture import DRAWER_NAMES, add_cabinet, facing_quat, handle_position
-from .motion import pose_action
+from mgwarp.tasks.sim.motion import pose_action
 
 OPEN_THRESHOLD = 0.12  # metres pulled out (travel 0.2)
 

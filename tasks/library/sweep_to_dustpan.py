@@ -13,12 +13,12 @@ import math
 
 import numpy as np
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart, rot2
-from .motion import pose_action
+from mgwarp.tasks.sim.motion import pose_action
 from .parts import add_compound, grasp_yaw, quat_yaw
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 SIZES = ("short", "tall")
 NUM_DIRT = 5

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import warp as wp
 
-from . import palette
+from mgwarp.tasks.sim import palette
 from mgwarp.geometry import quat_mul, yaw_matrix, yaw_quat
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 DRAWER_NAMES = ("bottom", "middle", "top")
 CAB_W, CAB_D = 0.26, 0.26  # width (y'), depth (x')
