@@ -102,7 +102,8 @@ def device_calls(minutes: int = 9) -> list[str]:
 
 # ------------------------------------------------------------------------------------------------------------- stage
 def cmd_stage(a) -> int:
-    from mgwarp.config import load_experiment, train_split_episodes
+    from mgwarp.config import load_experiment
+    from mgwarp.schema import train_split_episodes
     from mgwarp.data.store import INDEX, find_episodes, refuse_corrupt, split_dir, verify_split
     from mgwarp.runs import create_run_dir
 

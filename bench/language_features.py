@@ -19,7 +19,7 @@ from pathlib import Path
 
 def demo_instructions(exp, splits=("train",)) -> list[str]:
     """The distinct instructions of the experiment's stored demos (sorted)."""
-    from mgwarp.config import train_split_episodes
+    from mgwarp.schema import train_split_episodes
     from mgwarp.data.episode import EpisodeFile
     from mgwarp.data.store import find_episodes
 

@@ -76,7 +76,7 @@ def generate_demos(
 
     d = exp.data
     task_names = list(exp.tasks) if tasks is None else _parse_tasks(tasks, list_tasks())
-    from mgwarp.config import train_split_episodes
+    from mgwarp.schema import train_split_episodes
 
     n = (
         episodes if episodes is not None else (train_split_episodes(exp) if split == "train" else exp.eval.episodes)

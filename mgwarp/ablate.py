@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mgwarp import stages
-from mgwarp.config import Experiment, load_experiment, train_split_episodes
+from mgwarp.config import load_experiment
+from mgwarp.schema import Experiment, train_split_episodes
 from mgwarp.runs import eval_root
 from mgwarp.data.store import missing_episodes
 from mgwarp.evaluation import tables

@@ -1,11 +1,9 @@
 """Typed experiment files: one YAML drives every stage (generate-demos, train, eval, ablate, render).
 
 ``load_experiment(path, overrides)`` reads a YAML file (or a shipped config by name: ``quick``, ``manigaussian``) on top of the
-dataclass defaults below, applies dotted command-line overrides (``optim.lr=1e-4``, ``tasks=[open_drawer,slide_block]``, each
+schema's defaults (:mod:`mgwarp.schema`, each key's range beside its field), applies dotted command-line overrides (``optim.lr=1e-4``, ``tasks=[open_drawer,slide_block]``, each
 value parsed with ``yaml.safe_load``) and validates every key and type. Errors are :class:`ConfigError` naming the dotted key,
 what was seen, what was expected and where it came from (file:line, or "command line").
-
-The defaults are the paper's and the official code's settings; ``configs/manigaussian.yaml`` spells every one of them out.
 """
 
 from __future__ import annotations
@@ -15,243 +13,19 @@ import dataclasses
 import difflib
 import math
 import typing
-from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mgwarp.rig import FRONT, INPUT_CAMERAS
-
 import yaml
 
 from mgwarp.device import DEVICE_NAMES, is_device_name
-
-# RLBench tasks of the paper (supplementary table); the Newton versions live in mgwarp.tasks.
-PAPER_TASKS = [
-    "close_jar",
-    "open_drawer",
-    "sweep_to_dustpan",
-    "meat_off_grill",
-    "turn_tap",
-    "slide_block",
-    "put_in_drawer",
-    "drag_stick",
-    "push_buttons",
-    "stack_blocks",
-]
+from mgwarp.rig import INPUT_CAMERAS
+from mgwarp.schema import INF, PAPER_TASKS, Experiment, rules, validation_enabled
 
 
 class ConfigError(ValueError):
     """A bad experiment file or override; the message names the key and where it came from."""
-
-
-@dataclass
-class DataConfig:
-    root: str = "data"  # demos live in <root>/<split>/<task>/episode_XXXX.h5
-    train_episodes: int = 20  # demos per task for training
-    val_episodes: int = 2  # per task, the train split's next demos after train_episodes: validation only, never trained on
-    image_size: int = 128  # every camera renders image_size x image_size
-    input_cameras: list[str] = field(default_factory=lambda: [FRONT])
-    supervision_views: int = 20  # cameras on the arc around the workspace (never the front camera)
-    # scene box, metres: the voxel grid's, and the box the expert planner keeps targets in (demo generation, eval and replay
-    # pass it to TaskEnv; its default, tasks/sim/scene.py SCENE_BOUNDS, is this same box, the one the table covers)
-    bounds: list[float] = field(default_factory=lambda: [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6])
-    sample_every: int = 10  # start a training sample at every 10th frame (official demo augmentation)
-    # train split: consecutive demos in groups of this many that share one scene (one seed) under different variations,
-    # so the instruction, not the scene, tells them apart (at most each task's variation count); 1: a scene per demo
-    instructions_per_scene: int = 1
-    # the share of each batch each task gets, in `tasks` order (normalised); [] (the official sampling): uniform over tasks
-    task_weights: list[float] = field(default_factory=list)
-    seed: int = 0
-    workers: int = 1  # processes for demo generation
-    batch_worlds: int = 0  # missing demos made by train/eval: 0 CPU processes; K > 0 waves of K mujoco_warp worlds on `device`
-
-
-@dataclass
-class ModelConfig:
-    voxel_size: int = 100  # D of the D^3 grid
-    encoder_channels: list[int] = field(default_factory=lambda: [8, 16, 32, 64])
-    feature_dim: int = 128  # representation volume channels
-    language_encoder: str = "all-minilm-l6-v2"
-    language_tokens: int = 77
-    # "" (the paper's way): the live encoder. A file (bench/language_features.py writes it): the encoder's precomputed
-    # features of the demos' instructions, checked against the encoder and token count, so training loads no text model
-    language_features: str = ""
-    semantic_teacher: str = "mobilenet_v2"
-    patch_size: int = 5  # voxel patches per PerceiverIO token
-    num_latents: int = 2048
-    latent_dim: int = 512
-    self_attention_layers: int = 6
-    attention_heads: int = 8
-    dropout: float = 0.1
-    rotation_resolution: float = 5.0  # degrees per Euler bin (72 bins per axis)
-    # not in the paper: a head that places the translation inside its voxel (decoded target = centre + offset), so a coarse
-    # grid does not move every target by up to half a voxel; false is PerAct's and ManiGaussian's voxel-centre decoding
-    translation_offset: bool = False
-    # not in the paper: the instruction's mean token feature, projected to C, is added to the proprioception that is tiled
-    # onto every voxel token, so each token (and the translation decoder's queries) carries the instruction directly; without
-    # it the instruction reaches the policy only through the latents' cross-attention over 77 language + g^3 voxel tokens
-    # (30-minute CPU runs ignored the instruction with and without this: docs/results.md); false is PerAct's and
-    # ManiGaussian's input
-    language_tiling: bool = False
-    # not in the paper: FiLM of the final volume (the translation heatmap's input) by the instruction's mean token feature,
-    # a per-channel scale and shift, so the instruction can select which of the scene's candidates the heatmap marks
-    language_film: bool = False
-    sh_degree: int = 1
-    semantic_channels: int = 3
-    regressor_width: int = 512
-    regressor_blocks: int = 5
-    max_scale: float = 0.05  # metres
-
-
-@dataclass
-class LossConfig:
-    geo: float = 0.01  # lambda_geo: current-scene RGB consistency
-    sem: float = 0.0001  # lambda_sem: semantic feature consistency
-    dyna: float = 0.001  # lambda_dyna: future-scene consistency
-
-
-@dataclass
-class OptimConfig:
-    name: str = "lamb"
-    lr: float = 5e-4
-    weight_decay: float = 1e-6
-    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
-    eps: float = 1e-6
-    schedule: str = "cosine"  # cosine | constant
-    warmup_steps: int = 3000
-
-
-@dataclass
-class AugmentConfig:
-    enabled: bool = True
-    translation: float = 0.125  # fraction of the bounds' extent, per axis
-    yaw: float = 45.0  # degrees, +-
-    yaw_step: float = 5.0  # degrees
-    tries: int = 10  # resample until the action stays inside the bounds
-
-
-@dataclass
-class TrainConfig:
-    seed: int = 0  # initialisation, sample order and augmentation (demos use data.seed); mg ablate --seeds sets it
-    steps: int = 100000
-    max_minutes: float = 0.0  # wall-clock budget of this process's training (0: none); the LR schedule's horizon follows it
-    batch_size: int = 2
-    dyna_warmup: int = 3000  # deformation predictor frozen (L_dyna off) for these iterations
-    checkpoint_every: int = 10000
-    keep_checkpoints: int = 3
-    log_every: int = 100
-    val_every: int = 1000  # validation pass (data.val_episodes' keyframes) every N steps and at the end; 0: none
-    preview_every: int = 1000
-    workers: int = 2  # dataloader workers
-    threads: int = 1  # torch's CPU threads in the training process: set by the trainer, not the environment, because the
-    # reductions (and so a run's numbers) depend on it; two processes on a shared 2-core machine ran 2.5x faster at one each
-    precision: str = "fp32"  # fp32 | tf32 (fp32 with TF32 matmuls, CUDA) | bf16 (autocast, CUDA only)
-    compile: bool = False  # torch.compile the 3D encoder and the PerceiverIO policy (compiled at the first step)
-    augment: AugmentConfig = field(default_factory=AugmentConfig)
-
-
-@dataclass
-class EvalConfig:
-    episodes: int = 25  # the test split's episodes per task (mg generate-demos --split test builds them), each evaluated
-    max_steps: int = 25
-    seed: int = 0
-    workers: int = 1
-    video: bool = False
-    batch_worlds: int = 0  # 0: episodes one by one (CPU MuJoCo); K > 0: waves of K mujoco_warp worlds on the policy's device
-
-
-@dataclass
-class RenderConfig:
-    near: float = 0.1
-    far: float = 4.0
-    background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
-@dataclass
-class Experiment:
-    name: str = "manigaussian"
-    run_root: str = "runs"
-    device: str = "auto"  # auto | cpu | cuda | cuda:N
-    tasks: list[str] = field(default_factory=lambda: list(PAPER_TASKS))
-    data: DataConfig = field(default_factory=DataConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    render: RenderConfig = field(default_factory=RenderConfig)
-
-
-# Semantic checks beyond types. Every leaf key of the schema has one (tests/test_config.py walks them all).
-_CHOICES = {"optim.name": ["lamb", "adam"], "optim.schedule": ["cosine", "constant"], "train.precision": ["fp32", "tf32", "bf16"]}
-
-INF = float("inf")
-# Numeric ranges: dotted key -> (low, high, low inclusive, high inclusive). Lists are checked element-wise.
-_RANGES: dict[str, tuple[float, float, bool, bool]] = {
-    "data.train_episodes": (1, INF, True, False),
-    "data.val_episodes": (0, INF, True, False),
-    "data.image_size": (8, 4096, True, True),
-    "data.supervision_views": (0, 1000, True, True),  # 0: no supervision views (only with the render losses off, below)
-    "data.sample_every": (1, INF, True, False),
-    "data.instructions_per_scene": (1, 1024, True, True),
-    "data.seed": (0, 2**31 - 1, True, True),
-    "data.workers": (1, 1024, True, True),
-    "data.batch_worlds": (0, INF, True, False),
-    "model.voxel_size": (1, 1024, True, True),
-    "model.encoder_channels": (1, 65536, True, True),
-    "model.feature_dim": (1, 65536, True, True),
-    "model.language_tokens": (1, 4096, True, True),
-    "model.patch_size": (1, 1024, True, True),
-    "model.num_latents": (1, INF, True, False),
-    "model.latent_dim": (1, INF, True, False),
-    "model.self_attention_layers": (0, 1024, True, True),
-    "model.attention_heads": (1, 1024, True, True),
-    "model.dropout": (0.0, 1.0, True, False),
-    "model.rotation_resolution": (0.0, 360.0, False, True),
-    "model.sh_degree": (0, 3, True, True),
-    "model.semantic_channels": (1, 65536, True, True),
-    "model.regressor_width": (1, INF, True, False),
-    "model.regressor_blocks": (1, 1024, True, True),
-    "model.max_scale": (0.0, INF, False, False),
-    "loss.geo": (0.0, INF, True, False),
-    "loss.sem": (0.0, INF, True, False),
-    "loss.dyna": (0.0, INF, True, False),
-    "optim.lr": (0.0, INF, False, False),
-    "optim.weight_decay": (0.0, INF, True, False),
-    "optim.betas": (0.0, 1.0, True, False),
-    "optim.eps": (0.0, INF, False, False),
-    "optim.warmup_steps": (0, INF, True, False),
-    "train.augment.translation": (0.0, 1.0, True, True),
-    "train.augment.yaw": (0.0, 180.0, True, True),
-    "train.augment.yaw_step": (0.0, 360.0, False, True),
-    "train.augment.tries": (1, 10000, True, True),
-    "train.seed": (0, 2**31 - 1, True, True),
-    "train.steps": (1, INF, True, False),
-    "train.max_minutes": (0.0, INF, True, False),
-    "train.batch_size": (1, INF, True, False),
-    "train.dyna_warmup": (0, INF, True, False),
-    "train.checkpoint_every": (1, INF, True, False),
-    "train.keep_checkpoints": (1, INF, True, False),
-    "train.log_every": (1, INF, True, False),
-    "train.preview_every": (1, INF, True, False),
-    "train.val_every": (0, INF, True, False),
-    "train.workers": (0, 1024, True, True),
-    "train.threads": (1, 1024, True, True),
-    "eval.episodes": (1, INF, True, False),
-    "eval.max_steps": (2, INF, True, False),  # it also scales the proprioception's time channel, which needs two ends
-    "eval.seed": (0, 2**31 - 1, True, True),
-    "eval.workers": (1, 1024, True, True),
-    "eval.batch_worlds": (0, INF, True, False),
-    "render.near": (0.0, INF, False, False),
-    "render.far": (0.0, INF, False, False),
-    "render.background": (0.0, 1.0, True, True),
-}
-# Wording of the expected value where a bare range says too little.
-_EXPECT = {k: "0 (no batched worlds) or a positive number of worlds" for k in ("data.batch_worlds", "eval.batch_worlds")}
-_EXPECT.update({k: "0 (no validation) or a positive integer" for k in ("data.val_episodes", "train.val_every")})
-_EXPECT["train.max_minutes"] = "0 (no time budget) or a positive number of minutes"
-_LENGTHS = {"data.bounds": 6, "optim.betas": 2, "render.background": 3}
 
 
 # Keys that are gone, and where their fact lives now.
@@ -432,7 +206,11 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
         loc = where.get(key) or where.get(key.split("[")[0])
         return ConfigError(f"{key}: expected {expected}, got {got!r}" + (f" at {loc}" if loc else ""))
 
-    for key, (lo, hi, lo_in, hi_in) in _RANGES.items():
+    checked = list(rules(exp))
+    for key, rule in checked:
+        if "range" not in rule:
+            continue
+        lo, hi, lo_in, hi_in = rule["range"]
         v = _get(exp, key)
         for i, x in enumerate(v if isinstance(v, list) else [v]):
             ok = math.isfinite(x) and (x >= lo if lo_in else x > lo) and (x <= hi if hi_in else x < hi)
@@ -440,14 +218,13 @@ def validate(exp: Experiment, where: dict[str, str] | None = None) -> None:
                 k = f"{key}[{i}]" if isinstance(v, list) else key
                 rng = _range_text(lo, hi, lo_in, hi_in)
                 kind = "a number" if isinstance(x, float) else "an integer"
-                raise bad(k, _EXPECT.get(key) or f"{kind}{'' if hi == INF else ' in'} {rng}", x)
-    for key, n in _LENGTHS.items():
-        if len(_get(exp, key)) != n:
-            raise bad(key, f"a list of {n} numbers", _get(exp, key))
-    for key, choices in _CHOICES.items():
-        v = _get(exp, key)
-        if v not in choices:
-            raise bad(key, f"one of {choices}", v)
+                raise bad(k, rule.get("expect") or f"{kind}{'' if hi == INF else ' in'} {rng}", x)
+    for key, rule in checked:
+        if "length" in rule and len(_get(exp, key)) != rule["length"]:
+            raise bad(key, f"a list of {rule['length']} numbers", _get(exp, key))
+    for key, rule in checked:
+        if "choices" in rule and _get(exp, key) not in rule["choices"]:
+            raise bad(key, f"one of {rule['choices']}", _get(exp, key))
     for key in ("name", "run_root", "data.root"):
         v = _get(exp, key)
         if not v.strip():
@@ -530,16 +307,6 @@ def load_experiment(path: str | Path | None = None, overrides: list[str] | None 
     return exp
 
 
-def validation_enabled(exp: Experiment) -> bool:
-    """Whether training runs validation passes: ``train.val_every`` > 0 and ``data.val_episodes`` > 0."""
-    return exp.train.val_every > 0 and exp.data.val_episodes > 0
-
-
-def train_split_episodes(exp: Experiment) -> int:
-    """Episodes per task the train split must hold: the training demos, then the validation demos (when validating)."""
-    return exp.data.train_episodes + (exp.data.val_episodes if validation_enabled(exp) else 0)
-
-
 def absolute_paths(exp: Experiment) -> Experiment:
     """A copy with data.root, run_root and model.language_features (when set) made absolute (against the current
     directory): what a run's config.yaml stores, so the run is evaluated and resumed from anywhere."""
@@ -559,36 +326,4 @@ def dump_yaml(exp: Experiment) -> str:
     return yaml.safe_dump(to_dict(exp), sort_keys=False)
 
 
-def all_keys(obj=None, prefix: str = "") -> list[str]:
-    """Every dotted leaf key of the schema."""
-    obj = Experiment() if obj is None else obj
-    out = []
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        key = f"{prefix}{f.name}"
-        out += all_keys(v, key + ".") if dataclasses.is_dataclass(v) else [key]
-    return out
-
-
-__all__ = [
-    "absolute_paths",
-    "all_keys",
-    "AugmentConfig",
-    "ConfigError",
-    "DataConfig",
-    "dump_yaml",
-    "EvalConfig",
-    "Experiment",
-    "INF",
-    "load_experiment",
-    "LossConfig",
-    "ModelConfig",
-    "OptimConfig",
-    "PAPER_TASKS",
-    "RenderConfig",
-    "to_dict",
-    "train_split_episodes",
-    "TrainConfig",
-    "validate",
-    "validation_enabled",
-]
+__all__ = ["absolute_paths", "ConfigError", "dump_yaml", "load_experiment", "to_dict", "validate"]

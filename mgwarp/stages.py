@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mgwarp.config import Experiment, absolute_paths, load_experiment, train_split_episodes
+from mgwarp.config import absolute_paths, load_experiment
+from mgwarp.schema import Experiment, train_split_episodes
 from mgwarp.data.store import find_episodes, missing_episodes, refuse_corrupt, verify_split
 from mgwarp.runs import config_path, create_run_dir, create_run_dir_at, latest_run, read_trained, write_trained
 

@@ -9,7 +9,7 @@ generation (recording, keyframes, contact sheets).
     env.success()
 
 The paper's ten tasks (166 variations; docs/tasks.md). A new task: a module in ``library/`` with a :class:`Task` subclass,
-registered in ``_load`` below, and its name in :data:`mgwarp.config.PAPER_TASKS` (the experiment's task list).
+registered in ``_load`` below, and its name in :data:`mgwarp.schema.PAPER_TASKS` (the experiment's task list).
 """
 
 from __future__ import annotations

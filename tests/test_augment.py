@@ -7,7 +7,7 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import AugmentConfig
+from mgwarp.schema import AugmentConfig
 from mgwarp.kernels.camera import invert_rigid, project
 from mgwarp.rig import supervision_cameras
 from mgwarp.kernels.lifting import lift_points

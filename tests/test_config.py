@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mgwarp.config import ConfigError, Experiment, absolute_paths, all_keys, dump_yaml, load_experiment
+from mgwarp.config import ConfigError, absolute_paths, dump_yaml, load_experiment
+from mgwarp.schema import Experiment, all_keys
 from mgwarp.runs import create_run_dir, open_run_dir
 
 

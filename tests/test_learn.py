@@ -285,7 +285,8 @@ def test_validation_pass_rows_and_best_checkpoint(fixture_demos, tmp_path):
 
 
 def test_validation_off_and_config_checks(fixture_demos, tmp_path):
-    from mgwarp.config import ConfigError, train_split_episodes
+    from mgwarp.config import ConfigError
+    from mgwarp.schema import train_split_episodes
     from mgwarp.training.trainer import Trainer
 
     exp = _tiny(fixture_demos, tmp_path, "train.val_every=0")

@@ -96,7 +96,7 @@ def test_missing_demos_run_the_demo_stage_then_say_how_to_make_them(tmp_path, mo
 
 
 def test_lr_schedule():
-    from mgwarp.config import OptimConfig
+    from mgwarp.schema import OptimConfig
     from mgwarp.training.optim import lr_factor, make_optimizer, make_scheduler
 
     assert lr_factor(0, 100, 10, "cosine") == pytest.approx(0.1) and lr_factor(9, 100, 10, "cosine") == pytest.approx(1.0)

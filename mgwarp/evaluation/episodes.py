@@ -7,7 +7,7 @@ import copy
 from dataclasses import dataclass
 from pathlib import Path
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.data.episode import EpisodeFile
 from mgwarp.data.store import find_episodes, split_base_seed
 

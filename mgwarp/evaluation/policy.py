@@ -9,7 +9,8 @@ import numpy as np
 import torch
 
 from mgwarp.checkpoint import checkpoint_path, load_checkpoint
-from mgwarp.config import Experiment, load_experiment, validation_enabled
+from mgwarp.config import load_experiment
+from mgwarp.schema import Experiment, validation_enabled
 from mgwarp.device import resolve_device
 from mgwarp.models.actions import predicted_action
 from mgwarp.models.agent import ManiGaussianAgent

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.data.episode import EpisodeFile
 from mgwarp.data.store import find_episodes
 from mgwarp.models.actions import decode_action, encode_action, rotation_bins

@@ -15,7 +15,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from mgwarp.config import PAPER_TASKS
+from mgwarp.schema import PAPER_TASKS
 
 from . import stats
 

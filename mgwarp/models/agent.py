@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.models.actions import rotation_bins
 from mgwarp.timing import NO_TIMER
 

@@ -23,7 +23,7 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import AugmentConfig
+from mgwarp.schema import AugmentConfig
 from mgwarp.geometry import matrix_to_quat, quat_to_matrix, yaw_matrix
 from mgwarp.kernels import upload
 from mgwarp.models.actions import check_bounds, in_bounds

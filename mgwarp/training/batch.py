@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.kernels import upload
 from mgwarp.models.actions import encode_action
 from mgwarp.models.language import make_frozen_language

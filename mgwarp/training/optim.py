@@ -7,7 +7,7 @@ import math
 
 import torch
 
-from mgwarp.config import OptimConfig
+from mgwarp.schema import OptimConfig
 
 
 class Lamb(torch.optim.Optimizer):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.kernels import BACKEND as KERNELS
 
 

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from mgwarp.checkpoint import LAST, load_checkpoint, read_best, resume_checkpoint, save_best, save_checkpoint
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.runs import checkpoints_dir
 from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
 from mgwarp.device import resolve_device

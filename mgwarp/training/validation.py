@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment, validation_enabled
+from mgwarp.schema import Experiment, validation_enabled
 from mgwarp.data.store import find_episodes
 from mgwarp.data.dataset import DemoDataset, collate
 from mgwarp.models.agent import Branches

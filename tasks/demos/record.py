@@ -482,7 +482,7 @@ def ensure_demos(
     0: CPU processes (``data.workers``); K > 0: batches of K mujoco_warp worlds on the experiment's ``device`` (auto: CUDA
     when Warp sees it, else Warp's CPU device), as ``mg generate-demos --batch-worlds K --batch-device DEVICE``.
     """
-    from mgwarp.config import train_split_episodes
+    from mgwarp.schema import train_split_episodes
 
     d = exp.data
     tasks = tasks or exp.tasks
