@@ -22,7 +22,6 @@ BOUNDS = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
 def test_transform_ranges_and_bounds():
     cfg = AugmentConfig()
     rng = np.random.default_rng(0)
-    centre = np.array([0.2, 0.0, 1.1])
     yaws, shifts = [], []
     for _ in range(300):
         a = rng.uniform([-0.25, -0.45, 0.65], [0.65, 0.45, 1.55])
@@ -31,9 +30,11 @@ def test_transform_ranges_and_bounds():
         assert np.allclose(R @ R.T, np.eye(3)) and np.allclose(R[2], [0, 0, 1])  # yaw only
         yaw = math.degrees(math.atan2(R[1, 0], R[0, 0]))
         assert abs(yaw) <= 45 + 1e-9 and abs(yaw / 5 - round(yaw / 5)) < 1e-9  # 5 degree steps within +-45
-        shift = T[:3, 3] - centre + R @ centre  # the translation applied after the yaw about the bounds' centre
+        shift = T[:3, 3] - a + R @ a  # the translation applied after the yaw about the action's position
         assert np.all(np.abs(shift) <= 0.125 * 1.0 + 1e-9)
-        assert in_bounds(R @ a + T[:3, 3], BOUNDS) or np.allclose(T, np.eye(4))
+        moved = R @ a + T[:3, 3] - a  # the official pivot: the yaw leaves the action's position where it is, the shift moves it
+        assert np.all(np.abs(moved) <= 0.125 * 1.0 + 1e-9)
+        assert in_bounds(a + shift, BOUNDS) or np.allclose(T, np.eye(4))
         yaws.append(yaw)
         shifts.append(shift)
     assert len(set(np.round(yaws))) > 10 and np.std(shifts) > 0.03  # actually random

@@ -1,9 +1,10 @@
 """SE(3) augmentation applied consistently to the point cloud, the action labels and the supervision cameras.
 
-One rigid world transform ``T`` per sample (PerAct/ManiGaussian's ranges): a yaw about the vertical axis through the centre of the
-bounds, in ``yaw_step`` steps within ``+-yaw`` degrees, then a translation uniform within ``+-translation`` times the bounds' extent
-per axis. ``T`` is redrawn (up to ``tries`` times) until the action's position stays inside the bounds; if no draw does, the sample
-is left unaugmented (identity).
+One rigid world transform ``T`` per sample (PerAct/ManiGaussian's ranges): a yaw about the vertical axis through the action's
+position (the official pivot, ``voxel/augmentation.py`` ``perturb_se3``), in ``yaw_step`` steps within ``+-yaw`` degrees, then a
+translation uniform within ``+-translation`` times the bounds' extent per axis, so the action's position moves by the translation
+alone. ``T`` is redrawn (up to ``tries`` times) until that position stays inside the bounds; if no draw does, the sample is left
+unaugmented (identity).
 
 Under ``T`` the scene moves, so everything that lives in world coordinates moves with it:
 
@@ -32,7 +33,6 @@ from mgwarp.models.actions import check_bounds, in_bounds
 def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentConfig) -> np.ndarray:
     """A random rigid transform [4, 4] (float64) that keeps ``action_xyz`` inside ``bounds``; identity if none of the tries does."""
     b = check_bounds(bounds)  # cfg's ranges were checked when the experiment loaded (mgwarp.config.validate)
-    centre = 0.5 * (b[:3] + b[3:])
     extent = b[3:] - b[:3]
     steps = int(math.floor(cfg.yaw / cfg.yaw_step + 1e-9))
     x = np.asarray(action_xyz, np.float64)
@@ -41,7 +41,7 @@ def sample_transform(rng: np.random.Generator, action_xyz, bounds, cfg: AugmentC
         yaw = math.radians(float(rng.integers(-steps, steps + 1)) * cfg.yaw_step)
         T = np.eye(4)
         T[:3, :3] = yaw_matrix(yaw)
-        T[:3, 3] = centre - T[:3, :3] @ centre + shift
+        T[:3, 3] = x - T[:3, :3] @ x + shift  # the yaw pivots on the action's position
         if in_bounds(T[:3, :3] @ x + T[:3, 3], b):
             return T
     return np.eye(4)
