@@ -21,6 +21,7 @@ import pytest
 import torch
 
 from mgwarp.config import load_experiment
+from mgwarp.models.actions import ActionSpace
 from mgwarp.runs import create_run_dir
 
 TASK = "open_drawer"
@@ -105,7 +106,7 @@ def test_symmetric_rotation_accuracy_accepts_the_flipped_grasp():
         "collide": torch.zeros(4, dtype=torch.long),
     }
     out = {"trans": trans, "rot": rot, "grip": torch.tensor([[1.0, 0.0]] * 4), "collide": torch.tensor([[1.0, 0.0]] * 4)}
-    acc = action_accuracy(out, labels, [0, 0, 0, 1, 1, 1], reduce=False)
+    acc = action_accuracy(out, labels, ActionSpace((0, 0, 0, 1, 1, 1), D, 5.0), reduce=False)
     assert acc["acc_rot_sym"].tolist() == [1, 1, 0, 0] and acc["acc_action_sym"].tolist() == [1, 1, 0, 0]
     assert acc["acc_rot_z"].tolist()[1] == 0 and acc["acc_action"].tolist() == [1, 0, 0, 0]
 
@@ -198,14 +199,20 @@ def test_action_accuracy_heads():
         "grip": torch.tensor([1, 1, 1, 1]),
         "collide": torch.tensor([0, 0, 1, 0]),
     }
-    acc = action_accuracy({"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, bounds, reduce=False)
+    acc = action_accuracy(
+        {"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, ActionSpace(bounds, D, 5.0), reduce=False
+    )
     assert acc["acc_trans"].tolist() == [1, 0, 0, 0] and acc["acc_trans_1vox"].tolist() == [1, 1, 1, 0]
     assert acc["acc_trans_2cm"].tolist() == [1, 0, 0, 0]  # 10 cm voxels: only the exact voxel is within 2 cm
     assert acc["acc_rot_x"].tolist() == [1, 0, 0, 0] and acc["acc_rot_x_1bin"].tolist() == [1, 1, 1, 0]
     assert acc["acc_rot_z_1bin"].tolist() == [1, 1, 1, 1] and acc["acc_rot_y_1bin"].tolist() == [1, 1, 0, 1]
     assert acc["acc_grip"].tolist() == [1, 1, 0, 1] and acc["acc_collide"].tolist() == [1, 1, 0, 1]
     assert acc["acc_action"].tolist() == [1, 1, 0, 0]
-    fine = action_accuracy({"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, [0, 0, 0, 0.1, 0.1, 0.1])
+    fine = action_accuracy(
+        {"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, ActionSpace((0, 0, 0, 0.1, 0.1, 0.1), D, 5.0)
+    )
+    with pytest.raises(ValueError, match="expected 8\\^3 classes"):  # logits of another grid than the space's
+        action_accuracy({"trans": trans, "rot": rot, "grip": grip, "collide": collide}, labels, ActionSpace(bounds, 8, 5.0))
     assert float(fine["acc_trans_2cm"]) == 1.0  # 1 cm voxels: one voxel off on all axes is 1.7 cm, two voxels 2 cm (inclusive)
     assert float(fine["acc_action"]) == 0.5
 

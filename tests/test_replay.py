@@ -6,7 +6,8 @@ from typer.testing import CliRunner
 
 from mgwarp.cli.app import app
 from mgwarp.config import load_experiment
-from mgwarp.evaluation.replay import ActionSpace, divergence, fresh_jobs, quantize, run_replays, summarize
+from mgwarp.models.actions import ActionSpace
+from mgwarp.evaluation.replay import divergence, fresh_jobs, quantize, run_replays, summarize
 from mgwarp.models.actions import encode_action
 
 SPACE = ActionSpace((-0.3, -0.5, 0.6, 0.7, 0.5, 1.6), 100, 5.0)

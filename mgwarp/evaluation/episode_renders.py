@@ -42,7 +42,7 @@ from mgwarp.data.dataset import build_samples
 from mgwarp.rig import camera_order
 from mgwarp.data.episode import read_episode
 from mgwarp.io import atomic_path, atomic_write_text
-from mgwarp.models.actions import predicted_action
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import Branches
 from mgwarp.models.observation import episode_frames, episode_proprio
 from mgwarp.viz import tile, to_uint8, upscale
@@ -205,7 +205,7 @@ def render_episode(run_dir, episode_path, ckpt: str = "last", views=None, out_di
         )
         inputs |= {"cur_viewmat": vms, "cur_K": Ks, "next_viewmat": vms, "next_K": Ks, "action": f32(action[:8])[None]}
         out = model(inputs, Branches(current=True, semantic=True, future=True))
-        predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
+        predicted = ActionSpace.of(exp).predicted(out)
         r_cur, r_fut = out["render"], out["future_render"]
 
         rows, labels, per_view = [], [], {}

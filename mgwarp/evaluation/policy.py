@@ -12,7 +12,7 @@ from mgwarp.checkpoint import checkpoint_path, load_checkpoint
 from mgwarp.config import load_experiment
 from mgwarp.schema import Experiment, validation_enabled
 from mgwarp.device import resolve_device
-from mgwarp.models.actions import predicted_action
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
 from mgwarp.models.observation import policy_inputs
@@ -59,6 +59,7 @@ class Policy:
         self.step = load_checkpoint(self.path, self.model, restore_rng=False)
         self.model.eval()
         self.cameras = camera_order(self.exp.data.input_cameras)
+        self.space = ActionSpace.of(self.exp)  # what the logits decode through
         self._lang: dict[str, torch.Tensor] = {}
 
     def lang(self, instruction: str) -> torch.Tensor:
@@ -88,7 +89,7 @@ class Policy:
         bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
         if bad:
             raise NonFinitePolicyOutput(f"{', '.join(bad)} logits of checkpoint {self.path}")
-        return predicted_action(out, self.exp.data.bounds, self.exp.model.rotation_resolution)
+        return self.space.predicted(out)
 
 
 __all__ = ["NON_FINITE", "NonFinitePolicyOutput", "Policy", "warn_non_finite"]

@@ -2,7 +2,7 @@
 
 A perfect imitator outputs exactly the demos' keyframe labels; what reaches the physics is their decoded form (the centre
 of the label's voxel, the rotation bins' angles, the two flags). :func:`quantize` runs an action through the policy's own
-path, ``encode_action`` -> one-hot logits -> ``decode_action``, at the experiment's grid, bounds and rotation resolution,
+path, ``ActionSpace.encode`` -> one-hot logits -> ``ActionSpace.decode``, in the experiment's action space,
 and :func:`replay` executes a list of actions through ``TaskEnv.step`` with the evaluation's rules
 (:func:`~mgwarp.evaluation.rollout.execute_step`, at most ``max_steps`` keyframes). Replaying the raw actions measures
 what the keyframe heuristic keeps of the expert; replaying the decoded ones measures the ceiling no training can pass.
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -23,7 +22,7 @@ import torch
 from mgwarp.schema import Experiment
 from mgwarp.data.episode import EpisodeFile
 from mgwarp.data.store import find_episodes
-from mgwarp.models.actions import decode_action, encode_action, rotation_bins
+from mgwarp.models.actions import ActionSpace
 
 from .rollout import execute_step
 
@@ -31,29 +30,10 @@ MODES = ("raw", "decoded")
 DIVERGENCE_M = 0.01  # an object 1 cm away from where the raw replay left it: the decoded replay has diverged
 
 
-@dataclass
-class ActionSpace:
-    """What a policy's output decodes through: the experiment's bounds, grid size and rotation resolution."""
-
-    bounds: tuple
-    voxel_size: int
-    rotation_resolution: float
-    translation_offset: bool = False  # model.translation_offset: the exact offset inside the voxel is decoded too
-
-    @classmethod
-    def of(cls, exp: Experiment) -> ActionSpace:
-        return cls(
-            tuple(exp.data.bounds),
-            int(exp.model.voxel_size),
-            float(exp.model.rotation_resolution),
-            bool(exp.model.translation_offset),
-        )
-
-
 def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
     """An RLBench action [9] -> what a policy whose logits peak exactly at its labels executes (eval's decode path)."""
-    lab = encode_action(action, space.bounds, space.voxel_size, space.rotation_resolution)
-    n = rotation_bins(space.rotation_resolution)
+    lab = space.encode(action)
+    n = space.rotation_bins
     trans = torch.zeros(space.voxel_size**3)
     trans[int(lab["trans"])] = 1.0
     rot_grip = torch.zeros(3 * n + 2)
@@ -66,7 +46,7 @@ def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
     if space.translation_offset:
         offset = torch.zeros(3, space.voxel_size**3, dtype=torch.float64)
         offset[:, int(lab["trans"])] = torch.as_tensor(lab["trans_offset"], dtype=torch.float64)
-    return decode_action(trans, rot_grip, collide, space.bounds, space.rotation_resolution, offset)
+    return space.decode(trans, rot_grip, collide, offset)
 
 
 def _object_positions(env) -> np.ndarray:
@@ -242,7 +222,6 @@ def summarize(records: list[dict], modes=MODES) -> dict[str, dict]:
 
 
 __all__ = [
-    "ActionSpace",
     "MODES",
     "divergence",
     "expert_actions",

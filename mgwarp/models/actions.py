@@ -15,6 +15,8 @@ a quaternion, and the two flags.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import math
 
 import numpy as np
@@ -145,7 +147,45 @@ def predicted_action(out: dict, bounds, rotation_resolution: float, sample: int 
     return decode_action(out["trans"][sample], rot_grip, out["collide"][sample], bounds, rotation_resolution, offset)
 
 
+@dataclass(frozen=True)
+class ActionSpace:
+    """The action space one experiment's policy acts in: the bounds, the grid, the rotation resolution and whether the
+    offset head decodes the place inside the voxel. Encoding, decoding and the accuracies take it whole."""
+
+    bounds: tuple
+    voxel_size: int
+    rotation_resolution: float
+    translation_offset: bool = False  # model.translation_offset: the exact offset inside the voxel is decoded too
+
+    @classmethod
+    def of(cls, exp) -> ActionSpace:
+        """The space of an experiment (:class:`mgwarp.schema.Experiment`)."""
+        return cls(
+            tuple(exp.data.bounds),
+            int(exp.model.voxel_size),
+            float(exp.model.rotation_resolution),
+            bool(exp.model.translation_offset),
+        )
+
+    @property
+    def rotation_bins(self) -> int:
+        return rotation_bins(self.rotation_resolution)
+
+    def encode(self, action: np.ndarray) -> dict[str, np.ndarray]:
+        """:func:`encode_action` in this space."""
+        return encode_action(action, self.bounds, self.voxel_size, self.rotation_resolution)
+
+    def decode(self, trans_logits, rot_grip_logits, collide_logits, trans_offset=None) -> np.ndarray:
+        """:func:`decode_action` in this space."""
+        return decode_action(trans_logits, rot_grip_logits, collide_logits, self.bounds, self.rotation_resolution, trans_offset)
+
+    def predicted(self, out: dict, sample: int = 0) -> np.ndarray:
+        """:func:`predicted_action` in this space."""
+        return predicted_action(out, self.bounds, self.rotation_resolution, sample)
+
+
 __all__ = [
+    "ActionSpace",
     "check_bounds",
     "decode_action",
     "discrete_euler_to_quat",

@@ -8,7 +8,7 @@ import torch
 
 from mgwarp.schema import Experiment
 from mgwarp.kernels import upload
-from mgwarp.models.actions import encode_action
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.language import make_frozen_language
 from mgwarp.models.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
@@ -81,7 +81,8 @@ def prepare_batch(
             dev,
             transform=lambda p, b: transform_points(p, transforms[b]),
         )
-        enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
+        space = ActionSpace.of(exp)
+        enc = [space.encode(a) for a in actions]
         labels = {
             k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")
         }

@@ -27,6 +27,8 @@ import math
 import numpy as np
 import torch
 
+from mgwarp.models.actions import ActionSpace
+
 ACCURACY_TERMS = [
     "acc_trans",
     "acc_trans_1vox",
@@ -79,15 +81,18 @@ def _voxel_index(flat: torch.Tensor, D: int) -> torch.Tensor:
 
 
 @torch.no_grad()
-def action_accuracy(out: dict, labels: dict, bounds, reduce: bool = True) -> dict[str, torch.Tensor]:
+def action_accuracy(out: dict, labels: dict, space: ActionSpace, reduce: bool = True) -> dict[str, torch.Tensor]:
     """Batch-mean accuracies (0-dim float tensors; per sample [B] with ``reduce=False``) of the logits in ``out`` against
-    ``labels`` (see the module docstring)."""
+    ``labels`` (see the module docstring), in the action space ``space`` (its bounds give the 2 cm metric's voxel pitch)."""
     trans = out["trans"].detach().reshape(out["trans"].shape[0], -1)
     B, N = trans.shape
     D = round(N ** (1 / 3))
     if D**3 != N:
         raise ValueError(f"trans logits: expected D^3 classes, got {N}")
-    pitch = (torch.as_tensor(np.asarray(bounds[3:], np.float64) - np.asarray(bounds[:3], np.float64)) / D).float()
+    if D != space.voxel_size:
+        raise ValueError(f"trans logits: expected {space.voxel_size}^3 classes (the action space's grid), got {N}")
+    b = np.asarray(space.bounds, np.float64)
+    pitch = (torch.as_tensor(b[3:] - b[:3]) / D).float()
     pred_i, true_i = _voxel_index(trans.argmax(1), D), _voxel_index(labels["trans"], D)
     dv = (pred_i - true_i).abs()
     dist = ((pred_i - true_i).float() * pitch.to(trans.device)).norm(dim=-1)

@@ -34,6 +34,7 @@ from mgwarp.schema import Experiment
 from mgwarp.runs import checkpoints_dir
 from mgwarp.data.dataset import DemoDataset, StepSampler, make_loader
 from mgwarp.device import resolve_device
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import Branches, ManiGaussianAgent
 from mgwarp.timing import StageTimer, TimeBudget
 
@@ -149,7 +150,7 @@ class Trainer:
         with timer("optimizer"):
             self.optimizer.step()
             self.scheduler.step()
-        terms.update(action_accuracy(out, labels, exp.data.bounds))
+        terms.update(action_accuracy(out, labels, ActionSpace.of(exp)))
         self._last = (inputs, targets, out)
         # Detached device scalars: reading them here would be a host sync per step and keep the GPU's queue empty while
         # the next batch is prepared. run() reads them at its log steps (read_terms), where a non-finite loss is raised.

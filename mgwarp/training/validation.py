@@ -29,6 +29,7 @@ import torch
 from mgwarp.schema import Experiment, validation_enabled
 from mgwarp.data.store import find_episodes
 from mgwarp.data.dataset import DemoDataset, collate
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import Branches
 
 from .batch import prepare_batch
@@ -96,7 +97,7 @@ class Validator:
                     inputs, labels, targets = prepare_batch(batch, exp, 0, self.frozen, self.device, w, augment=False)
                     out = model(inputs, branches)
                     terms = action_loss(out, labels)
-                    acc = action_accuracy(out, labels, exp.data.bounds, reduce=False)
+                    acc = action_accuracy(out, labels, ActionSpace.of(exp), reduce=False)
                     n = len(chunk)
                     for k, v in terms.items():
                         sums[k] = sums.get(k, 0.0) + float(v) * n

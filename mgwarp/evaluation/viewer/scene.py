@@ -419,7 +419,7 @@ def load_gaussians(
     import torch
 
     from mgwarp.kernels import invert_rigid, lift_points
-    from mgwarp.models.actions import predicted_action
+    from mgwarp.models.actions import ActionSpace
     from mgwarp.models.agent import Branches
     from mgwarp.models.observation import episode_frames, episode_proprio
 
@@ -452,7 +452,7 @@ def load_gaussians(
             episode_frames(ep, obs, policy.cameras), episode_proprio(ep, obs, t["step"], exp.eval.max_steps), ep.instruction
         )
         out = model(inputs | {"action": f32(action[:8])[None]}, Branches(future=True))  # Gaussians, deformed; no render
-        predicted = predicted_action(out, exp.data.bounds, exp.model.rotation_resolution)
+        predicted = ActionSpace.of(exp).predicted(out)
         g, fut = out["gaussians"], out["future_gaussians"]
     # ground truth of the next observation frame: its front and supervision depth as coloured world points
     assert (
