@@ -133,7 +133,7 @@ class ExpertReplay:
 
         from mgwarp.data.store import find_episodes
 
-        from mgwarp.data.dataset import time_feature
+        from mgwarp.observation import time_feature
         from mgwarp.data.episode import read_episode
         from mgwarp.evaluation import rollout as ev
 

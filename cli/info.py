@@ -134,10 +134,10 @@ def shipped_policy(exp, console, name: str | None = None) -> dict:
 
 def voxel_picture(exp) -> str:
     """rgb | depth of the first training demo's first front frame | the voxels (top, front, side) of that frame as the policy
-    sees it (every input camera fused, :func:`mgwarp.models.observation.observe`)."""
+    sees it (every input camera fused, :func:`mgwarp.observation.observe`)."""
     from mgwarp.data.store import find_episodes
     from mgwarp.data.episode import read_episode
-    from mgwarp.models.observation import episode_frames, observe
+    from mgwarp.observation import episode_frames, observe
     from mgwarp.rig import FRONT
     from mgwarp.viz import depth_to_rgb, save_png, tile, upscale, voxel_projections
 

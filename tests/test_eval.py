@@ -78,7 +78,7 @@ def test_max_steps_caps_the_episode_not_the_time_feature(trained_run, monkeypatc
     """--max-steps N caps the episode; the proprioception's time channel stays scaled by the run's eval.max_steps (2 here),
     the horizon training used. The policy is replaced by the stored expert (a planning-safe action per step)."""
     from mgwarp.data.store import find_episodes
-    from mgwarp.data.dataset import time_feature
+    from mgwarp.observation import time_feature
     from mgwarp.data.episode import read_episode
     from mgwarp.evaluation.episodes import stored_test_episodes
     from mgwarp.evaluation.policy import Policy

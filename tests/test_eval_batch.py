@@ -44,7 +44,7 @@ class Replay:
     every front image it is shown, by (instruction, step), to check what the batched renders show."""
 
     def __init__(self, monkeypatch, experts: dict[str, np.ndarray]):
-        from mgwarp.data.dataset import time_feature
+        from mgwarp.observation import time_feature
         from mgwarp.evaluation.policy import Policy
 
         real = Policy.act

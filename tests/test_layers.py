@@ -33,6 +33,7 @@ LAYERS = [
     ["mgwarp.kernels", "mgwarp.viz", "mgwarp.synthetic"],
     ["mgwarp.data.episode", "mgwarp.data.store", "mgwarp.data.fixture"],
     ["mgwarp.tasks"],
+    ["mgwarp.observation"],
     ["mgwarp.data.dataset", "mgwarp.data"],
     ["mgwarp.splatting", "mgwarp.checkpoint", "mgwarp.runs", "mgwarp.pretrained"],
     ["mgwarp.models"],

@@ -117,7 +117,7 @@ def test_a_stored_frame_gives_the_training_inputs(newton):
     """mg render / mg view read an episode frame (read_episode), training a dataset item: the same voxels, points and proprio
     for a multi-camera run (mg render used to voxelize the front camera alone)."""
     from mgwarp.data.episode import read_episode
-    from mgwarp.models.observation import episode_frames, episode_proprio, policy_inputs
+    from mgwarp.observation import episode_frames, episode_proprio, policy_inputs
     from mgwarp.training.batch import FrozenEncoders, prepare_batch
 
     root, exp = newton

@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 
 from mgwarp.config import load_experiment
 from mgwarp.data.store import find_episodes
-from mgwarp.data.dataset import DemoDataset, StepSampler, build_samples, proprioception
+from mgwarp.data.dataset import DemoDataset, StepSampler, build_samples
+from mgwarp.observation import proprioception
 from mgwarp.data.episode import read_episode
 from mgwarp.data.fixture import write_fixture_demos
 from mgwarp.runs import create_run_dir

@@ -39,23 +39,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgwarp.observation import proprioception
 from mgwarp.rig import FRONT, camera_order
 
 from .episode import EpisodeError, EpisodeFile
-
-FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
-
-
-def time_feature(step: int, max_steps: int) -> float:
-    if max_steps < 2:
-        raise ValueError(f"eval.max_steps: expected >= 2 for the proprioception's time channel, got {max_steps}")
-    return float(np.clip((1.0 - step / (max_steps - 1)) * 2.0 - 1.0, -1.0, 1.0))
-
-
-def proprioception(gripper_open: float, fingers, step: int, max_steps: int) -> np.ndarray:
-    """[4]: gripper open, two finger positions clipped to [0, 0.04] m, the walk step scaled to [-1, 1]."""
-    f = np.clip(np.asarray(fingers, np.float64), 0.0, FINGER_MAX)
-    return np.array([float(gripper_open), f[0], f[1], time_feature(step, max_steps)], np.float32)
 
 
 @dataclass
@@ -325,12 +312,9 @@ __all__ = [
     "build_samples",
     "collate",
     "DemoDataset",
-    "FINGER_MAX",
     "make_loader",
-    "proprioception",
     "SampleRef",
     "sampling_summary",
     "StepSampler",
     "task_probabilities",
-    "time_feature",
 ]

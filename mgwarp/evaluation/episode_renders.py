@@ -7,7 +7,7 @@ Gaussians deformed with the action taken | the current Gaussians' semantic featu
 keyframe, the frame just before it), with the walk step as the proprioception's time channel (``eval.max_steps``). Only transitions
 whose observation and next-observation frames both have recorded supervision views are rendered.
 
-**Inputs** are built by the function training uses (:func:`mgwarp.models.observation.policy_inputs`), without augmentation:
+**Inputs** are built by the function training uses (:func:`mgwarp.observation.policy_inputs`), without augmentation:
 every input camera of the run lifted and fused into the voxel grid, the Gaussians regressed at the front camera's points; the
 future Gaussians are deformed with the demo's keyframe action (xyz, quaternion, gripper open), the action the paper's world model
 is trained with (:meth:`~mgwarp.models.agent.ManiGaussianAgent.world_model`, through the agent's forward). The policy's own
@@ -44,7 +44,7 @@ from mgwarp.data.episode import read_episode
 from mgwarp.io import atomic_path, atomic_write_text
 from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import Branches
-from mgwarp.models.observation import episode_frames, episode_proprio
+from mgwarp.observation import episode_frames, episode_proprio
 from mgwarp.viz import tile, to_uint8, upscale
 
 from .policy import Policy

@@ -15,7 +15,7 @@ from mgwarp.device import resolve_device
 from mgwarp.models.actions import ActionSpace
 from mgwarp.models.agent import ManiGaussianAgent
 from mgwarp.models.language import make_language_encoder
-from mgwarp.models.observation import policy_inputs
+from mgwarp.observation import policy_inputs
 from mgwarp.rig import camera_order
 from mgwarp.runs import config_path
 
@@ -47,7 +47,7 @@ class Policy:
     """A trained agent on one device: RGB-D of its input cameras + proprio + instruction -> RLBench action [9].
 
     ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.data.dataset.camera_order`); :meth:`act`
-    takes one frame of them and builds the inputs as training does (:func:`mgwarp.models.observation.policy_inputs`).
+    takes one frame of them and builds the inputs as training does (:func:`mgwarp.observation.policy_inputs`).
     """
 
     def __init__(self, run_dir: Path, ckpt: str, device: str = "cpu", exp: Experiment | None = None):
@@ -69,7 +69,7 @@ class Policy:
         return self._lang[instruction]
 
     def inputs(self, frames: dict, proprio: np.ndarray, instruction: str) -> dict:
-        """One frame of the input cameras (:mod:`mgwarp.models.observation`) + proprio [4] + instruction -> the agent's inputs."""
+        """One frame of the input cameras (:mod:`mgwarp.observation`) + proprio [4] + instruction -> the agent's inputs."""
         exp = self.exp
         return policy_inputs(
             frames,
@@ -83,8 +83,8 @@ class Policy:
 
     @torch.no_grad()
     def act(self, frames: dict, proprio: np.ndarray, instruction: str) -> np.ndarray:
-        """One frame of the input cameras (:func:`~mgwarp.models.observation.live_frames`,
-        :func:`~mgwarp.models.observation.episode_frames`) + proprio [4] + instruction -> RLBench action [9]."""
+        """One frame of the input cameras (:func:`~mgwarp.observation.live_frames`,
+        :func:`~mgwarp.observation.episode_frames`) + proprio [4] + instruction -> RLBench action [9]."""
         out = self.model(self.inputs(frames, proprio, instruction))
         bad = [k for k in ("trans", "rot", "grip", "collide") if not bool(torch.isfinite(out[k]).all())]
         if bad:

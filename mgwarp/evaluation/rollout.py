@@ -19,11 +19,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgwarp.data.dataset import proprioception
 from mgwarp.data.episode import as_stored_depth
 from mgwarp.device import warp_device
 from mgwarp.io import atomic_path
-from mgwarp.models.observation import live_frames
+from mgwarp.observation import live_frames, proprioception
 from mgwarp.procs import worker_pool
 from mgwarp.rig import FRONT, front_camera
 

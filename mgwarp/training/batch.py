@@ -10,7 +10,7 @@ from mgwarp.schema import Experiment
 from mgwarp.kernels import upload
 from mgwarp.models.actions import ActionSpace
 from mgwarp.models.language import make_frozen_language
-from mgwarp.models.observation import batch_frames, policy_inputs
+from mgwarp.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
 from mgwarp.timing import NO_TIMER
 
@@ -51,7 +51,7 @@ def prepare_batch(
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
 
-    The observation becomes the agent's inputs through :func:`mgwarp.models.observation.policy_inputs` (every camera of
+    The observation becomes the agent's inputs through :func:`mgwarp.observation.policy_inputs` (every camera of
     ``data.input_cameras`` fused into the voxel grid), each sample's points moved by its augmentation transform.
     """
     with timer("prepare"):

@@ -421,7 +421,7 @@ def load_gaussians(
     from mgwarp.kernels import invert_rigid, lift_points
     from mgwarp.models.actions import ActionSpace
     from mgwarp.models.agent import Branches
-    from mgwarp.models.observation import episode_frames, episode_proprio
+    from mgwarp.observation import episode_frames, episode_proprio
 
     from mgwarp.evaluation.policy import Policy
     from mgwarp.evaluation.episode_renders import keyframe_transitions

@@ -1,7 +1,8 @@
 """What the policy sees: one observation (an episode frame, a training batch or a live frame of the simulator) -> the agent's
-inputs. The one pipeline behind training, validation, ``mg eval``, ``mg render``, ``mg view --gaussians`` and ``mg info``.
+inputs, with the proprioception (gripper, fingers, the time channel). The one pipeline behind training, validation, ``mg eval``,
+``mg render``, ``mg view --gaussians`` and ``mg info``; the training dataset builds its samples' proprioception with it too.
 
-For each input camera, in :func:`~mgwarp.data.dataset.camera_order` (front first): RGB uint8 -> [-1, 1] (as ManiGaussian),
+For each input camera, in :func:`~mgwarp.rig.camera_order` (front first): RGB uint8 -> [-1, 1] (as ManiGaussian),
 forward depth (metres) lifted to world points through K and the inverse of the world-to-camera ``viewmat``; every camera's
 points are fused into one cloud per sample (concatenated, front first, as PerAct fuses its cameras) and voxelized over
 ``data.bounds`` into the D^3 grid; the proprioception and the instruction's language embedding come along. The Gaussian
@@ -18,11 +19,25 @@ from collections.abc import Callable, Mapping
 import numpy as np
 import torch
 
-from mgwarp.data.dataset import proprioception
 from mgwarp.rig import camera_order
 from mgwarp.data.episode import Episode
 from mgwarp.kernels import invert_rigid, lift_points, upload
 from mgwarp.kernels.voxelize import voxelize
+
+FINGER_MAX = 0.04  # metres; finger positions are clipped to [0, 0.04] in the proprioception
+
+
+def time_feature(step: int, max_steps: int) -> float:
+    if max_steps < 2:
+        raise ValueError(f"eval.max_steps: expected >= 2 for the proprioception's time channel, got {max_steps}")
+    return float(np.clip((1.0 - step / (max_steps - 1)) * 2.0 - 1.0, -1.0, 1.0))
+
+
+def proprioception(gripper_open: float, fingers, step: int, max_steps: int) -> np.ndarray:
+    """[4]: gripper open, two finger positions clipped to [0, 0.04] m, the walk step scaled to [-1, 1]."""
+    f = np.clip(np.asarray(fingers, np.float64), 0.0, FINGER_MAX)
+    return np.array([float(gripper_open), f[0], f[1], time_feature(step, max_steps)], np.float32)
+
 
 FRAME_KEYS = ("rgb", "depth", "K", "viewmat")
 
@@ -135,6 +150,7 @@ def observe(
 
 
 __all__ = [
+    "FINGER_MAX",
     "FRAME_KEYS",
     "batch_frames",
     "episode_frames",
@@ -142,5 +158,7 @@ __all__ = [
     "live_frames",
     "observe",
     "policy_inputs",
+    "proprioception",
     "rgb_to_unit",
+    "time_feature",
 ]
