@@ -29,7 +29,7 @@ model:
   attention_heads: 2
   regressor_width: 64
   regressor_blocks: 2
-  translation_offset: true   # not in the paper: the target's place inside its 2.5 cm voxel
+  translation_offset: true   # not in the paper: the target's place inside its 3.3 cm voxel
   language_film: true        # not in the paper: a FiLM of the final volume by the instruction
 loss:                        # the Gaussian world model off (its effect: mg ablate, docs/results.md)
   geo: 0.0
