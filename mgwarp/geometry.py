@@ -207,15 +207,30 @@ def obb_overlap(c1, R1, h1, c2, R2, h2, margin: float = 0.0) -> bool:
             if n > 1e-6:
                 axes.append(a / n)
     for ax in axes:
-        r1 = np.sum(h1 * np.abs(R1.T @ ax))
-        r2 = np.sum(h2 * np.abs(R2.T @ ax))
+        r1 = float(np.sum(h1 * np.abs(R1.T @ ax)))
+        r2 = float(np.sum(h2 * np.abs(R2.T @ ax)))
         if abs(float(d @ ax)) > r1 + r2:
             return False
     return True
 
 
 __all__ = [
-    "Q_DOWN", "down_quat", "euler_xyz_to_matrix", "euler_zxy_to_matrix", "matrix_to_euler_xyz", "matrix_to_euler_zxy",
-    "matrix_to_quat", "obb_overlap", "quat_angle", "quat_conj", "quat_from_axis_angle", "quat_mul", "quat_normalize",
-    "quat_slerp", "quat_to_matrix", "yaw_matrix", "yaw_quat", "yawed_frame",
+    "Q_DOWN",
+    "down_quat",
+    "euler_xyz_to_matrix",
+    "euler_zxy_to_matrix",
+    "matrix_to_euler_xyz",
+    "matrix_to_euler_zxy",
+    "matrix_to_quat",
+    "obb_overlap",
+    "quat_angle",
+    "quat_conj",
+    "quat_from_axis_angle",
+    "quat_mul",
+    "quat_normalize",
+    "quat_slerp",
+    "quat_to_matrix",
+    "yaw_matrix",
+    "yaw_quat",
+    "yawed_frame",
 ]

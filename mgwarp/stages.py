@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mgwarp.config import Experiment, absolute_paths, load_experiment, train_split_episodes
+from mgwarp.config import absolute_paths, load_experiment
+from mgwarp.schema import Experiment, train_split_episodes
 from mgwarp.data.store import find_episodes, missing_episodes, refuse_corrupt, verify_split
 from mgwarp.runs import config_path, create_run_dir, create_run_dir_at, latest_run, read_trained, write_trained
 
@@ -17,7 +18,7 @@ def demos(exp: Experiment, split: str = "train", *, refuse: str | None = None, l
 
     Stored files are verified first (sizes, checksums, values; cached by mtime). ``refuse`` (the command that rebuilds
     them): a corrupt or incomplete file is an error naming it and that command (``mg train`` never repairs data behind the
-    user's back); without it they are rebuilt. Missing demos are made by the demo stage (:mod:`mgwarp.tasks.demos`, the
+    user's back); without it they are rebuilt. Missing demos are made by the demo stage (:mod:`mgwarp.tasks.demos.record`, the
     code behind ``mg generate-demos``), imported only then: it loads Newton and Warp."""
     n = train_split_episodes(exp) if split == "train" else exp.eval.episodes
     root = Path(exp.data.root)
@@ -25,7 +26,7 @@ def demos(exp: Experiment, split: str = "train", *, refuse: str | None = None, l
     if refuse is not None:
         refuse_corrupt(bad, refuse)
     if bad or missing_episodes(root, split, exp.tasks, n):
-        from mgwarp.tasks.demos import ensure_demos
+        from mgwarp.tasks.demos.record import ensure_demos
 
         ensure_demos(exp, split, log=log, refuse=refuse)
     find_episodes(root, split, exp.tasks, n)
@@ -55,8 +56,12 @@ def train(exp: Experiment, run: Path, *, again: bool = False, on_start=None) -> 
     step = resume_step(run, log=lambda m: None)
     done = read_trained(run)
     if step >= exp.train.steps or (done is not None and done["step"] == step and not again):
-        return {"status": done["status"] if done is not None and step < exp.train.steps else "finished", "step": step,
-                "run_dir": str(run), "trained_before": True}
+        return {
+            "status": done["status"] if done is not None and step < exp.train.steps else "finished",
+            "step": step,
+            "run_dir": str(run),
+            "trained_before": True,
+        }
     from mgwarp.training.trainer import Trainer
 
     trainer = Trainer(exp, run, resume=step > 0)

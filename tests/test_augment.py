@@ -7,7 +7,7 @@ import math
 import numpy as np
 import torch
 
-from mgwarp.config import AugmentConfig
+from mgwarp.schema import AugmentConfig
 from mgwarp.kernels.camera import invert_rigid, project
 from mgwarp.rig import supervision_cameras
 from mgwarp.kernels.lifting import lift_points
@@ -22,7 +22,6 @@ BOUNDS = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
 def test_transform_ranges_and_bounds():
     cfg = AugmentConfig()
     rng = np.random.default_rng(0)
-    centre = np.array([0.2, 0.0, 1.1])
     yaws, shifts = [], []
     for _ in range(300):
         a = rng.uniform([-0.25, -0.45, 0.65], [0.65, 0.45, 1.55])
@@ -31,14 +30,18 @@ def test_transform_ranges_and_bounds():
         assert np.allclose(R @ R.T, np.eye(3)) and np.allclose(R[2], [0, 0, 1])  # yaw only
         yaw = math.degrees(math.atan2(R[1, 0], R[0, 0]))
         assert abs(yaw) <= 45 + 1e-9 and abs(yaw / 5 - round(yaw / 5)) < 1e-9  # 5 degree steps within +-45
-        shift = T[:3, 3] - centre + R @ centre  # the translation applied after the yaw about the bounds' centre
+        shift = T[:3, 3] - a + R @ a  # the translation applied after the yaw about the action's position
         assert np.all(np.abs(shift) <= 0.125 * 1.0 + 1e-9)
-        assert in_bounds(R @ a + T[:3, 3], BOUNDS) or np.allclose(T, np.eye(4))
+        moved = R @ a + T[:3, 3] - a  # the official pivot: the yaw leaves the action's position where it is, the shift moves it
+        assert np.all(np.abs(moved) <= 0.125 * 1.0 + 1e-9)
+        assert in_bounds(a + shift, BOUNDS) or np.allclose(T, np.eye(4))
         yaws.append(yaw)
         shifts.append(shift)
     assert len(set(np.round(yaws))) > 10 and np.std(shifts) > 0.03  # actually random
     # an action that no draw can keep inside (tiny bounds, action at a corner) is left unaugmented
-    T = sample_transform(np.random.default_rng(1), [0, 0, 0], [0, 0, 0, 1e-3, 1e-3, 1e-3], AugmentConfig(translation=0.5, tries=3))
+    T = sample_transform(
+        np.random.default_rng(1), [0, 0, 0], [0, 0, 0, 1e-3, 1e-3, 1e-3], AugmentConfig(translation=0.5, tries=3)
+    )
     assert np.array_equal(T, np.eye(4))
 
 
@@ -67,8 +70,12 @@ def test_render_of_augmented_gaussians_from_augmented_cameras_equals_unaugmented
     from mgwarp.splatting import rasterize
 
     view = render_view(32)
-    lifted = lift_points(torch.from_numpy(view.depth)[None], torch.from_numpy(view.K).float()[None],
-                         torch.from_numpy(invert_rigid(view.viewmat)).float()[None], rgb=torch.from_numpy(view.rgb)[None])
+    lifted = lift_points(
+        torch.from_numpy(view.depth)[None],
+        torch.from_numpy(view.K).float()[None],
+        torch.from_numpy(invert_rigid(view.viewmat)).float()[None],
+        rgb=torch.from_numpy(view.rgb)[None],
+    )
     keep = lifted.valid[0]
     means = lifted.points[0][keep]
     colors = lifted.colors[0][keep]
@@ -83,10 +90,28 @@ def test_render_of_augmented_gaussians_from_augmented_cameras_equals_unaugmented
     assert float(ref.alpha.mean()) > 0.3  # the scene fills the views
     T = sample_transform(np.random.default_rng(7), [0.2, 0.0, 1.0], BOUNDS, AugmentConfig())
     assert not np.allclose(T, np.eye(4))
-    aug = rasterize(transform_points(means, T), transform_quats_wxyz(quats, T), scales, opac, colors=colors,
-                    viewmats=transform_viewmat(vms_t, T), Ks=Ks_t, width=32, height=32)
+    aug = rasterize(
+        transform_points(means, T),
+        transform_quats_wxyz(quats, T),
+        scales,
+        opac,
+        colors=colors,
+        viewmats=transform_viewmat(vms_t, T),
+        Ks=Ks_t,
+        width=32,
+        height=32,
+    )
     assert torch.allclose(aug.rgb, ref.rgb, atol=2e-3) and torch.allclose(aug.depth, ref.depth, atol=2e-3)
     # the official behaviour (cameras left where they were) renders a different picture: the test can fail
-    stale = rasterize(transform_points(means, T), transform_quats_wxyz(quats, T), scales, opac, colors=colors,
-                      viewmats=vms_t, Ks=Ks_t, width=32, height=32)
+    stale = rasterize(
+        transform_points(means, T),
+        transform_quats_wxyz(quats, T),
+        scales,
+        opac,
+        colors=colors,
+        viewmats=vms_t,
+        Ks=Ks_t,
+        width=32,
+        height=32,
+    )
     assert (stale.rgb - ref.rgb).abs().mean() > 0.02

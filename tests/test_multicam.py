@@ -18,9 +18,17 @@ from tiny import TINY_MODEL
 
 CAMS = ["front", "left_shoulder", "wrist"]  # one fixed extra camera, one moving with the gripper
 TINY = TINY_MODEL + [
-    "data.image_size=16", "data.supervision_views=2", "data.train_episodes=1",
-    "train.workers=0", "train.batch_size=2", "train.steps=2", "train.checkpoint_every=1", "tasks=[open_drawer]",
-    "eval.episodes=1", "eval.max_steps=2", "eval.workers=1",
+    "data.image_size=16",
+    "data.supervision_views=2",
+    "data.train_episodes=1",
+    "train.workers=0",
+    "train.batch_size=2",
+    "train.steps=2",
+    "train.checkpoint_every=1",
+    "tasks=[open_drawer]",
+    "eval.episodes=1",
+    "eval.max_steps=2",
+    "eval.workers=1",
 ]
 
 
@@ -31,7 +39,7 @@ def exp_for(root, *extra):
 @pytest.fixture(scope="module")
 def newton(tmp_path_factory):
     """One open_drawer train episode recorded in Newton with the front, left_shoulder and wrist cameras (16 px)."""
-    from mgwarp.tasks.demos import ensure_demos
+    from mgwarp.tasks.demos.record import ensure_demos
 
     root = tmp_path_factory.mktemp("multicam")
     exp = exp_for(root, f"data.input_cameras=[{','.join(CAMS)}]")
@@ -109,7 +117,7 @@ def test_a_stored_frame_gives_the_training_inputs(newton):
     """mg render / mg view read an episode frame (read_episode), training a dataset item: the same voxels, points and proprio
     for a multi-camera run (mg render used to voxelize the front camera alone)."""
     from mgwarp.data.episode import read_episode
-    from mgwarp.models.observation import episode_frames, episode_proprio, policy_inputs
+    from mgwarp.observation import episode_frames, episode_proprio, policy_inputs
     from mgwarp.training.batch import FrozenEncoders, prepare_batch
 
     root, exp = newton
@@ -121,10 +129,24 @@ def test_a_stored_frame_gives_the_training_inputs(newton):
     i = len(ds) - 1  # a later frame: the wrist camera has moved
     s = ds.samples[i]
     t_in, _, _ = prepare_batch(collate([ds[(i, 0, 0)]]), multi, 0, frozen, "cpu", {"geo": 0.0, "sem": 0.0, "dyna": 0.0})
-    e_in = policy_inputs(episode_frames(ep, s.obs, CAMS), episode_proprio(ep, s.obs, s.step, exp.eval.max_steps)[None],
-                         frozen.language.encode([ep.instruction]), CAMS, exp.data.bounds, exp.model.voxel_size, "cpu")
-    front_only = policy_inputs(episode_frames(ep, s.obs, ["front"]), np.zeros((1, 4), np.float32), e_in["lang"], ["front"],
-                               exp.data.bounds, exp.model.voxel_size, "cpu")
+    e_in = policy_inputs(
+        episode_frames(ep, s.obs, CAMS),
+        episode_proprio(ep, s.obs, s.step, exp.eval.max_steps)[None],
+        frozen.language.encode([ep.instruction]),
+        CAMS,
+        exp.data.bounds,
+        exp.model.voxel_size,
+        "cpu",
+    )
+    front_only = policy_inputs(
+        episode_frames(ep, s.obs, ["front"]),
+        np.zeros((1, 4), np.float32),
+        e_in["lang"],
+        ["front"],
+        exp.data.bounds,
+        exp.model.voxel_size,
+        "cpu",
+    )
     for k in ("voxels", "points", "valid", "proprio", "lang"):
         assert torch.equal(e_in[k], t_in[k]), k
     assert int(_occupied(e_in["voxels"]).sum()) > int(_occupied(front_only["voxels"]).sum())
@@ -141,18 +163,19 @@ def trained(newton):
 
 
 def test_train_and_eval_with_several_cameras(trained, monkeypatch):
-    from mgwarp.evaluation import evaluate as ev
+    from mgwarp.evaluation.evaluate import evaluate
+    from mgwarp.evaluation.policy import Policy
 
     seen, order = [], []
-    act = ev.Policy.act
+    act = Policy.act
 
     def spy(self, frames, proprio, instruction):
         order.append(list(frames))
         seen.append(tuple(np.concatenate([np.asarray(frames[c][k]) for c in frames]) for k in ("rgb", "depth", "viewmat")))
         return act(self, frames, proprio, instruction)
 
-    monkeypatch.setattr(ev.Policy, "act", spy)
-    summary, out = ev.evaluate(trained)  # builds the missing Newton test split (with the run's cameras) first
+    monkeypatch.setattr(Policy, "act", spy)
+    summary, out = evaluate(trained)  # builds the missing Newton test split (with the run's cameras) first
     for name in ("episodes.jsonl", "summary.json", "success.md", "success.csv"):
         assert (out / name).is_file()
     assert summary["checkpoint_step"] == 2 and "| Average |" in (out / "success.md").read_text()
@@ -168,9 +191,13 @@ def test_train_and_eval_with_several_cameras(trained, monkeypatch):
             vm = f[f"cameras/{cam}/viewmat"][()]
             np.testing.assert_allclose(v[c], vm[0] if vm.ndim == 3 else vm, atol=1e-4)
 
-    pol = ev.Policy(trained, "last")
+    pol = Policy(trained, "last")
     with pytest.raises(ValueError, match=r"frames: expected the input cameras .* missing \['left_shoulder', 'wrist'\]"):
-        pol.act({"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}}, np.zeros(4, np.float32), "open the drawer")
+        pol.act(
+            {"front": {"rgb": r[:1], "depth": d[:1], "K": np.eye(3)[None], "viewmat": v[:1]}},
+            np.zeros(4, np.float32),
+            "open the drawer",
+        )
 
 
 def test_missing_camera_is_a_clear_error(newton, tmp_path):

@@ -2,9 +2,9 @@
 
 A perfect imitator outputs exactly the demos' keyframe labels; what reaches the physics is their decoded form (the centre
 of the label's voxel, the rotation bins' angles, the two flags). :func:`quantize` runs an action through the policy's own
-path, ``encode_action`` -> one-hot logits -> ``decode_action``, at the experiment's grid, bounds and rotation resolution,
+path, ``ActionSpace.encode`` -> one-hot logits -> ``ActionSpace.decode``, in the experiment's action space,
 and :func:`replay` executes a list of actions through ``TaskEnv.step`` with the evaluation's rules
-(:func:`~mgwarp.evaluation.evaluate.execute_step`, at most ``max_steps`` keyframes). Replaying the raw actions measures
+(:func:`~mgwarp.evaluation.rollout.execute_step`, at most ``max_steps`` keyframes). Replaying the raw actions measures
 what the keyframe heuristic keeps of the expert; replaying the decoded ones measures the ceiling no training can pass.
 
 Episodes come from stored demos (their (variation, seed) and ``/keyframes/action``) or from fresh expert runs
@@ -15,41 +15,25 @@ from __future__ import annotations
 
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.data.episode import EpisodeFile
 from mgwarp.data.store import find_episodes
-from mgwarp.models.actions import decode_action, encode_action, rotation_bins
+from mgwarp.models.actions import ActionSpace
 
-from .evaluate import execute_step
+from .rollout import execute_step
 
 MODES = ("raw", "decoded")
 DIVERGENCE_M = 0.01  # an object 1 cm away from where the raw replay left it: the decoded replay has diverged
 
 
-@dataclass
-class ActionSpace:
-    """What a policy's output decodes through: the experiment's bounds, grid size and rotation resolution."""
-
-    bounds: tuple
-    voxel_size: int
-    rotation_resolution: float
-    translation_offset: bool = False  # model.translation_offset: the exact offset inside the voxel is decoded too
-
-    @classmethod
-    def of(cls, exp: Experiment) -> ActionSpace:
-        return cls(tuple(exp.data.bounds), int(exp.model.voxel_size), float(exp.model.rotation_resolution),
-                   bool(exp.model.translation_offset))
-
-
 def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
     """An RLBench action [9] -> what a policy whose logits peak exactly at its labels executes (eval's decode path)."""
-    lab = encode_action(action, space.bounds, space.voxel_size, space.rotation_resolution)
-    n = rotation_bins(space.rotation_resolution)
+    lab = space.encode(action)
+    n = space.rotation_bins
     trans = torch.zeros(space.voxel_size**3)
     trans[int(lab["trans"])] = 1.0
     rot_grip = torch.zeros(3 * n + 2)
@@ -62,7 +46,7 @@ def quantize(action: np.ndarray, space: ActionSpace) -> np.ndarray:
     if space.translation_offset:
         offset = torch.zeros(3, space.voxel_size**3, dtype=torch.float64)
         offset[:, int(lab["trans"])] = torch.as_tensor(lab["trans_offset"], dtype=torch.float64)
-    return decode_action(trans, rot_grip, collide, space.bounds, space.rotation_resolution, offset)
+    return space.decode(trans, rot_grip, collide, offset)
 
 
 def _object_positions(env) -> np.ndarray:
@@ -128,7 +112,7 @@ def replay_episode(job: dict) -> dict:
 def expert_actions(task: str, variation: int, seed: int, bounds=None) -> tuple[np.ndarray | None, str]:
     """A fresh expert run (recorded, not rendered; targets within ``bounds``, None: the scene's): its keyframe actions
     [K, 9], or None and the expert's failure."""
-    from mgwarp.tasks.demos import keyframe_actions, run_expert_episode
+    from mgwarp.tasks.demos.record import keyframe_actions, run_expert_episode
 
     env, why = run_expert_episode(task, variation, seed, **({"bounds": bounds} if bounds is not None else {}))
     if env is None:
@@ -148,7 +132,7 @@ def _fresh_job(job: dict) -> dict:
 
 def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) -> list[dict]:
     """Jobs for the first ``episodes`` stored demos per task (their (variation, seed) and keyframe actions)."""
-    from mgwarp.tasks.demos import check_scene_draw
+    from mgwarp.tasks.demos.record import check_scene_draw
 
     check_scene_draw(exp.data.root, split)
     files = find_episodes(exp.data.root, split, tasks, episodes)
@@ -156,8 +140,16 @@ def stored_jobs(exp: Experiment, split: str, tasks: list[str], episodes: int) ->
     for t in tasks:
         for i, p in enumerate(files[t]):
             with EpisodeFile(p) as f:
-                jobs.append({"task": t, "index": i, "variation": f.variation, "seed": f.seed, "actions": f.actions().tolist(),
-                             "source": str(p)})
+                jobs.append(
+                    {
+                        "task": t,
+                        "index": i,
+                        "variation": f.variation,
+                        "seed": f.seed,
+                        "actions": f.actions().tolist(),
+                        "source": str(p),
+                    }
+                )
     return jobs
 
 
@@ -165,18 +157,25 @@ def fresh_jobs(tasks: list[str], seeds: list[int]) -> list[dict]:
     """Jobs for fresh expert runs: seed s gets variation s mod the task's variation count (every variation is covered)."""
     from mgwarp.tasks import get_task
 
-    return [{"task": t, "index": i, "variation": s % get_task(t).variation_count, "seed": int(s), "source": "fresh expert"}
-            for t in tasks for i, s in enumerate(seeds)]
+    return [
+        {"task": t, "index": i, "variation": s % get_task(t).variation_count, "seed": int(s), "source": "fresh expert"}
+        for t in tasks
+        for i, s in enumerate(seeds)
+    ]
 
 
-def run_replays(jobs: list[dict], exp: Experiment, modes=MODES, max_steps: int | None = None, workers: int = 1,
-                progress=None) -> list[dict]:
+def run_replays(
+    jobs: list[dict], exp: Experiment, modes=MODES, max_steps: int | None = None, workers: int = 1, progress=None
+) -> list[dict]:
     """Replay every job (stored jobs carry ``actions``; fresh ones run their expert first), in ``workers`` processes."""
     for m in modes:
         if m not in MODES:
             raise ValueError(f"--mode: expected raw, decoded or both, got {m!r}")
-    common = {"space": ActionSpace.of(exp).__dict__, "modes": list(modes),
-              "max_steps": int(max_steps if max_steps is not None else exp.eval.max_steps)}
+    common = {
+        "space": ActionSpace.of(exp).__dict__,
+        "modes": list(modes),
+        "max_steps": int(max_steps if max_steps is not None else exp.eval.max_steps),
+    }
     jobs = [{**j, **common} for j in jobs]
     records = []
     if workers <= 1:
@@ -205,18 +204,32 @@ def summarize(records: list[dict], modes=MODES) -> dict[str, dict]:
     for t in dict.fromkeys(r["task"] for r in records):
         rs = [r for r in records if r["task"] == t]
         ok = [r for r in rs if "expert_failure" not in r]
-        row = {"episodes": len(ok), "expert_failures": len(rs) - len(ok),
-               "keyframes_mean": round(float(np.mean([r["keyframes"] for r in ok])), 2) if ok else None,
-               "keyframes_max": max((r["keyframes"] for r in ok), default=None)}
+        row = {
+            "episodes": len(ok),
+            "expert_failures": len(rs) - len(ok),
+            "keyframes_mean": round(float(np.mean([r["keyframes"] for r in ok])), 2) if ok else None,
+            "keyframes_max": max((r["keyframes"] for r in ok), default=None),
+        }
         for m in modes:
             row[f"{m}_success"] = round(100.0 * sum(r[m]["success"] for r in ok) / len(ok), 1) if ok else None
             row[f"{m}_failures"] = dict(Counter(r[m]["reason"] for r in ok if not r[m]["success"]))
         if "decoded" in modes and "raw" in modes:
-            row["decoded_diverges_at"] = dict(Counter(str(r["decoded"]["diverges_at"]) for r in ok
-                                                      if not r["decoded"]["success"] and r["raw"]["success"]))
+            row["decoded_diverges_at"] = dict(
+                Counter(str(r["decoded"]["diverges_at"]) for r in ok if not r["decoded"]["success"] and r["raw"]["success"])
+            )
         out[t] = row
     return out
 
 
-__all__ = ["ActionSpace", "MODES", "divergence", "expert_actions", "fresh_jobs", "quantize", "replay", "replay_episode",
-           "run_replays", "stored_jobs", "summarize"]
+__all__ = [
+    "MODES",
+    "divergence",
+    "expert_actions",
+    "fresh_jobs",
+    "quantize",
+    "replay",
+    "replay_episode",
+    "run_replays",
+    "stored_jobs",
+    "summarize",
+]

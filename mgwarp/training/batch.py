@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mgwarp.config import Experiment
+from mgwarp.schema import Experiment
 from mgwarp.kernels import upload
-from mgwarp.models.actions import encode_action
+from mgwarp.models.actions import ActionSpace
 from mgwarp.models.language import make_frozen_language
-from mgwarp.models.observation import batch_frames, policy_inputs
+from mgwarp.observation import batch_frames, policy_inputs
 from mgwarp.models.semantic import TeacherCache, make_teacher
 from mgwarp.timing import NO_TIMER
 
@@ -34,15 +34,24 @@ class FrozenEncoders:
             self.teacher = TeacherCache(make_teacher(exp.model.semantic_teacher).to(device), exp.model.semantic_channels)
 
 
-def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoders, device, weights: dict, timer=NO_TIMER,
-                  skip_actions=(), augment: bool = True):
+def prepare_batch(
+    batch: dict,
+    exp: Experiment,
+    step: int,
+    frozen: FrozenEncoders,
+    device,
+    weights: dict,
+    timer=NO_TIMER,
+    skip_actions=(),
+    augment: bool = True,
+):
     """Collated dataset items -> (agent inputs, action labels, render targets) on ``device``, augmented when enabled (and
     ``augment``: validation passes False).
 
     ``skip_actions``: the actions of the global batch's samples before this batch (DDP rank r > 0); their augmentation draws
     are replayed and discarded first, so each sample gets the transform a single process would draw for it.
 
-    The observation becomes the agent's inputs through :func:`mgwarp.models.observation.policy_inputs` (every camera of
+    The observation becomes the agent's inputs through :func:`mgwarp.observation.policy_inputs` (every camera of
     ``data.input_cameras`` fused into the voxel grid), each sample's points moved by its augmentation transform.
     """
     with timer("prepare"):
@@ -62,11 +71,21 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
             actions.append(transform_action(a, T))
             cur_vm.append(transform_viewmat(batch["cur_viewmat"][b].numpy(), T))
             next_vm.append(transform_viewmat(batch["next_viewmat"][b].numpy(), T))
-        inputs = policy_inputs(batch_frames(batch, exp.data.input_cameras), batch["proprio"], frozen.language.encode(batch["instruction"]),
-                               exp.data.input_cameras, exp.data.bounds, exp.model.voxel_size, dev,
-                               transform=lambda p, b: transform_points(p, transforms[b]))
-        enc = [encode_action(a, exp.data.bounds, exp.model.voxel_size, exp.model.rotation_resolution) for a in actions]
-        labels = {k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")}
+        inputs = policy_inputs(
+            batch_frames(batch, exp.data.input_cameras),
+            batch["proprio"],
+            frozen.language.encode(batch["instruction"]),
+            exp.data.input_cameras,
+            exp.data.bounds,
+            exp.model.voxel_size,
+            dev,
+            transform=lambda p, b: transform_points(p, transforms[b]),
+        )
+        space = ActionSpace.of(exp)
+        enc = [space.encode(a) for a in actions]
+        labels = {
+            k: upload(np.stack([e[k] for e in enc]), dev, None) for k in ("trans", "trans_offset", "rot", "grip", "collide")
+        }
         act = np.stack(actions)
         f32 = lambda x: upload(np.asarray(x), dev)  # noqa: E731
         inputs |= {
@@ -83,6 +102,7 @@ def prepare_batch(batch: dict, exp: Experiment, step: int, frozen: FrozenEncoder
             "has_next": upload(batch["has_next"], dev, None),
         }
         if weights.get("sem", 0) > 0:
+            assert frozen.teacher is not None  # FrozenEncoders makes it whenever L_sem is on
             keys = [tuple(int(x) for x in k) for k in batch["cur_key"]]
             targets["teacher"] = frozen.teacher.get(keys, targets["cur_rgb"])
     return inputs, labels, targets

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Task
+from mgwarp.tasks.sim.base import Task
 from .furniture import CAB_D, CAB_W, DRAWER_H, DRAWER_NAMES, PLATE, add_cabinet, drawer_centre_z, facing_quat, handle_position
 from mgwarp.geometry import down_quat, quat_to_matrix, yaw_quat
-from .motion import held_bodies, pose_action
+from mgwarp.tasks.sim.motion import held_bodies, pose_action
 from .parts import carry_yaw, grasp_yaw, quat_yaw
 
 ITEM_HALF = 0.02
@@ -95,5 +95,7 @@ class PutInDrawer(Task):
         return bool(inside and on_floor and still and env.open and body not in held_bodies(env.sim, env.robot))
 
     def debug(self, env):
-        return {"item_in_drawer": np.round(self._drawer_local(env, env.body_pose("obj_item")), 3).tolist(),
-                "opened": round(env.joint_position(f"drawer_{DRAWER_NAMES[env.handles['drawer']]}"), 3)}
+        return {
+            "item_in_drawer": np.round(self._drawer_local(env, env.body_pose("obj_item")), 3).tolist(),
+            "opened": round(env.joint_position(f"drawer_{DRAWER_NAMES[env.handles['drawer']]}"), 3),
+        }

@@ -11,6 +11,7 @@ impratio 10, 10 substeps per 0.05 s frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -47,7 +48,7 @@ class BoxShape:
 class Scene:
     """A ModelBuilder plus the names tasks need (bodies, joints, shapes). ``finalize()`` gives a :class:`Sim`."""
 
-    builder: object = None
+    builder: Any = None  # newton.ModelBuilder
     bodies: dict = field(default_factory=dict)
     joints: dict = field(default_factory=dict)
     boxes: list = field(default_factory=list)
@@ -67,7 +68,11 @@ class Scene:
         import newton
 
         return newton.ModelBuilder.ShapeConfig(
-            density=density, mu=mu, mu_torsional=0.01, mu_rolling=0.0001, has_shape_collision=collides,
+            density=density,
+            mu=mu,
+            mu_torsional=0.01,
+            mu_rolling=0.0001,
+            has_shape_collision=collides,
             has_particle_collision=False,
         )
 
@@ -78,8 +83,14 @@ class Scene:
         if np.any(half <= 0):
             raise ValueError(f"add_box {name}: expected positive half extents, got {half.tolist()}")
         sid = self.builder.add_shape_box(
-            body, xform=wp.transform(wp.vec3(*pos), wp.quat(*quat)), hx=float(half[0]), hy=float(half[1]), hz=float(half[2]),
-            cfg=self._cfg(density, mu, collides), color=tuple(float(c) for c in color), label=name,
+            body,
+            xform=wp.transform(wp.vec3(*pos), wp.quat(*quat)),
+            hx=float(half[0]),
+            hy=float(half[1]),
+            hz=float(half[2]),
+            cfg=self._cfg(density, mu, collides),
+            color=tuple(float(c) for c in color),
+            label=name,
             custom_attributes=_STIFF if stiff else None,
         )
         self.boxes.append(BoxShape(body, pos, quat, half, collides, name))
@@ -137,7 +148,7 @@ class Sim:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
         self.solver = SolverMuJoCo(
-            self.model, use_mujoco_cpu=True, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20,
+            self.model, use_mujoco_cpu=True, cone="elliptic", impratio=10.0, iterations=50, ls_iterations=20
         )
         self._q_start = self.model.joint_q_start.numpy()
         self._qd_start = self.model.joint_qd_start.numpy()
@@ -187,7 +198,8 @@ class Sim:
             if b.body < 0:
                 c, q = b.pos, b.quat
             else:
-                p, r = bq[b.body, :3].astype(np.float64), bq[b.body, 3:].astype(np.float64)
+                p: np.ndarray = bq[b.body, :3].astype(np.float64)
+                r: np.ndarray = bq[b.body, 3:].astype(np.float64)
                 c = p + quat_to_matrix(r) @ b.pos
                 q = quat_mul(r, b.quat)
             out.append((c, quat_to_matrix(q), b.half, b.body, b.name))

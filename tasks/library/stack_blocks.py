@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 
-from . import palette
-from .base import Task
+from mgwarp.tasks.sim import palette
+from mgwarp.tasks.sim.base import Task
 from mgwarp.geometry import down_quat, yaw_quat
 from .layout import place_apart
-from .motion import pose_action
-from .scene import TABLE_TOP
+from mgwarp.tasks.sim.motion import pose_action
+from mgwarp.tasks.sim.scene import TABLE_TOP
 
 COUNTS = (2, 3, 4)
 NUMBERS = {2: "two", 3: "three", 4: "four"}
@@ -44,7 +44,15 @@ class StackBlocks(Task):
             c = color if i < PER_COLOR else distract
             name = f"obj_block{i}"
             yaw = rng.uniform(-math.pi / 4, math.pi / 4)
-            scene.add_free_box(name, (xy[1 + i][0], xy[1 + i][1], TABLE_TOP + BLOCK_HALF), yaw_quat(yaw), (BLOCK_HALF,) * 3, palette.color(c), mass=0.05, mu=0.9)
+            scene.add_free_box(
+                name,
+                (xy[1 + i][0], xy[1 + i][1], TABLE_TOP + BLOCK_HALF),
+                yaw_quat(yaw),
+                (BLOCK_HALF,) * 3,
+                palette.color(c),
+                mass=0.05,
+                mu=0.9,
+            )
             if i < PER_COLOR:
                 targets.append(name)
         env.handles.update(base=np.array([base[0], base[1], TABLE_TOP + 2 * BASE_HALF[2]]), targets=targets, count=n)

@@ -6,6 +6,8 @@ into the sensor's OpenGL-style frame (looks along -Z, +Y up), so what is recorde
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import warp as wp
 
@@ -13,6 +15,7 @@ from mgwarp.kernels.camera import invert_rigid, opencv_to_opengl
 from mgwarp.rig import front_camera, input_camera, supervision_cameras
 
 from mgwarp.geometry import matrix_to_quat
+
 
 class Renderer:
     """Renders any set of (viewmat, K) cameras of one model; all cameras share one image size."""
@@ -30,20 +33,22 @@ class Renderer:
         cfg = SensorCamera.RenderConfig()
         cfg.enable_shadows = False
         self.config = cfg
-        self._rays = {}
-        self._buffers = {}
+        self._rays: dict[tuple, Any] = {}
+        self._buffers: dict[int, Any] = {}
 
     def _rays_for(self, K: np.ndarray):
         key = tuple(np.round(np.asarray(K, np.float64).ravel(), 6))
         if key not in self._rays:
             n = self.size
             u = np.arange(n) + 0.5
+            uu: np.ndarray
+            vv: np.ndarray
             uu, vv = np.meshgrid(u, u)  # [row, col]
             x = (uu - K[0, 2]) / K[0, 0]
             y = (vv - K[1, 2]) / K[1, 1]
             d = np.stack([x, -y, -np.ones_like(x)], -1)  # OpenGL camera frame
             d /= np.linalg.norm(d, axis=-1, keepdims=True)
-            rays = np.zeros((n, n, 1, 2, 3), np.float32)
+            rays: np.ndarray = np.zeros((n, n, 1, 2, 3), np.float32)
             rays[:, :, 0, 1] = d
             self._rays[key] = wp.array(rays.reshape(n, n, 1, 2, 3), dtype=wp.vec3f, device=self.model.device)
         return self._rays[key]
@@ -51,7 +56,10 @@ class Renderer:
     def _bufs(self, count: int):
         if count not in self._buffers:
             s = self.sensor
-            self._buffers[count] = (s.allocate_image_color(count, self.size, self.size), s.allocate_image_depth_forward(count, self.size, self.size))
+            self._buffers[count] = (
+                s.allocate_image_color(count, self.size, self.size),
+                s.allocate_image_depth_forward(count, self.size, self.size),
+            )
         return self._buffers[count]
 
     def render(self, state, viewmats: np.ndarray, Ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +81,12 @@ class Renderer:
         self.model.bvh_refit_shapes(state)
         world = wp.zeros(C, dtype=wp.int32, device=self.model.device)
         self.sensor.update(
-            state, transforms, self._rays_for(Ks[0]), color_image=color, forward_depth_image=depth, world_indices=world,
+            state,
+            transforms,
+            self._rays_for(Ks[0]),
+            color_image=color,
+            forward_depth_image=depth,
+            world_indices=world,
             render_config=self.config,
         )
         rgba = color.numpy().view(np.uint8).reshape(C, self.size, self.size, 4)
