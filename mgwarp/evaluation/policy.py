@@ -46,7 +46,7 @@ def warn_non_finite(where: str) -> None:
 class Policy:
     """A trained agent on one device: RGB-D of its input cameras + proprio + instruction -> RLBench action [9].
 
-    ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.data.dataset.camera_order`); :meth:`act`
+    ``cameras``: the experiment's input cameras in order (front first, :func:`~mgwarp.rig.camera_order`); :meth:`act`
     takes one frame of them and builds the inputs as training does (:func:`mgwarp.observation.policy_inputs`).
     """
 
