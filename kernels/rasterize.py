@@ -167,82 +167,27 @@ class Plan:
         m44, m33 = wp.types.matrix((4, 4), float_type), wp.types.matrix((3, 3), float_type)
         self.w_count, self.w_offsets, self.w_stats = w(self.count), w(self.offsets), w(self.stats)
         self.w_start, self.w_end = w(self.start), w(self.end)
-        proj_in = [
-            w(self.means, v3),
-            w(self.quats, v4),
-            w(self.scales, v3),
-            w(self.sh, v3),
-            w(self.viewmats, m44),
-            w(self.Ks, m33),
-            geo.N,
-            geo.views_per_scene,
-            self.sh_degree,
-            geo.width,
-            geo.height,
-            geo.near,
-            geo.far,
-            geo.tiles_x,
-            geo.tiles_y,
-        ]
-        proj_out = [
-            w(self.xy, v2),
-            w(self.conic, v3),
-            w(self.rgbz, v4),
-            w(self.radius),
-            w(self.rect, wp.vec4i),
-            self.w_count,
-            self.w_stats,
-        ]
+        # The launch arguments in the kernels' parameter order, grouped as the kernels read them.
+        # fmt: off
+        proj_in = [w(self.means, v3), w(self.quats, v4), w(self.scales, v3), w(self.sh, v3), w(self.viewmats, m44),
+                   w(self.Ks, m33),
+                   geo.N, geo.views_per_scene, self.sh_degree, geo.width, geo.height, geo.near, geo.far, geo.tiles_x, geo.tiles_y]
+        proj_out = [w(self.xy, v2), w(self.conic, v3), w(self.rgbz, v4), w(self.radius), w(self.rect, wp.vec4i), self.w_count,
+                    self.w_stats]
         self.proj_in, self.proj_out = proj_in, proj_out
-        self.proj_adj_in = [
-            w(self.d_means, v3),
-            w(self.d_quats, v4),
-            w(self.d_scales, v3),
-            w(self.d_sh, v3),
-            None,
-            None,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0.0,
-            0.0,
-            0,
-            0,
-        ]
+        self.proj_adj_in = [w(self.d_means, v3), w(self.d_quats, v4), w(self.d_scales, v3), w(self.d_sh, v3), None, None,
+                            0, 0, 0, 0, 0, 0.0, 0.0, 0, 0]
         # The adjoint replays the forward, which rewrites its outputs with the same values (each thread its own entry).
         self.proj_adj_out = [w(self.d_xy, v2), w(self.d_conic, v3), w(self.d_rgbz, v4), w(self.d_radius), None, None, None]
-        blend_common = [
-            w(self.opac),
-            w(self.feats, vf),
-            w(self.bg, v3),
-            geo.N,
-            geo.views_per_scene,
-            geo.width,
-            geo.height,
-            geo.tiles_x,
-            geo.tiles_per_view,
-        ]
+        blend_common = [w(self.opac), w(self.feats, vf), w(self.bg, v3),
+                        geo.N, geo.views_per_scene, geo.width, geo.height, geo.tiles_x, geo.tiles_per_view]
         self.blend_geom = [proj_out[0], proj_out[1], proj_out[2], proj_out[3]] + blend_common
-        self.fwd_out = [
-            w(self.rgb.view(-1, 3), v3),
-            w(self.feat.view(-1, feat_width), vf),
-            w(self.depth.view(-1)),
-            w(self.alpha.view(-1)),
-            w(self.T.view(-1)),
-            w(self.last.view(-1)),
-        ]
-        self.bwd_in = [
-            w(self.depth.view(-1)),
-            w(self.alpha.view(-1)),
-            w(self.T.view(-1)),
-            w(self.last.view(-1)),
-            w(self.g_rgb.view(-1, 3), v3),
-            w(self.g_feat.view(-1, feat_width), vf),
-            w(self.g_depth.view(-1)),
-            w(self.g_alpha.view(-1)),
-        ]
+        self.fwd_out = [w(self.rgb.view(-1, 3), v3), w(self.feat.view(-1, feat_width), vf), w(self.depth.view(-1)),
+                        w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1))]
+        self.bwd_in = [w(self.depth.view(-1)), w(self.alpha.view(-1)), w(self.T.view(-1)), w(self.last.view(-1)),
+                       w(self.g_rgb.view(-1, 3), v3), w(self.g_feat.view(-1, feat_width), vf), w(self.g_depth.view(-1)),
+                       w(self.g_alpha.view(-1))]
+        # fmt: on
         self.bwd_out = [self.proj_adj_out[0], self.proj_adj_out[1], self.proj_adj_out[2], w(self.d_opac), w(self.d_feat, vf)]
         self.zero_fwd = [self.w_stats, self.w_start, self.w_end]
         self.zero_bwd = self.bwd_out + [self.proj_adj_out[3]] + self.proj_adj_in[:4]
@@ -272,23 +217,10 @@ class Plan:
         geo, VN = self.geo, self.geo.V * self.geo.N
         _, emit_kernel = project_kernels(self.float_type)
         wp.utils.array_scan(self.w_count, self.w_offsets, inclusive=False)
-        self._launch(
-            emit_kernel,
-            VN,
-            [
-                self.proj_out[4],
-                self.w_count,
-                self.w_offsets,
-                self.proj_out[2],
-                geo.N,
-                geo.near,
-                geo.far,
-                geo.tiles_per_view,
-                geo.tiles_x,
-                self.capacity,
-            ],
-            [self.w_keys, self.w_vals],
-        )
+        # fmt: off
+        self._launch(emit_kernel, VN, [self.proj_out[4], self.w_count, self.w_offsets, self.proj_out[2], geo.N, geo.near,
+                                       geo.far, geo.tiles_per_view, geo.tiles_x, self.capacity], [self.w_keys, self.w_vals])
+        # fmt: on
         sentinel = self.VT * TILE_KEY_SHIFT
         self._launch(pad_kernel, self.capacity, [self.w_offsets, self.w_count, VN - 1, sentinel], [self.w_keys, self.w_stats])
         wp.utils.radix_sort_pairs(self.w_keys, self.w_vals, self.capacity, 0, self.end_bit)
