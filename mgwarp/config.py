@@ -1,8 +1,9 @@
 """Typed experiment files: one YAML drives every stage (generate-demos, train, eval, ablate, render).
 
 ``load_experiment(path, overrides)`` reads a YAML file (or a shipped config by name: ``quick``, ``manigaussian``) on top of the
-schema's defaults (:mod:`mgwarp.schema`, each key's range beside its field), applies dotted command-line overrides (``optim.lr=1e-4``, ``tasks=[open_drawer,slide_block]``, each
-value parsed with ``yaml.safe_load``) and validates every key and type. Errors are :class:`ConfigError` naming the dotted key,
+schema's defaults (:mod:`mgwarp.schema`, each key's range beside its field), applies dotted command-line overrides
+(``optim.lr=1e-4``, ``tasks=[open_drawer,slide_block]``, each value parsed with ``yaml.safe_load``) and validates every key
+and type. Errors are :class:`ConfigError` naming the dotted key,
 what was seen, what was expected and where it came from (file:line, or "command line").
 """
 
