@@ -215,26 +215,26 @@ class Experiment:
     render: RenderConfig = field(default_factory=RenderConfig)
 
 
-def rules(obj: Any = None, prefix: str = "") -> Iterator[tuple[str, dict]]:
-    """(dotted key, its rule) of every leaf key that has one, in the schema's order."""
-    obj = Experiment() if obj is None else obj
+def _leaves(obj: Any, prefix: str = "") -> Iterator[tuple[str, dataclasses.Field]]:
+    """(dotted key, its field) of every leaf key under ``obj``, in the schema's order."""
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         if dataclasses.is_dataclass(v):
-            yield from rules(v, f"{prefix}{f.name}.")
-        elif f.metadata:
-            yield f"{prefix}{f.name}", dict(f.metadata)
+            yield from _leaves(v, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}", f
 
 
-def all_keys(obj: Any = None, prefix: str = "") -> list[str]:
+def rules(obj: Any = None) -> Iterator[tuple[str, dict]]:
+    """(dotted key, its rule) of every leaf key that has one, in the schema's order."""
+    for key, f in _leaves(Experiment() if obj is None else obj):
+        if f.metadata:
+            yield key, dict(f.metadata)
+
+
+def all_keys(obj: Any = None) -> list[str]:
     """Every dotted leaf key of the schema."""
-    obj = Experiment() if obj is None else obj
-    out = []
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        key = f"{prefix}{f.name}"
-        out += all_keys(v, key + ".") if dataclasses.is_dataclass(v) else [key]
-    return out
+    return [key for key, _ in _leaves(Experiment() if obj is None else obj)]
 
 
 def validation_enabled(exp: Experiment) -> bool:
