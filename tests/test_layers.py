@@ -245,3 +245,25 @@ def test_run_directory_names_only_in_runs_and_checkpoint():
                     f"{path.relative_to(ROOT)}:{node.lineno}: the run path {node.value!r} (use mgwarp.runs / mgwarp.checkpoint)"
                 )
     assert not bad, "\n".join(bad)
+
+
+# Room sizes issue 28 set (a room that outgrows them holds more than one thing): the training loop and its run().
+ROOM_LINES = {"mgwarp/training/trainer.py": 300, **{f"kernels/{p.name}": 400 for p in (ROOT / "kernels").glob("*.py")}}
+FUNCTION_LINES = {("mgwarp/training/trainer.py", "Trainer.run"): 50}
+
+
+def test_rooms_stay_small():
+    bad = [
+        f"{f}: {n} lines (at most {cap})"
+        for f, cap in ROOM_LINES.items()
+        if (n := len((ROOT / f).read_text().splitlines())) > cap
+    ]
+    for (f, name), cap in FUNCTION_LINES.items():
+        cls, fn = name.split(".")
+        tree = ast.parse((ROOT / f).read_text())
+        node = next(
+            m for c in tree.body if isinstance(c, ast.ClassDef) and c.name == cls for m in c.body if getattr(m, "name", "") == fn
+        )
+        if (n := node.end_lineno - node.lineno + 1) > cap:
+            bad.append(f"{f}: {name} is {n} lines (at most {cap})")
+    assert not bad, "\n".join(bad)

@@ -219,7 +219,15 @@ def global_render_means(total, terms: dict, targets: dict, weights: dict, info: 
     return total, terms
 
 
+def actions_before_slice(sampler, dataset, info: DistInfo, step: int) -> list:
+    """Rank r > 0 with augmentation: the actions of global samples 0 .. r*b-1 of ``step`` (their transform draws come
+    before this rank's)."""
+    items = sampler.global_batch(step)[: info.rank * sampler.batch_size]
+    return [dataset.action(idx) for idx, _, _ in items]
+
+
 __all__ = [
+    "actions_before_slice",
     "all_parameters_used",
     "any_across",
     "barrier",

@@ -72,4 +72,36 @@ def read_terms(pending: list[tuple[int, dict]]) -> list[dict[str, float]]:
     return out
 
 
-__all__ = ["LOG_TERMS", "MetricsLog", "read_terms"]
+def interval_row(step: int, lr: float, it_s: float, wall_s: float, means: dict[str, float], val: dict | None) -> dict:
+    """A metrics.csv row: the interval's means of the terms, ``val``'s columns at validation steps; ``wall_s`` counts from
+    the moment this process began training."""
+    row = {"step": step, "lr": lr, "it_per_s": f"{it_s:.4f}", "wall_s": f"{wall_s:.3f}"}
+    row.update({k: f"{v:.6g}" for k, v in means.items()})
+    return row | (val or {})
+
+
+def progress_text(means: dict[str, float]) -> str:
+    """The progress bar's terms: the losses a run has and its action accuracy."""
+    shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
+    return shown + f" action acc={100 * means['acc_action']:.0f}%"
+
+
+def progress_bar(console=None, enabled: bool = True):
+    """rich's training bar (on stderr unless ``console`` is given): steps, it/s, time left and the interval's terms."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("[bold]train[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[terms]}"),
+        console=console or Console(stderr=True),
+        transient=False,
+        disable=not enabled,
+    )
+
+
+__all__ = ["LOG_TERMS", "MetricsLog", "interval_row", "progress_bar", "progress_text", "read_terms"]

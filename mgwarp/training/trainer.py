@@ -1,18 +1,19 @@
-"""The training loop behind ``mg train``: data -> lifting/augmentation/voxelization -> agent -> losses -> LAMB step.
+"""The training loop behind ``mg train``: data -> lifting/augmentation/voxelization -> agent -> losses -> optimizer step.
 
 Per step s (0-based): the :class:`~mgwarp.data.dataset.StepSampler` batch of step s made agent inputs, action labels and
-render targets by :func:`mgwarp.training.batch.prepare_batch` (its own SE(3) augmentation per sample); the agent's forward with
-the branches the loss weights ask for (L_dyna and the deformation predictor stay off for the first ``train.dyna_warmup``
-steps, with zero gradients then, as the official branch at lambda 0); the loss; backward; the optimizer and schedule step. After each step, in order (:meth:`Trainer._after_step`): the time
-budget, the log row, validation, the preview, the checkpoint, the test hook, stopping.
+render targets by :func:`mgwarp.training.batch.prepare_batch` (its own SE(3) augmentation per sample); the agent's
+forward with the branches the loss weights ask for (L_dyna and the deformation predictor stay off for the first
+``train.dyna_warmup`` steps, with zero gradients then, as the official branch at lambda 0); the loss; backward; the
+optimizer and schedule step. After each step, in order (:meth:`Trainer._after_step`): the time budget, the log row,
+validation, the preview, the checkpoint, the test hook, stopping.
 
-Outputs in the run directory: ``metrics.csv`` (:mod:`~mgwarp.training.logs`), with ``val_*`` columns from the validation pass
-every ``train.val_every`` steps and at the end (:mod:`~mgwarp.training.validation`; the best pass is
+Outputs in the run directory: ``metrics.csv`` (:mod:`~mgwarp.training.logs`), with ``val_*`` columns from the validation
+pass every ``train.val_every`` steps and at the end (:mod:`~mgwarp.training.validation`; the best pass is
 ``checkpoints/best.safetensors``); ``previews/`` every ``train.preview_every`` steps (:mod:`~mgwarp.training.preview`);
-``checkpoints/`` every ``train.checkpoint_every`` steps and at the end. Ctrl-C finishes the current step, writes a checkpoint
-and stops (a second Ctrl-C aborts at once); ``--resume`` continues from ``checkpoints/last.safetensors`` and, on CPU,
-reproduces the uninterrupted run exactly. Under torchrun (``mg train --gpus N``) each rank trains a DDP-wrapped copy on its
-slice of every global batch: :mod:`~mgwarp.training.distributed` says how the result equals one process's.
+``checkpoints/`` every ``train.checkpoint_every`` steps and at the end. Ctrl-C finishes the current step, writes a
+checkpoint and stops (a second Ctrl-C aborts at once); ``--resume`` continues from ``checkpoints/last.safetensors`` and,
+on CPU, reproduces the uninterrupted run exactly. Under torchrun (``mg train --gpus N``) each rank trains a DDP-wrapped
+copy on its slice of every global batch: :mod:`~mgwarp.training.distributed` says how the result equals one process's.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from mgwarp.timing import StageTimer, TimeBudget
 
 from . import distributed
 from .batch import FrozenEncoders, loss_weights, prepare_batch
-from .logs import MetricsLog, read_terms
+from .logs import MetricsLog, interval_row, progress_bar, progress_text, read_terms
 from .losses import total_loss
 from .metrics import action_accuracy
 from .optim import make_optimizer, make_scheduler, zero_missing_grads
@@ -114,12 +115,9 @@ class Trainer:
             )
         self.sampler: StepSampler | None = None
         self.best: tuple[int, tuple] | None = None  # (step, score) of checkpoints/best.safetensors
-        if resume and self.validator is not None:
-            prev = read_best(self.run_dir)
-            if (
-                prev is not None and prev[0] <= self.step and "acc_action" in prev[1]
-            ):  # a best past the checkpoint is of a lost future
-                self.best = (prev[0], score(prev[1]))
+        prev = read_best(self.run_dir) if resume and self.validator is not None else None
+        if prev is not None and prev[0] <= self.step and "acc_action" in prev[1]:  # one past the checkpoint: a lost future
+            self.best = (prev[0], score(prev[1]))
         self.last_val: dict | None = None
         self.timer = StageTimer(self.device)
         self.console = console
@@ -134,7 +132,8 @@ class Trainer:
         skip: tuple | list = ()
         if self.dist.enabled:
             torch.manual_seed(distributed.step_seed(exp.train.seed, step, self.dist.rank))  # dropout: per rank, per step
-            skip = self._actions_before_slice(step)
+            if exp.train.augment.enabled and self.dist.rank > 0 and self.sampler is not None:
+                skip = distributed.actions_before_slice(self.sampler, self.dataset, self.dist, step)
         inputs, labels, targets = prepare_batch(batch, exp, step, self.frozen, self.device, weights, timer, skip)
         amp = torch.autocast("cuda", dtype=torch.bfloat16) if exp.train.precision == "bf16" else contextlib.nullcontext()
         with amp:
@@ -155,13 +154,6 @@ class Trainer:
         # Detached device scalars: reading them here would be a host sync per step and keep the GPU's queue empty while
         # the next batch is prepared. run() reads them at its log steps (read_terms), where a non-finite loss is raised.
         return {k: v.detach() for k, v in terms.items()}
-
-    def _actions_before_slice(self, step: int) -> list:
-        """DDP rank r > 0 with augmentation: the actions of global samples 0 .. r*b-1 (their transform draws come first)."""
-        if not self.exp.train.augment.enabled or self.dist.rank == 0 or self.sampler is None:
-            return []
-        items = self.sampler.global_batch(step)[: self.dist.rank * self.sampler.batch_size]
-        return [self.dataset.action(idx) for idx, _, _ in items]
 
     # ------------------------------------------------------------------------------------------------------ previews
     def preview(self, step: int) -> Path | None:
@@ -226,28 +218,14 @@ class Trainer:
         }
 
     def _start_loop(self) -> _Loop:
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
         t, info = self.exp.train, self.dist
         logs = MetricsLog(self.run_dir, self.step if self.step > 0 else None) if info.is_main else None
         self.sampler = StepSampler(
             self.dataset, t.batch_size, t.seed, self.step, t.steps, info.rank, info.world_size, self.exp.data.task_weights
         )
         loader = make_loader(self.dataset, self.sampler, t.workers)
-        progress = Progress(
-            TextColumn("[bold]train[/]"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[terms]}"),
-            console=self.console or Console(stderr=True),
-            transient=False,
-            disable=not info.is_main,
-        )
         budget = TimeBudget(t.max_minutes, self.step)
-        return _Loop(budget, progress, logs, t_interval=budget.t0, loader=loader)
+        return _Loop(budget, progress_bar(self.console, info.is_main), logs, t_interval=budget.t0, loader=loader)
 
     def _drain(self, loop: _Loop) -> None:
         """Read the pending terms (a sync), raising on a non-finite loss."""
@@ -312,18 +290,9 @@ class Trainer:
         if budget.enabled:
             self.scheduler.lr_lambdas[0].total = int(min(self.exp.train.steps, max(done, round(means.pop("_horizon")))))
         if info.is_main:
-            row = {
-                "step": done,
-                "lr": self.scheduler.get_last_lr()[0],
-                "it_per_s": f"{loop.it_s:.4f}",
-                "wall_s": f"{now - budget.t0:.3f}",
-            }  # since this process began training
-            row.update({k: f"{v:.6g}" for k, v in means.items()})
             assert loop.logs is not None  # the main process logs
-            loop.logs.write(row | (val or {}))
-        shown = " ".join(f"{k}={means[k]:.4g}" for k in ("loss", "act", "geo", "sem", "dyna") if k in means)
-        shown += f" action acc={100 * means['acc_action']:.0f}%"
-        loop.progress.update(loop.bar, rate=f"{loop.it_s:.2f} it/s", terms=shown)
+            loop.logs.write(interval_row(done, self.scheduler.get_last_lr()[0], loop.it_s, now - budget.t0, means, val))
+        loop.progress.update(loop.bar, rate=f"{loop.it_s:.2f} it/s", terms=progress_text(means))
         loop.interval, loop.t_interval = {}, now
 
 
