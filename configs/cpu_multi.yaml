@@ -4,8 +4,8 @@
 # coarser grid (30^3: 2.2x the steps of 40^3; the offset head keeps the decoded ceiling at 30/30) and the budget. Keys not
 # given keep the paper's values (configs/manigaussian.yaml). Measured (docs/results.md, session 12, run S12-v30fid): these
 # settings with the official PerceiverIO dropout and init, 60 min, 12,506 steps: 70/75 test episodes (93.3 % [85.3, 97.1];
-# open_drawer 23, meat_off_grill 22, turn_tap 25 of 25); train.seed 1 (session 14): 42/75 (7, 14, 21). With the earlier
-# init and dropout: 44/75 (60 demos), 48/75 (100).
+# open_drawer 23, meat_off_grill 22, turn_tap 25 of 25). Re-run at the session-14 tree: train.seed 0 48/75, seed 1 42/75
+# (90/150, 60 %). With the earlier init and dropout: 44/75 (60 demos), 48/75 (100).
 name: cpu_multi
 device: cpu
 tasks: [open_drawer, meat_off_grill, turn_tap]
