@@ -29,5 +29,6 @@ def test_doc_references_resolve(doc):
             continue
         n = len(f.read_text().splitlines())
         bad += [f"{doc}:{at}: {path}:{x} is past its last line ({n})" for x in lines if x > n]
-    assert seen > 0 or doc != "docs/fidelity.md", f"{doc}: no references found (has the citation format changed?)"
+    if doc == "docs/fidelity.md":  # the table cites file:line throughout; none found means the pattern no longer matches
+        assert seen, f"{doc}: no references found (has the citation format changed?)"
     assert not bad, "\n".join(bad)

@@ -247,7 +247,8 @@ def test_run_directory_names_only_in_runs_and_checkpoint():
     assert not bad, "\n".join(bad)
 
 
-# Room sizes issue 28 set (a room that outgrows them holds more than one thing): the training loop and its run().
+# Room sizes issue 28 set (a room that outgrows them holds more than one thing): the training loop, its run(), and every
+# file of the kernels.
 ROOM_LINES = {"mgwarp/training/trainer.py": 300, **{f"kernels/{p.name}": 400 for p in (ROOT / "kernels").glob("*.py")}}
 FUNCTION_LINES = {("mgwarp/training/trainer.py", "Trainer.run"): 50}
 
